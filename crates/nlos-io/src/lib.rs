@@ -1,0 +1,1 @@
+//! # nlos-io (work in progress)

@@ -1,0 +1,223 @@
+//! The compiled scene the integrators consume: triangles with materials, the relay wall,
+//! the capture setup, Γ(s), the sensor and the render settings. The JSON scene loader
+//! (`scene` module) produces a [`RenderJob`]; tests build one directly.
+
+use glam::{DVec3, Vec3};
+use nlos_core::{Capture, CaptureMode, ScanPoints, SensorModel, TimeAxis};
+use serde::{Deserialize, Serialize};
+
+/// A reflectance model f(p; ω_i, ω_o) of a hidden surface (the BRDF of Eq. S13).
+///
+/// All lobes are normalised so that `albedo`/`ks` are the fractions of energy reflected
+/// at normal incidence (≤ 1 keeps the material energy-conserving).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Material {
+    /// f = ρ/π.
+    Lambertian { albedo: f64 },
+    /// Diffuse plus a normalised Phong lobe about the mirror direction:
+    /// f = kd/π + ks·(n+2)/(2π)·max(0, ω_r·ω_o)^n, ω_r the mirror of ω_i about the normal.
+    Phong { kd: f64, ks: f64, exponent: f64 },
+    /// Diffuse plus a lobe about the incident direction (retroreflection):
+    /// f = kd/π + ks·(n+2)/(2π)·max(0, ω_i·ω_o)^n, ω_i pointing back toward the light.
+    Retroreflective { kd: f64, ks: f64, exponent: f64 },
+}
+
+impl Material {
+    /// BRDF value; `to_light` and `to_viewer` are unit vectors pointing away from the
+    /// surface, `n` the unit normal on their side.
+    #[inline]
+    pub fn eval(&self, n: DVec3, to_light: DVec3, to_viewer: DVec3) -> f64 {
+        use std::f64::consts::PI;
+        match *self {
+            Material::Lambertian { albedo } => albedo / PI,
+            Material::Phong { kd, ks, exponent } => {
+                let r = 2.0 * n.dot(to_light) * n - to_light;
+                let c = r.dot(to_viewer).max(0.0);
+                kd / PI + ks * (exponent + 2.0) / (2.0 * PI) * c.powf(exponent)
+            }
+            Material::Retroreflective { kd, ks, exponent } => {
+                let c = to_light.dot(to_viewer).max(0.0);
+                kd / PI + ks * (exponent + 2.0) / (2.0 * PI) * c.powf(exponent)
+            }
+        }
+    }
+
+    /// The view-independent (diffuse) part, for the "BRDF view dependence off" toggle.
+    pub fn diffuse_only(&self) -> Material {
+        match *self {
+            Material::Lambertian { albedo } => Material::Lambertian { albedo },
+            Material::Phong { kd, .. } | Material::Retroreflective { kd, .. } => Material::Lambertian { albedo: kd },
+        }
+    }
+}
+
+/// Whether a triangle is part of the hidden scene (integrated in S13) or of the relay
+/// wall (blocks light only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Hidden,
+    Wall,
+}
+
+/// Triangle soup with per-triangle material and role. Winding does not matter: hidden
+/// surfaces are two-sided.
+#[derive(Debug, Clone, Default)]
+pub struct Geometry {
+    pub triangles: Vec<[Vec3; 3]>,
+    pub material: Vec<u32>,
+    pub role: Vec<Role>,
+    pub materials: Vec<Material>,
+}
+
+impl Geometry {
+    pub fn push_mesh(&mut self, tris: impl IntoIterator<Item = [Vec3; 3]>, material: Material, role: Role) {
+        let id = self.materials.len() as u32;
+        self.materials.push(material);
+        for t in tris {
+            self.triangles.push(t);
+            self.material.push(id);
+            self.role.push(role);
+        }
+    }
+}
+
+/// The relay wall: a planar rectangle with albedo ρ (Eq. S1–S2, S14).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Wall {
+    pub centre: DVec3,
+    /// Unit normal pointing toward the hidden scene and the devices.
+    pub normal: DVec3,
+    /// Unit in-plane axis (the grid's x direction).
+    pub u_axis: DVec3,
+    pub size: [f64; 2],
+    pub albedo: f64,
+}
+
+impl Wall {
+    pub fn v_axis(&self) -> DVec3 {
+        self.normal.cross(self.u_axis)
+    }
+    /// The wall's two triangles, slightly behind the plane so that rays leaving a wall
+    /// point are not blocked by the wall itself.
+    pub fn triangles(&self) -> [[Vec3; 3]; 2] {
+        let c = self.centre - self.normal * 1e-5;
+        let u = self.u_axis * (self.size[0] * 0.5);
+        let v = self.v_axis() * (self.size[1] * 0.5);
+        let p = |a: DVec3| a.as_vec3();
+        let (a, b, cc, d) = (p(c - u - v), p(c + u - v), p(c + u + v), p(c - u + v));
+        [[a, b, cc], [a, cc, d]]
+    }
+}
+
+/// Γ(s) of Eq. S14.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Gamma {
+    /// Γ(s) = N_o (ρ/π)² (ω_s→d·n_s) A_d A_s / |s−d|², computed from the geometry.
+    FromGeometry { photons_per_pulse: f64, detector_area_m2: f64, spot_area_m2: f64 },
+    /// One value per sensor point.
+    Map(Vec<f64>),
+}
+
+/// Every factor of S13/S15 that can be switched off by name (issue: term toggles).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Terms {
+    /// (ω_l→p·n_l)
+    pub wall_cos_laser: bool,
+    /// (ω_s→p·n_s)
+    pub wall_cos_sensor: bool,
+    /// (ω_p→l·n_p)
+    pub object_cos_laser: bool,
+    /// (ω_p→s·n_p)
+    pub object_cos_sensor: bool,
+    /// |l−p|⁻²
+    pub falloff_laser: bool,
+    /// |p−s|⁻²
+    pub falloff_sensor: bool,
+    /// v(p; l, s)
+    pub visibility: bool,
+    /// f depends on ω_l→p, ω_p→s (off: the diffuse part only)
+    pub brdf_view_dependence: bool,
+    /// Γ(s) varies with s (off: Γ at the wall centre for every s)
+    pub gamma_variation: bool,
+    /// |l−o| and |d−s| delay the transient (when the time axis includes device legs)
+    pub device_leg_delays: bool,
+    /// paths with more than one hidden-surface bounce (Monte Carlo only)
+    pub interreflection: bool,
+}
+
+impl Default for Terms {
+    fn default() -> Self {
+        Self {
+            wall_cos_laser: true,
+            wall_cos_sensor: true,
+            object_cos_laser: true,
+            object_cos_sensor: true,
+            falloff_laser: true,
+            falloff_sensor: true,
+            visibility: true,
+            brdf_view_dependence: true,
+            gamma_variation: true,
+            device_leg_delays: true,
+            interreflection: false,
+        }
+    }
+}
+
+/// Integration method.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Method {
+    /// Per triangle, adaptive subdivision until each piece's solid angle (sr, seen from l
+    /// and s) and time footprint (in bins) are small; visibility per piece. Noise-free.
+    Deterministic { max_solid_angle_sr: f64, max_footprint_bins: f64 },
+    /// Area sampling of hidden surfaces with next-event connections to l and s.
+    MonteCarlo { samples_per_point: u64, max_bounces: u32 },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RenderSettings {
+    pub method: Method,
+    pub seed: u64,
+    /// 0 = all cores.
+    pub threads: usize,
+    pub terms: Terms,
+    /// Also render the direct (first-bounce) return o → l → d.
+    pub direct: bool,
+}
+
+/// What a capture is made of, before it is rendered.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CaptureSetup {
+    pub mode: CaptureMode,
+    pub laser_origin: DVec3,
+    pub sensor_origin: DVec3,
+    pub lasers: ScanPoints,
+    pub sensors: ScanPoints,
+    pub time: TimeAxis,
+}
+
+impl CaptureSetup {
+    pub fn empty_capture(&self) -> Result<Capture, nlos_core::CoreError> {
+        Capture::zeros(
+            self.mode,
+            self.laser_origin,
+            self.sensor_origin,
+            self.lasers.clone(),
+            self.sensors.clone(),
+            self.time,
+        )
+    }
+}
+
+/// A complete render request.
+#[derive(Debug, Clone)]
+pub struct RenderJob {
+    pub geometry: Geometry,
+    pub wall: Wall,
+    pub setup: CaptureSetup,
+    pub gamma: Gamma,
+    pub sensor: SensorModel,
+    pub settings: RenderSettings,
+}
