@@ -1,0 +1,1 @@
+//! # nlos-calib (work in progress)

@@ -1,0 +1,1 @@
+//! # nlos-fit (work in progress)
