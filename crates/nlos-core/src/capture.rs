@@ -24,7 +24,11 @@ pub struct ScanPoints {
 }
 
 impl ScanPoints {
-    pub fn new(points: Vec<DVec3>, normals: Vec<DVec3>, grid: Option<[usize; 2]>) -> Result<Self, CoreError> {
+    pub fn new(
+        points: Vec<DVec3>,
+        normals: Vec<DVec3>,
+        grid: Option<[usize; 2]>,
+    ) -> Result<Self, CoreError> {
         if points.is_empty() {
             return Err(CoreError::Geometry("the scan pattern has no points".into()));
         }
@@ -48,15 +52,27 @@ impl ScanPoints {
                 return Err(CoreError::Geometry(format!("scan point {i} is not finite")));
             }
             if (n.length() - 1.0).abs() > 1e-6 {
-                return Err(CoreError::Geometry(format!("normal of scan point {i} is not unit length")));
+                return Err(CoreError::Geometry(format!(
+                    "normal of scan point {i} is not unit length"
+                )));
             }
         }
-        Ok(Self { points, normals, grid })
+        Ok(Self {
+            points,
+            normals,
+            grid,
+        })
     }
 
     /// A regular `nx × ny` grid of cell centres over a `size[0] × size[1]` patch centred at
     /// `centre`, spanned by `u_axis` and `normal × u_axis`.
-    pub fn grid_on_plane(centre: DVec3, normal: DVec3, u_axis: DVec3, size: [f64; 2], n: [usize; 2]) -> Self {
+    pub fn grid_on_plane(
+        centre: DVec3,
+        normal: DVec3,
+        u_axis: DVec3,
+        size: [f64; 2],
+        n: [usize; 2],
+    ) -> Self {
         let normal = normal.normalize();
         let u = (u_axis - normal * u_axis.dot(normal)).normalize();
         let v = normal.cross(u);
@@ -69,7 +85,11 @@ impl ScanPoints {
             }
         }
         let normals = vec![normal; points.len()];
-        Self { points, normals, grid: Some(n) }
+        Self {
+            points,
+            normals,
+            grid: Some(n),
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -113,10 +133,19 @@ impl Capture {
     }
 
     /// Checks that a capture of this shape fits under `limit_bytes` before allocating.
-    pub fn check_size(n_transients: usize, bins: usize, limit_bytes: u128) -> Result<(), CoreError> {
+    pub fn check_size(
+        n_transients: usize,
+        bins: usize,
+        limit_bytes: u128,
+    ) -> Result<(), CoreError> {
         let bytes = n_transients as u128 * bins as u128 * 4;
         if bytes > limit_bytes {
-            return Err(CoreError::TooLarge { transients: n_transients, bins, bytes, limit: limit_bytes });
+            return Err(CoreError::TooLarge {
+                transients: n_transients,
+                bins,
+                bytes,
+                limit: limit_bytes,
+            });
         }
         Ok(())
     }
@@ -131,7 +160,15 @@ impl Capture {
     ) -> Result<Self, CoreError> {
         let n = Self::transient_count(mode, &lasers, &sensors);
         Self::check_size(n, time.bins, DEFAULT_CAPTURE_LIMIT_BYTES)?;
-        Self::from_data(mode, laser_origin, sensor_origin, lasers, sensors, time, vec![0.0; n * time.bins])
+        Self::from_data(
+            mode,
+            laser_origin,
+            sensor_origin,
+            lasers,
+            sensors,
+            time,
+            vec![0.0; n * time.bins],
+        )
     }
 
     pub fn from_data(
@@ -145,7 +182,9 @@ impl Capture {
     ) -> Result<Self, CoreError> {
         match mode {
             CaptureMode::Confocal if lasers != sensors => {
-                return Err(CoreError::Geometry("a confocal capture needs identical laser and sensor points".into()))
+                return Err(CoreError::Geometry(
+                    "a confocal capture needs identical laser and sensor points".into(),
+                ))
             }
             CaptureMode::SingleLaser if lasers.len() != 1 => {
                 return Err(CoreError::Geometry(format!(
@@ -157,9 +196,21 @@ impl Capture {
         }
         let n = Self::transient_count(mode, &lasers, &sensors);
         if data.len() != n * time.bins {
-            return Err(CoreError::DataLength { got: data.len(), expected: n * time.bins });
+            return Err(CoreError::DataLength {
+                got: data.len(),
+                expected: n * time.bins,
+            });
         }
-        Ok(Self { mode, laser_origin, sensor_origin, lasers, sensors, time, data, scene_info: None })
+        Ok(Self {
+            mode,
+            laser_origin,
+            sensor_origin,
+            lasers,
+            sensors,
+            time,
+            data,
+            scene_info: None,
+        })
     }
 
     pub fn n_transients(&self) -> usize {

@@ -27,11 +27,18 @@ pub fn shared_data_file(rel: &str) -> Option<PathBuf> {
     match shared_data_dir() {
         Ok(d) => {
             let p = d.join(rel);
-            assert!(p.is_file(), "{} is missing from the data folder", p.display());
+            assert!(
+                p.is_file(),
+                "{} is missing from the data folder",
+                p.display()
+            );
             Some(p)
         }
         Err(why) => {
-            assert!(std::env::var_os("CI").is_none(), "CI must have the real data: {why}");
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "CI must have the real data: {why}"
+            );
             eprintln!("SKIPPED: {why}");
             None
         }

@@ -18,6 +18,7 @@
 //! ```
 
 mod capture;
+pub mod compare;
 pub mod data;
 mod error;
 pub mod rng;

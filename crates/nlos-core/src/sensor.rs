@@ -31,12 +31,25 @@ pub struct JitterModel {
 impl JitterModel {
     /// A pure Gaussian response of the given standard deviation.
     pub fn gaussian(sigma_ps: f64) -> Self {
-        Self { mu_ps: 6.0 * sigma_ps, sigma_ps, kappa0_ps: 1.0, kappa1: 1.0, gamma: 0.0 }
+        Self {
+            mu_ps: 6.0 * sigma_ps,
+            sigma_ps,
+            kappa0_ps: 1.0,
+            kappa1: 1.0,
+            gamma: 0.0,
+        }
     }
 
     /// Converts parameters expressed in bins of `bin_ps` picoseconds, with S20 as written
     /// (2σ²). The tail weight carries a t^(−1/2), so γ_ps = γ_bins · √bin_ps.
-    pub fn from_bins(mu: f64, sigma: f64, kappa0: f64, kappa1: f64, gamma: f64, bin_ps: f64) -> Self {
+    pub fn from_bins(
+        mu: f64,
+        sigma: f64,
+        kappa0: f64,
+        kappa1: f64,
+        gamma: f64,
+        bin_ps: f64,
+    ) -> Self {
         Self {
             mu_ps: mu * bin_ps,
             sigma_ps: sigma * bin_ps,
@@ -48,8 +61,22 @@ impl JitterModel {
 
     /// Converts the Onsite authors' fitted numbers (bins; their Gaussian is
     /// exp(−(t−μ)²/(2σ)²) = exp(−(t−μ)²/(4σ²)), so σ_S20 = √2·σ_theirs).
-    pub fn from_authors_convention(mu: f64, sigma: f64, kappa0: f64, kappa1: f64, gamma: f64, bin_ps: f64) -> Self {
-        Self::from_bins(mu, sigma * std::f64::consts::SQRT_2, kappa0, kappa1, gamma, bin_ps)
+    pub fn from_authors_convention(
+        mu: f64,
+        sigma: f64,
+        kappa0: f64,
+        kappa1: f64,
+        gamma: f64,
+        bin_ps: f64,
+    ) -> Self {
+        Self::from_bins(
+            mu,
+            sigma * std::f64::consts::SQRT_2,
+            kappa0,
+            kappa1,
+            gamma,
+            bin_ps,
+        )
     }
 
     pub fn validate(&self) -> Result<(), CoreError> {
@@ -60,7 +87,10 @@ impl JitterModel {
             )));
         }
         if !(self.gamma.is_finite() && self.gamma >= 0.0) {
-            return Err(CoreError::Sensor(format!("jitter gamma must be >= 0, got {}", self.gamma)));
+            return Err(CoreError::Sensor(format!(
+                "jitter gamma must be >= 0, got {}",
+                self.gamma
+            )));
         }
         Ok(())
     }
@@ -72,7 +102,9 @@ impl JitterModel {
         let gaus = (-(d * d) / (2.0 * self.sigma_ps * self.sigma_ps)).exp();
         let tail = if t_ps > 0.0 && self.gamma > 0.0 {
             // Eq. S21.
-            let e = t_ps.powf(-0.5) * (-(d * d) / (self.kappa0_ps * t_ps)).exp() * (1.0 + d / (self.kappa1 * t_ps));
+            let e = t_ps.powf(-0.5)
+                * (-(d * d) / (self.kappa0_ps * t_ps)).exp()
+                * (1.0 + d / (self.kappa1 * t_ps));
             e.max(0.0)
         } else {
             0.0
@@ -137,7 +169,10 @@ impl SensorModel {
             j.validate()?;
         }
         if !(self.bias.is_finite() && self.bias >= 0.0) {
-            return Err(CoreError::Sensor(format!("bias must be >= 0, got {}", self.bias)));
+            return Err(CoreError::Sensor(format!(
+                "bias must be >= 0, got {}",
+                self.bias
+            )));
         }
         Ok(())
     }
@@ -165,17 +200,22 @@ impl SensorModel {
         let mut out = expected.clone();
         let bins = out.time.bins;
         let seed = self.seed;
-        out.data.par_chunks_mut(bins).enumerate().for_each(|(k, row)| {
-            let mut r = rng::stream(seed, rng::domain::SENSOR_POISSON, k as u64);
-            for v in row.iter_mut() {
-                let lam = *v as f64;
-                *v = if lam > 0.0 && lam.is_finite() {
-                    Poisson::new(lam).map(|p| p.sample(&mut r) as f32).unwrap_or(0.0)
-                } else {
-                    0.0
-                };
-            }
-        });
+        out.data
+            .par_chunks_mut(bins)
+            .enumerate()
+            .for_each(|(k, row)| {
+                let mut r = rng::stream(seed, rng::domain::SENSOR_POISSON, k as u64);
+                for v in row.iter_mut() {
+                    let lam = *v as f64;
+                    *v = if lam > 0.0 && lam.is_finite() {
+                        Poisson::new(lam)
+                            .map(|p| p.sample(&mut r) as f32)
+                            .unwrap_or(0.0)
+                    } else {
+                        0.0
+                    };
+                }
+            });
         out
     }
 }
@@ -211,8 +251,16 @@ mod tests {
         let (lo, w) = j.kernel(4.0);
         let sum: f64 = w.iter().sum();
         assert!((sum - 1.0).abs() < 1e-12);
-        let mean: f64 = w.iter().enumerate().map(|(i, v)| (lo + i as i64) as f64 * v).sum();
-        let var: f64 = w.iter().enumerate().map(|(i, v)| ((lo + i as i64) as f64 - mean).powi(2) * v).sum();
+        let mean: f64 = w
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (lo + i as i64) as f64 * v)
+            .sum();
+        let var: f64 = w
+            .iter()
+            .enumerate()
+            .map(|(i, v)| ((lo + i as i64) as f64 - mean).powi(2) * v)
+            .sum();
         // σ = 10 bins; binning adds 1/12 bin².
         assert!(mean.abs() < 1e-9, "mean {mean}");
         assert!((var - (100.0 + 1.0 / 12.0)).abs() < 0.05, "var {var}");
@@ -239,7 +287,10 @@ mod tests {
             let e = (tb.powf(-0.5) * (-(d * d) / (k0 * tb)).exp() * (1.0 + d / (k1 * tb))).max(0.0);
             let bins_val = gaus + g * e;
             let ps_val = j.eval(tb * 4.0);
-            assert!((bins_val - ps_val).abs() < 1e-9 * bins_val.max(1e-30), "t={tb}: {bins_val} vs {ps_val}");
+            assert!(
+                (bins_val - ps_val).abs() < 1e-9 * bins_val.max(1e-30),
+                "t={tb}: {bins_val} vs {ps_val}"
+            );
         }
     }
 
