@@ -1,1 +1,432 @@
-//! # nlos-fit (work in progress)
+//! # nlos-fit
+//!
+//! Reconstruction of a hidden scene from the transients of a [`Capture`]:
+//!
+//! - [`Operator`]: the matrix-free linear model of Eq. S22, τ = Ψf, for any scan pattern
+//!   (grids, circles, point lists), confocal or not, with linear interpolation between
+//!   bins and an exact adjoint Ψᵀ; optionally with the sensor's timing response (Eq. S19)
+//!   folded in.
+//! - [`poisson_tv`]: Eq. S23, Poisson likelihood + λ·TV over f ≥ 0, by monotone FISTA.
+//! - Backprojection and filtered backprojection ([`backprojection`]).
+//! - LCT (O'Toole et al., Nature 2018) and f-k migration (Lindell et al., SIGGRAPH 2019)
+//!   for confocal square grids ([`fourier`]), with rustfft and rayon.
+//!
+//! Everything works in the [`WallFrame`]: x, y over the wall, z = depth into the hidden
+//! scene. The result is a [`Volume`] with maximum-intensity projections and a depth map.
+//!
+//! ```
+//! use nlos_core::{Capture, CaptureMode, DVec3, PathTiming, ScanPoints, TimeAxis};
+//! use nlos_fit::{reconstruct, Method, ReconParams, VolumeBox};
+//!
+//! // A confocal 8×8 scan of a 0.5 m wall and one bright point 0.3 m behind its centre.
+//! let wall = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.5, 0.5], [8, 8]);
+//! let time = TimeAxis::from_ps(512, 8.0, 0.0, PathTiming::ExcludeDeviceLegs);
+//! let mut cap = Capture::zeros(CaptureMode::Confocal, DVec3::ZERO, DVec3::ZERO,
+//!     wall.clone(), wall, time).unwrap();
+//! let target = DVec3::new(0.0, 0.0, 0.3);
+//! for k in 0..cap.n_transients() {
+//!     let s = cap.sensors.points[k];
+//!     let bin = time.bin_coord(2.0 * (target - s).length()) as usize;
+//!     cap.transient_mut(k)[bin] = 1.0;
+//! }
+//! let params = ReconParams {
+//!     volume: Some(VolumeBox { min: [-0.25, -0.25, 0.1], max: [0.25, 0.25, 0.5] }),
+//!     resolution: [8, 8, 20],
+//!     ..ReconParams::default()
+//! };
+//! let vol = reconstruct(&cap, Method::Bp, &params, &|_, _| {}).unwrap();
+//! let ([ix, iy, iz], _) = vol.argmax();
+//! assert!((vol.centre(2, iz) - 0.3).abs() < 0.02);
+//! assert!(vol.centre(0, ix).abs() < 0.07 && vol.centre(1, iy).abs() < 0.07);
+//! ```
+
+pub mod backprojection;
+mod error;
+mod fft3;
+pub mod fourier;
+pub mod frame;
+pub mod operator;
+pub mod poisson_tv;
+pub mod volume;
+
+pub use error::FitError;
+pub use frame::WallFrame;
+pub use operator::{Falloff, Operator};
+pub use poisson_tv::{PoissonTvSettings, SolveReport};
+pub use volume::{correlation, Image, Projection, Volume, VolumeBox};
+
+use nlos_core::{Capture, CaptureMode, JitterModel, TimeAxis};
+use serde::{Deserialize, Serialize};
+
+/// Ceiling on any one working array (volumes, padded FFT cubes): 8 GiB.
+pub const MEMORY_LIMIT_BYTES: u128 = 8 << 30;
+
+/// The reconstruction methods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Backprojection: Ψᵀτ with g = 1.
+    Bp,
+    /// Filtered backprojection: Laplacian along z of [`Method::Bp`].
+    Fbp,
+    /// Light-cone transform (confocal square grids).
+    Lct,
+    /// f-k (Stolt) migration (confocal square grids).
+    Fk,
+    /// Eq. S23: Poisson NLL + λ TV with f ≥ 0 (any scan pattern).
+    PoissonTv,
+}
+
+impl Method {
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Bp => "bp",
+            Method::Fbp => "fbp",
+            Method::Lct => "lct",
+            Method::Fk => "fk",
+            Method::PoissonTv => "poisson-tv",
+        }
+    }
+}
+
+/// Parameters of [`reconstruct`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReconParams {
+    /// The volume in the wall frame; `None`: the scanned area (grid cells' extent) in
+    /// x, y and the depths the time window can see in z.
+    pub volume: Option<VolumeBox>,
+    /// Voxels along x, y, z.
+    pub resolution: [usize; 3],
+    /// Half-open range of bins used; bins outside are treated as zero (the LCT authors
+    /// zero the first 600 bins of their captures: `Some([600, 2048])`). `None`: all.
+    pub bin_range: Option<[usize; 2]>,
+    /// Sum this many bins into one before reconstructing; `None`: as many as fit in a
+    /// path of one voxel depth dz (bp, fbp, poisson-tv) or 2·dz (lct, f-k), at least 1.
+    pub time_downsample: Option<usize>,
+    /// LCT Wiener signal-to-noise ratio (the authors use 0.8 for their captures).
+    pub lct_snr: f64,
+    /// λ of Eq. S23.
+    pub tv_lambda: f64,
+    /// Poisson-TV iterations (maximum).
+    pub iterations: usize,
+    /// Poisson-TV relative-change stopping threshold.
+    pub rel_tol: f64,
+    /// Dual iterations of the TV prox.
+    pub tv_iters: usize,
+    /// Background counts per (original) bin, b of Eq. S18, for Poisson-TV.
+    pub bias: f64,
+    /// Attenuation g in Ψ for Poisson-TV (backprojection always uses g = 1).
+    pub falloff: Falloff,
+    /// Fold this timing response (Eq. S19) into Ψ for Poisson-TV.
+    pub jitter: Option<JitterModel>,
+    /// Seed (the solvers are deterministic; kept for reproducible randomised variants).
+    pub seed: u64,
+}
+
+impl Default for ReconParams {
+    fn default() -> Self {
+        Self {
+            volume: None,
+            resolution: [64, 64, 64],
+            bin_range: None,
+            time_downsample: None,
+            lct_snr: 0.8,
+            tv_lambda: 0.0,
+            iterations: 50,
+            rel_tol: 1e-4,
+            tv_iters: 10,
+            bias: 1e-3,
+            falloff: Falloff::InverseSquare,
+            jitter: None,
+            seed: 0,
+        }
+    }
+}
+
+fn check_capture(cap: &Capture) -> Result<(), FitError> {
+    let bad = |s: String| Err(FitError::Capture(s));
+    for (name, p) in [("laser", &cap.lasers), ("sensor", &cap.sensors)] {
+        if p.points.is_empty() || p.points.len() != p.normals.len() {
+            return bad(format!(
+                "{} {name} points but {} normals",
+                p.points.len(),
+                p.normals.len()
+            ));
+        }
+    }
+    if cap.mode == CaptureMode::SingleLaser && cap.lasers.len() != 1 {
+        return bad("a single-laser capture needs one laser point".into());
+    }
+    if cap.mode == CaptureMode::Confocal && cap.lasers.len() != cap.sensors.len() {
+        return bad("a confocal capture needs as many laser as sensor points".into());
+    }
+    let n = cap.n_transients() as u128 * cap.time.bins as u128;
+    if cap.data.len() as u128 != n || cap.time.bins == 0 {
+        return bad(format!(
+            "{} samples for {} transients × {} bins",
+            cap.data.len(),
+            cap.n_transients(),
+            cap.time.bins
+        ));
+    }
+    if !(cap.time.bin_width_m.is_finite()
+        && cap.time.bin_width_m > 0.0
+        && cap.time.t_start_m.is_finite())
+    {
+        return bad(format!(
+            "time axis {:?} is not a positive finite bin width",
+            cap.time
+        ));
+    }
+    if let Some(i) = cap.data.iter().position(|v| !v.is_finite()) {
+        return bad(format!(
+            "sample {i} (transient {}, bin {}) is not finite",
+            i / cap.time.bins,
+            i % cap.time.bins
+        ));
+    }
+    Ok(())
+}
+
+/// Sums `factor` consecutive bins into one (a coarser time axis over the same window).
+fn coarsen(cap: &Capture, factor: usize, range: [usize; 2]) -> (Capture, [usize; 2]) {
+    if factor <= 1 {
+        return (cap.clone(), range);
+    }
+    let bins = cap.time.bins.div_ceil(factor);
+    let time = TimeAxis {
+        bins,
+        bin_width_m: cap.time.bin_width_m * factor as f64,
+        ..cap.time
+    };
+    let mut data = vec![0.0f32; cap.n_transients() * bins];
+    use rayon::prelude::*;
+    data.par_chunks_mut(bins)
+        .zip(cap.data.par_chunks(cap.time.bins))
+        .for_each(|(o, t)| {
+            for (j, &v) in t.iter().enumerate().take(range[1]).skip(range[0]) {
+                o[j / factor] += v;
+            }
+        });
+    let mut out = cap.clone();
+    out.time = time;
+    out.data = data;
+    (out, [range[0] / factor, range[1].div_ceil(factor)])
+}
+
+/// The default volume: the scan's extent in x, y (grid cells included) and the depths
+/// the time window reaches.
+pub fn auto_volume(
+    cap: &Capture,
+    frame: &WallFrame,
+    bin_range: [usize; 2],
+) -> Result<VolumeBox, FitError> {
+    let geom = frame::pair_geometry(cap, frame);
+    let mut min = [f64::INFINITY; 2];
+    let mut max = [f64::NEG_INFINITY; 2];
+    for p in cap.sensors.points.iter().chain(&cap.lasers.points) {
+        let w = frame.to_wall(*p);
+        for (a, c) in [w.x, w.y].into_iter().enumerate() {
+            min[a] = min[a].min(c);
+            max[a] = max[a].max(c);
+        }
+    }
+    let mut pad = 0.0;
+    if let Some([nx, ny]) = cap.sensors.grid {
+        if nx > 1 {
+            pad = (max[0] - min[0]) / (nx - 1) as f64 / 2.0;
+        } else if ny > 1 {
+            pad = (max[1] - min[1]) / (ny - 1) as f64 / 2.0;
+        }
+    }
+    let span = (max[0] - min[0]).max(max[1] - min[1]).max(1e-3);
+    for a in 0..2 {
+        if max[a] - min[a] < 1e-9 {
+            min[a] -= span / 2.0;
+            max[a] += span / 2.0;
+        }
+        min[a] -= pad;
+        max[a] += pad;
+    }
+    let off_min = geom
+        .iter()
+        .map(|g| g.offset_m)
+        .fold(f64::INFINITY, f64::min);
+    let off_max = geom
+        .iter()
+        .map(|g| g.offset_m + (g.l - g.s).length())
+        .fold(0.0, f64::max);
+    let t = cap.time;
+    let z0 = ((t.t_start_m + bin_range[0] as f64 * t.bin_width_m - off_max) / 2.0).max(0.0);
+    let z1 = (t.t_start_m + bin_range[1] as f64 * t.bin_width_m - off_min) / 2.0;
+    if z1 <= z0 {
+        return Err(FitError::Param {
+            name: "bin_range",
+            why: format!("the time window {bin_range:?} sees no depth in front of the wall"),
+        });
+    }
+    Ok(VolumeBox {
+        min: [min[0], min[1], z0],
+        max: [max[0], max[1], z1],
+    })
+}
+
+/// Reconstructs the hidden volume from `capture` with `method`.
+///
+/// `progress(done, total)` is called as work completes (per iteration for Poisson-TV).
+/// LCT and f-k need a confocal square grid; the other methods take any scan pattern.
+pub fn reconstruct(
+    capture: &Capture,
+    method: Method,
+    params: &ReconParams,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<Volume, FitError> {
+    reconstruct_with_report(capture, method, params, progress).map(|(v, _)| v)
+}
+
+/// [`reconstruct`], also returning the Poisson-TV solver's report (objective per
+/// iteration) when `method` is [`Method::PoissonTv`].
+pub fn reconstruct_with_report(
+    capture: &Capture,
+    method: Method,
+    params: &ReconParams,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(Volume, Option<SolveReport>), FitError> {
+    check_capture(capture)?;
+    let range = params.bin_range.unwrap_or([0, capture.time.bins]);
+    if range[0] >= range[1] || range[1] > capture.time.bins {
+        return Err(FitError::Param {
+            name: "bin_range",
+            why: format!(
+                "{range:?} is empty or past the capture's {} bins",
+                capture.time.bins
+            ),
+        });
+    }
+    if params.resolution.contains(&0) {
+        return Err(FitError::Param {
+            name: "resolution",
+            why: format!("{:?} has an empty axis", params.resolution),
+        });
+    }
+    let frame = WallFrame::from_capture(capture)?;
+    let bbox = match params.volume {
+        Some(b) => {
+            b.validate()?;
+            b
+        }
+        None => auto_volume(capture, &frame, range)?,
+    };
+    let dz = (bbox.max[2] - bbox.min[2]) / params.resolution[2] as f64;
+    let factor = match params.time_downsample {
+        Some(0) => {
+            return Err(FitError::Param {
+                name: "time_downsample",
+                why: "must be at least 1".into(),
+            })
+        }
+        Some(f) => f,
+        None => ((dz / capture.time.bin_width_m).floor() as usize).max(1),
+    };
+    // LCT/f-k bin to the voxel depth (path 2·dz): their cubes are 2m deep in time.
+    let fourier_factor = params
+        .time_downsample
+        .unwrap_or_else(|| ((2.0 * dz / capture.time.bin_width_m).floor() as usize).max(1));
+    progress(0, 1);
+    let out = match method {
+        Method::Bp | Method::Fbp => {
+            let (cap, r) = coarsen(capture, factor, range);
+            let op =
+                Operator::with_frame(&cap, frame, params.resolution, bbox, Falloff::None, None, r)?;
+            let mut vol = Volume {
+                dims: params.resolution,
+                bbox,
+                data: backprojection::backproject(&op, &cap.data),
+            };
+            if method == Method::Fbp {
+                backprojection::laplacian_z(&mut vol);
+            }
+            (vol, None)
+        }
+        Method::Lct | Method::Fk => {
+            if method == Method::Lct && !(params.lct_snr.is_finite() && params.lct_snr > 0.0) {
+                return Err(FitError::Param {
+                    name: "lct_snr",
+                    why: format!("must be positive, got {}", params.lct_snr),
+                });
+            }
+            let bin_m = capture.time.bin_width_m * fourier_factor as f64;
+            let t = capture.time;
+            let geom = frame::pair_geometry(capture, &frame);
+            let off_min = geom
+                .iter()
+                .map(|g| g.offset_m)
+                .fold(f64::INFINITY, f64::min);
+            let path_hi = t.t_start_m + range[1] as f64 * t.bin_width_m - off_min;
+            let path_hi = path_hi.max(2.0 * bbox.max[2]);
+            let m = ((path_hi / bin_m).ceil() as usize)
+                .max(2)
+                .next_multiple_of(16);
+            let n = capture.sensors.grid.map(|g| g[0]).unwrap_or(0) as u128;
+            let bytes = 64 * n * n * m as u128;
+            if bytes > MEMORY_LIMIT_BYTES {
+                return Err(FitError::TooLarge {
+                    what: "the padded FFT cube",
+                    bytes,
+                    limit: MEMORY_LIMIT_BYTES,
+                });
+            }
+            let cube = frame::confocal_cube(capture, &frame, range, bin_m, m, method.name())?;
+            let data = if method == Method::Lct {
+                fourier::lct(&cube, params.lct_snr)
+            } else {
+                fourier::fk(&cube)
+            };
+            let h = cube.pitch / 2.0;
+            let native = Volume {
+                dims: [cube.n, cube.n, cube.m],
+                bbox: VolumeBox {
+                    min: [cube.x0 - h, cube.x0 - h, 0.0],
+                    max: [
+                        cube.x0 + (cube.n as f64 - 0.5) * cube.pitch,
+                        cube.x0 + (cube.n as f64 - 0.5) * cube.pitch,
+                        cube.m as f64 * bin_m / 2.0,
+                    ],
+                },
+                data,
+            };
+            (native.resample(params.resolution, bbox)?, None)
+        }
+        Method::PoissonTv => {
+            let (cap, r) = coarsen(capture, factor, range);
+            let op = Operator::with_frame(
+                &cap,
+                frame,
+                params.resolution,
+                bbox,
+                params.falloff,
+                params.jitter.as_ref(),
+                r,
+            )?;
+            let settings = PoissonTvSettings {
+                lambda: params.tv_lambda,
+                bias: params.bias * factor as f64,
+                max_iters: params.iterations,
+                rel_tol: params.rel_tol,
+                tv_iters: params.tv_iters,
+            };
+            let (f, rep) = poisson_tv::solve(&op, &cap.data, &settings, progress)?;
+            (
+                Volume {
+                    dims: params.resolution,
+                    bbox,
+                    data: f,
+                },
+                Some(rep),
+            )
+        }
+    };
+    progress(1, 1);
+    Ok(out)
+}

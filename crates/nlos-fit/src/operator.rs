@@ -1,0 +1,258 @@
+//! The matrix-free linear model of Eq. S22, τ = Ψ f, and its exact adjoint.
+
+use crate::frame::{pair_geometry, PairGeom, WallFrame};
+use crate::volume::{Volume, VolumeBox};
+use crate::FitError;
+use nlos_core::{sensor::convolve_delay, Capture, JitterModel, TimeAxis};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// The geometric attenuation g(p; l, s) a voxel's albedo is multiplied by (Eq. S15 with
+/// v = 1 and a view-independent BRDF, as Eq. S22 assumes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Falloff {
+    /// g = 1: plain backprojection weights.
+    None,
+    /// g = 1 / (|p−l|² |p−s|²); in the confocal case 1/|p−s|⁴ (the S22 form).
+    #[default]
+    InverseSquare,
+    /// The full S15 attenuation with the wall cosines at l and s and a voxel normal facing
+    /// the wall: g = cos_l cos_p,l cos_s cos_p,s / (|p−l|² |p−s|²).
+    InverseSquareCosine,
+}
+
+/// Ψ of Eq. S22 for a capture's geometry and a voxel grid.
+///
+/// Voxel p adds `f_p · g(p; l, s)` at path `|l−p| + |p−s|` (+ the device legs if the time
+/// axis counts them), split between the two bins whose centres bracket that path by
+/// linear interpolation, then (optionally) convolved with the sensor's timing response
+/// j of Eq. S19 (the `τ * j` of Eq. S18). Bins outside `bin_range` are zero. The adjoint
+/// applies the transposes of the same weights in reverse order, so ⟨Ψx, y⟩ = ⟨x, Ψᵀy⟩
+/// holds to rounding.
+#[derive(Debug, Clone)]
+pub struct Operator {
+    pub frame: WallFrame,
+    pub geom: Vec<PairGeom>,
+    pub time: TimeAxis,
+    pub bin_range: [usize; 2],
+    pub dims: [usize; 3],
+    pub bbox: VolumeBox,
+    pub falloff: Falloff,
+    jitter: Option<(i64, Vec<f64>)>,
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    zs: Vec<f64>,
+}
+
+impl Operator {
+    /// Builds Ψ for `cap` onto `dims` voxels over `bbox` (wall frame). `jitter` folds the
+    /// timing response into Ψ; `bin_range` is the half-open range of bins that are modelled.
+    pub fn new(
+        cap: &Capture,
+        dims: [usize; 3],
+        bbox: VolumeBox,
+        falloff: Falloff,
+        jitter: Option<&JitterModel>,
+        bin_range: [usize; 2],
+    ) -> Result<Self, FitError> {
+        let frame = WallFrame::from_capture(cap)?;
+        Self::with_frame(cap, frame, dims, bbox, falloff, jitter, bin_range)
+    }
+
+    pub fn with_frame(
+        cap: &Capture,
+        frame: WallFrame,
+        dims: [usize; 3],
+        bbox: VolumeBox,
+        falloff: Falloff,
+        jitter: Option<&JitterModel>,
+        bin_range: [usize; 2],
+    ) -> Result<Self, FitError> {
+        let grid = Volume::zeros(dims, bbox)?;
+        if bin_range[0] >= bin_range[1] || bin_range[1] > cap.time.bins {
+            return Err(FitError::Param {
+                name: "bin_range",
+                why: format!(
+                    "{bin_range:?} is empty or past the {} bins of the capture",
+                    cap.time.bins
+                ),
+            });
+        }
+        let jitter = match jitter {
+            Some(j) => {
+                j.validate()?;
+                Some(j.kernel(cap.time.bin_width_ps()))
+            }
+            None => None,
+        };
+        Ok(Self {
+            frame,
+            geom: pair_geometry(cap, &frame),
+            time: cap.time,
+            bin_range,
+            dims,
+            bbox,
+            falloff,
+            jitter,
+            xs: grid.centres(0),
+            ys: grid.centres(1),
+            zs: grid.centres(2),
+        })
+    }
+
+    pub fn n_voxels(&self) -> usize {
+        self.dims.iter().product()
+    }
+    pub fn n_measurements(&self) -> usize {
+        self.geom.len() * self.time.bins
+    }
+
+    /// The weight g and the lower bin index/fraction of voxel (x, y, z) for transient `g`.
+    #[inline(always)]
+    fn tap(&self, g: &PairGeom, p: [f64; 3]) -> Option<(usize, f64, f64)> {
+        let dl = [p[0] - g.l.x, p[1] - g.l.y, p[2] - g.l.z];
+        let ds = [p[0] - g.s.x, p[1] - g.s.y, p[2] - g.s.z];
+        let rl2 = dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2];
+        let rs2 = ds[0] * ds[0] + ds[1] * ds[1] + ds[2] * ds[2];
+        let (rl, rs) = (rl2.sqrt(), rs2.sqrt());
+        let path = rl + rs + g.offset_m;
+        // Bin centres sit at integer coordinates.
+        let b = (path - self.time.t_start_m) / self.time.bin_width_m - 0.5;
+        if b < 0.0 {
+            return None;
+        }
+        let i0 = b as usize;
+        if i0 + 1 >= self.time.bins {
+            return None;
+        }
+        let frac = b - i0 as f64;
+        let w = match self.falloff {
+            Falloff::None => 1.0,
+            Falloff::InverseSquare => 1.0 / (rl2 * rs2).max(1e-12),
+            Falloff::InverseSquareCosine => {
+                // Eq. S15: cos at the wall points and at the voxel (normal −z, facing the wall).
+                let cl = ((dl[0] * g.nl.x + dl[1] * g.nl.y + dl[2] * g.nl.z) / rl).max(0.0);
+                let cs = ((ds[0] * g.ns.x + ds[1] * g.ns.y + ds[2] * g.ns.z) / rs).max(0.0);
+                let cpl = (dl[2] / rl).max(0.0);
+                let cps = (ds[2] / rs).max(0.0);
+                cl * cs * cpl * cps / (rl2 * rs2).max(1e-12)
+            }
+        };
+        Some((i0, frac, w))
+    }
+
+    fn in_range(&self, i: usize) -> bool {
+        i >= self.bin_range[0] && i < self.bin_range[1]
+    }
+
+    /// τ = Ψ f (Eq. S22). `f` has `n_voxels()` entries in [`Volume`] order; the result is
+    /// transient-major like [`Capture::data`].
+    pub fn forward(&self, f: &[f32]) -> Vec<f32> {
+        let bins = self.time.bins;
+        let [nx, ny, nz] = self.dims;
+        let mut out = vec![0.0f32; self.geom.len() * bins];
+        out.par_chunks_mut(bins)
+            .zip(&self.geom)
+            .for_each(|(row, g)| {
+                let mut acc = vec![0.0f64; bins];
+                for ix in 0..nx {
+                    for iy in 0..ny {
+                        let base = (ix * ny + iy) * nz;
+                        for iz in 0..nz {
+                            let a = f[base + iz];
+                            if a == 0.0 {
+                                continue;
+                            }
+                            if let Some((i0, fr, w)) =
+                                self.tap(g, [self.xs[ix], self.ys[iy], self.zs[iz]])
+                            {
+                                let v = a as f64 * w;
+                                acc[i0] += v * (1.0 - fr);
+                                acc[i0 + 1] += v * fr;
+                            }
+                        }
+                    }
+                }
+                let mut r: Vec<f32> = acc.into_iter().map(|v| v as f32).collect();
+                if let Some((lo, w)) = &self.jitter {
+                    r = convolve_delay(&r, *lo, w);
+                }
+                for (i, (o, v)) in row.iter_mut().zip(r).enumerate() {
+                    *o = if self.in_range(i) { v } else { 0.0 };
+                }
+            });
+        out
+    }
+
+    /// f = Ψᵀ τ, the exact adjoint of [`Operator::forward`].
+    pub fn adjoint(&self, tau: &[f32]) -> Vec<f32> {
+        let bins = self.time.bins;
+        let [_, ny, nz] = self.dims;
+        // Mask, then the transpose of the jitter convolution (a correlation).
+        let y: Vec<f64> = {
+            let mut y = vec![0.0f64; tau.len()];
+            y.par_chunks_mut(bins)
+                .zip(tau.par_chunks(bins))
+                .for_each(|(o, t)| {
+                    match &self.jitter {
+                        None => {
+                            for i in self.bin_range[0]..self.bin_range[1] {
+                                o[i] = t[i] as f64;
+                            }
+                        }
+                        Some((lo, w)) => {
+                            // out[s] = Σ_i w[i] · t[s + lo + i]
+                            for (s, os) in o.iter_mut().enumerate() {
+                                let mut a = 0.0;
+                                for (i, &wi) in w.iter().enumerate() {
+                                    let tt = s as i64 + lo + i as i64;
+                                    if tt >= self.bin_range[0] as i64
+                                        && tt < self.bin_range[1] as i64
+                                    {
+                                        a += wi * t[tt as usize] as f64;
+                                    }
+                                }
+                                *os = a;
+                            }
+                        }
+                    }
+                });
+            // The forward pass rounds to f32 after projection; keep the same precision here.
+            y
+        };
+        let mut f = vec![0.0f32; self.n_voxels()];
+        f.par_chunks_mut(nz).enumerate().for_each(|(col, out)| {
+            let (ix, iy) = (col / ny, col % ny);
+            let mut acc = vec![0.0f64; nz];
+            for (k, g) in self.geom.iter().enumerate() {
+                let yk = &y[k * bins..(k + 1) * bins];
+                for (iz, a) in acc.iter_mut().enumerate() {
+                    if let Some((i0, fr, w)) = self.tap(g, [self.xs[ix], self.ys[iy], self.zs[iz]])
+                    {
+                        *a += w * (yk[i0] * (1.0 - fr) + yk[i0 + 1] * fr);
+                    }
+                }
+            }
+            for (o, a) in out.iter_mut().zip(acc) {
+                *o = a as f32;
+            }
+        });
+        f
+    }
+
+    /// Dense Ψ (rows = measurements, columns = voxels), for tests on tiny problems.
+    pub fn dense(&self) -> Vec<Vec<f32>> {
+        let n = self.n_voxels();
+        let mut cols = Vec::with_capacity(n);
+        for j in 0..n {
+            let mut e = vec![0.0f32; n];
+            e[j] = 1.0;
+            cols.push(self.forward(&e));
+        }
+        let m = self.n_measurements();
+        (0..m)
+            .map(|i| cols.iter().map(|c| c[i]).collect())
+            .collect()
+    }
+}

@@ -1,0 +1,290 @@
+//! The reconstructed volume and its projections.
+
+use crate::FitError;
+use serde::{Deserialize, Serialize};
+
+/// An axis-aligned box in the wall frame (metres): x, y over the wall, z = depth from
+/// the wall into the hidden scene.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VolumeBox {
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+}
+
+impl VolumeBox {
+    pub fn validate(&self) -> Result<(), FitError> {
+        for a in 0..3 {
+            if !(self.min[a].is_finite() && self.max[a].is_finite() && self.max[a] > self.min[a]) {
+                return Err(FitError::Param {
+                    name: "volume",
+                    why: format!("axis {a}: need finite min < max, got {:?}", self),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `nx × ny × nz` voxels over a [`VolumeBox`]; voxel `(ix, iy, iz)` is the cell centred at
+/// `min + (i + ½)·size/n` and is stored at `data[(ix·ny + iy)·nz + iz]` (depth fastest,
+/// like the transient-major capture layout).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Volume {
+    pub dims: [usize; 3],
+    pub bbox: VolumeBox,
+    pub data: Vec<f32>,
+}
+
+/// Which way to look through the volume for a maximum-intensity projection.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Projection {
+    /// Along z (looking from the wall): an `nx × ny` image.
+    Front,
+    /// Along x: an `ny × nz` image.
+    Side,
+    /// Along y: an `nx × nz` image.
+    Top,
+}
+
+/// A 2-D image, row-major: `data[r * cols + c]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Image {
+    pub rows: usize,
+    pub cols: usize,
+    pub data: Vec<f32>,
+}
+
+impl Image {
+    /// Values scaled to 0..=255 by the image's maximum (0 if the image is all ≤ 0).
+    pub fn to_gray8(&self) -> Vec<u8> {
+        let m = self.data.iter().cloned().fold(0.0f32, f32::max);
+        self.data
+            .iter()
+            .map(|&v| {
+                if m > 0.0 {
+                    (v.max(0.0) / m * 255.0).round() as u8
+                } else {
+                    0
+                }
+            })
+            .collect()
+    }
+}
+
+impl Volume {
+    pub fn zeros(dims: [usize; 3], bbox: VolumeBox) -> Result<Self, FitError> {
+        bbox.validate()?;
+        if dims.contains(&0) {
+            return Err(FitError::Param {
+                name: "resolution",
+                why: format!("every axis needs at least one voxel, got {dims:?}"),
+            });
+        }
+        let n = dims[0] as u128 * dims[1] as u128 * dims[2] as u128;
+        let limit = crate::MEMORY_LIMIT_BYTES;
+        if n * 4 > limit {
+            return Err(FitError::TooLarge {
+                what: "the volume",
+                bytes: n * 4,
+                limit,
+            });
+        }
+        Ok(Self {
+            dims,
+            bbox,
+            data: vec![0.0; n as usize],
+        })
+    }
+
+    #[inline]
+    pub fn index(&self, ix: usize, iy: usize, iz: usize) -> usize {
+        (ix * self.dims[1] + iy) * self.dims[2] + iz
+    }
+
+    pub fn get(&self, ix: usize, iy: usize, iz: usize) -> f32 {
+        self.data[self.index(ix, iy, iz)]
+    }
+
+    /// Voxel size along each axis, metres.
+    pub fn voxel_size(&self) -> [f64; 3] {
+        std::array::from_fn(|a| (self.bbox.max[a] - self.bbox.min[a]) / self.dims[a] as f64)
+    }
+
+    /// Centre of voxel `i` along axis `a`.
+    #[inline]
+    pub fn centre(&self, a: usize, i: usize) -> f64 {
+        self.bbox.min[a]
+            + (i as f64 + 0.5) * (self.bbox.max[a] - self.bbox.min[a]) / self.dims[a] as f64
+    }
+
+    /// Voxel centres along axis `a`.
+    pub fn centres(&self, a: usize) -> Vec<f64> {
+        (0..self.dims[a]).map(|i| self.centre(a, i)).collect()
+    }
+
+    /// Index and value of the brightest voxel.
+    pub fn argmax(&self) -> ([usize; 3], f32) {
+        let (mut best, mut bv) = (0usize, f32::NEG_INFINITY);
+        for (i, &v) in self.data.iter().enumerate() {
+            if v > bv {
+                bv = v;
+                best = i;
+            }
+        }
+        let nz = self.dims[2];
+        let ny = self.dims[1];
+        ([best / (ny * nz), (best / nz) % ny, best % nz], bv)
+    }
+
+    /// Maximum-intensity projection. Front: rows = y (row 0 = largest y, as seen from the
+    /// wall's side with +y up), cols = x. Side: rows = y (top = max y), cols = z.
+    /// Top: rows = z (row 0 = nearest the wall), cols = x.
+    pub fn mip(&self, p: Projection) -> Image {
+        let [nx, ny, nz] = self.dims;
+        match p {
+            Projection::Front => {
+                let mut d = vec![f32::NEG_INFINITY; nx * ny];
+                for ix in 0..nx {
+                    for iy in 0..ny {
+                        let col = &self.data[self.index(ix, iy, 0)..self.index(ix, iy, 0) + nz];
+                        d[(ny - 1 - iy) * nx + ix] =
+                            col.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+                    }
+                }
+                Image {
+                    rows: ny,
+                    cols: nx,
+                    data: d,
+                }
+            }
+            Projection::Side => {
+                let mut d = vec![f32::NEG_INFINITY; ny * nz];
+                for ix in 0..nx {
+                    for iy in 0..ny {
+                        for iz in 0..nz {
+                            let r = &mut d[(ny - 1 - iy) * nz + iz];
+                            *r = r.max(self.get(ix, iy, iz));
+                        }
+                    }
+                }
+                Image {
+                    rows: ny,
+                    cols: nz,
+                    data: d,
+                }
+            }
+            Projection::Top => {
+                let mut d = vec![f32::NEG_INFINITY; nz * nx];
+                for ix in 0..nx {
+                    for iy in 0..ny {
+                        for iz in 0..nz {
+                            let r = &mut d[iz * nx + ix];
+                            *r = r.max(self.get(ix, iy, iz));
+                        }
+                    }
+                }
+                Image {
+                    rows: nz,
+                    cols: nx,
+                    data: d,
+                }
+            }
+        }
+    }
+
+    /// Depth map: for each (x, y) the z (metres) of the brightest voxel, laid out like the
+    /// front MIP; `NaN` where the column is all ≤ `threshold` × the volume maximum.
+    pub fn depth_map(&self, threshold: f32) -> Image {
+        let [nx, ny, nz] = self.dims;
+        let vmax = self.data.iter().cloned().fold(0.0f32, f32::max);
+        let mut d = vec![f32::NAN; nx * ny];
+        for ix in 0..nx {
+            for iy in 0..ny {
+                let s = self.index(ix, iy, 0);
+                let col = &self.data[s..s + nz];
+                let (mut bi, mut bv) = (0, f32::NEG_INFINITY);
+                for (i, &v) in col.iter().enumerate() {
+                    if v > bv {
+                        bv = v;
+                        bi = i;
+                    }
+                }
+                if bv > threshold * vmax && bv > 0.0 {
+                    d[(ny - 1 - iy) * nx + ix] = self.centre(2, bi) as f32;
+                }
+            }
+        }
+        Image {
+            rows: ny,
+            cols: nx,
+            data: d,
+        }
+    }
+
+    /// Trilinear resampling onto another grid (zero outside this volume's voxel centres'
+    /// hull, clamped at its faces).
+    pub fn resample(&self, dims: [usize; 3], bbox: VolumeBox) -> Result<Volume, FitError> {
+        use rayon::prelude::*;
+        let mut out = Volume::zeros(dims, bbox)?;
+        let coords: Vec<Vec<(usize, usize, f32, bool)>> = (0..3)
+            .map(|a| {
+                (0..dims[a])
+                    .map(|i| {
+                        let x = out.centre(a, i);
+                        let n = self.dims[a];
+                        let h = (self.bbox.max[a] - self.bbox.min[a]) / n as f64;
+                        let inside = x >= self.bbox.min[a] && x <= self.bbox.max[a];
+                        let c = ((x - self.bbox.min[a]) / h - 0.5).clamp(0.0, (n - 1) as f64);
+                        let i0 = c.floor() as usize;
+                        let i1 = (i0 + 1).min(n - 1);
+                        (i0, i1, (c - i0 as f64) as f32, inside)
+                    })
+                    .collect()
+            })
+            .collect();
+        let [_, ny, nz] = dims;
+        out.data
+            .par_chunks_mut(ny * nz)
+            .enumerate()
+            .for_each(|(ix, slab)| {
+                let (x0, x1, fx, inx) = coords[0][ix];
+                for iy in 0..ny {
+                    let (y0, y1, fy, iny) = coords[1][iy];
+                    for iz in 0..nz {
+                        let (z0, z1, fz, inz) = coords[2][iz];
+                        if !(inx && iny && inz) {
+                            continue;
+                        }
+                        let g = |a, b, c| self.get(a, b, c);
+                        let c00 = g(x0, y0, z0) * (1.0 - fz) + g(x0, y0, z1) * fz;
+                        let c01 = g(x0, y1, z0) * (1.0 - fz) + g(x0, y1, z1) * fz;
+                        let c10 = g(x1, y0, z0) * (1.0 - fz) + g(x1, y0, z1) * fz;
+                        let c11 = g(x1, y1, z0) * (1.0 - fz) + g(x1, y1, z1) * fz;
+                        let c0 = c00 * (1.0 - fy) + c01 * fy;
+                        let c1 = c10 * (1.0 - fy) + c11 * fy;
+                        slab[iy * nz + iz] = c0 * (1.0 - fx) + c1 * fx;
+                    }
+                }
+            });
+        Ok(out)
+    }
+}
+
+/// Pearson correlation of two equally long sample vectors.
+pub fn correlation(a: &[f32], b: &[f32]) -> f64 {
+    let n = a.len().min(b.len()) as f64;
+    let ma = a.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let mb = b.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (&x, &y) in a.iter().zip(b) {
+        let (x, y) = (x as f64 - ma, y as f64 - mb);
+        sab += x * y;
+        saa += x * x;
+        sbb += y * y;
+    }
+    if saa == 0.0 || sbb == 0.0 {
+        return 0.0;
+    }
+    sab / (saa * sbb).sqrt()
+}
