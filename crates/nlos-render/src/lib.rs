@@ -4,3 +4,13 @@
 pub mod world;
 pub use world::*;
 pub mod scene;
+
+pub mod bvh;
+mod deterministic;
+mod direct;
+pub mod error;
+mod montecarlo;
+mod render;
+
+pub use error::RenderError;
+pub use render::{render, RenderOutput, RenderStats};

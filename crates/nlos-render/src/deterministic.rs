@@ -1,0 +1,164 @@
+//! The deterministic integrator of Eq. S13: per (hidden triangle, scan pair), adaptive
+//! subdivision into pieces, the integrand at each piece's centroid times its area, one
+//! visibility test per piece, and each piece's weight spread over its time footprint.
+//!
+//! A piece is split into four (edge midpoints) until its solid angle seen from l and
+//! from s, approximated by A/|x−p|², is below `max_solid_angle_sr` and its path-length
+//! footprint (max − min over its vertices) is below `max_footprint_bins` bins, or the
+//! depth reaches [`MAX_DEPTH`]. Path length is close to linear over a small planar piece,
+//! so its weight is spread with the exact triangular density of a linear function over a
+//! triangle (see [`crate::render`]'s `deposit_triangular`): no temporal aliasing, a flat
+//! surface gives a smooth transient.
+
+use crate::render::{Accumulator, HiddenTri, Pair, Prepared, TransientResult};
+use glam::DVec3;
+
+/// Subdivision depth cap: at most 4^MAX_DEPTH pieces per triangle and pair.
+pub const MAX_DEPTH: u32 = 9;
+
+struct Ctx<'p, 'a> {
+    prep: &'p Prepared<'a>,
+    pair: Pair,
+    max_sa: f64,
+    max_fp_m: f64,
+    inv_bin: f64,
+    acc: Accumulator,
+    rays: u64,
+    pieces: u64,
+}
+
+/// Eq. S13 for transient `k` by adaptive subdivision.
+pub(crate) fn render_transient(
+    prep: &Prepared,
+    k: usize,
+    max_sa: f64,
+    max_fp_bins: f64,
+) -> TransientResult {
+    let pair = prep.pair(k);
+    let time = prep.time;
+    let mut ctx = Ctx {
+        prep,
+        pair,
+        max_sa,
+        max_fp_m: max_fp_bins * time.bin_width_m,
+        inv_bin: 1.0 / time.bin_width_m,
+        acc: Accumulator::new(time.bins),
+        rays: 0,
+        pieces: 0,
+    };
+    for tri in &prep.hidden {
+        let Some(n) = facing_normal(tri, &pair) else {
+            continue;
+        };
+        let pl = [0, 1, 2].map(|i| prep.path(&pair, tri.v[i]));
+        ctx.piece(tri, n, tri.v, pl, tri.area, 0);
+    }
+    TransientResult {
+        acc: ctx.acc,
+        three_bounce: None,
+        std_error: None,
+        total_std_error: 0.0,
+        shadow_rays: ctx.rays,
+        continuation_rays: 0,
+        paths: ctx.pieces,
+    }
+}
+
+/// The triangle's normal turned toward l, or `None` when the triangle cannot contribute:
+/// l and s on opposite sides of its plane (n·(x−p) is constant over a plane), or the
+/// whole triangle behind the wall at l or at s.
+#[inline]
+pub(crate) fn facing_normal(tri: &HiddenTri, pair: &Pair) -> Option<DVec3> {
+    let sl = tri.n.dot(pair.l - tri.v[0]);
+    let ss = tri.n.dot(pair.s - tri.v[0]);
+    if sl * ss <= 0.0 {
+        return None;
+    }
+    let behind = |x: DVec3, nx: DVec3| tri.v.iter().all(|&v| nx.dot(v - x) <= 0.0);
+    if behind(pair.l, pair.nl) || behind(pair.s, pair.ns) {
+        return None;
+    }
+    Some(if sl > 0.0 { tri.n } else { -tri.n })
+}
+
+impl Ctx<'_, '_> {
+    fn piece(
+        &mut self,
+        tri: &HiddenTri,
+        n: DVec3,
+        v: [DVec3; 3],
+        pl: [f64; 3],
+        area: f64,
+        depth: u32,
+    ) {
+        let c = (v[0] + v[1] + v[2]) / 3.0;
+        let pair = &self.pair;
+        let (lo, hi) = (pl[0].min(pl[1]).min(pl[2]), pl[0].max(pl[1]).max(pl[2]));
+        let too_big = (area / (c - pair.l).length_squared() > self.max_sa)
+            || (area / (c - pair.s).length_squared() > self.max_sa)
+            || (hi - lo > self.max_fp_m);
+        if too_big && depth < MAX_DEPTH {
+            let m = [
+                (v[0] + v[1]) * 0.5,
+                (v[1] + v[2]) * 0.5,
+                (v[2] + v[0]) * 0.5,
+            ];
+            let pm = m.map(|x| self.prep.path(pair, x));
+            let a4 = area * 0.25;
+            self.piece(
+                tri,
+                n,
+                [v[0], m[0], m[2]],
+                [pl[0], pm[0], pm[2]],
+                a4,
+                depth + 1,
+            );
+            self.piece(
+                tri,
+                n,
+                [m[0], v[1], m[1]],
+                [pm[0], pl[1], pm[1]],
+                a4,
+                depth + 1,
+            );
+            self.piece(
+                tri,
+                n,
+                [m[2], m[1], v[2]],
+                [pm[2], pm[1], pl[2]],
+                a4,
+                depth + 1,
+            );
+            self.piece(
+                tri,
+                n,
+                [m[0], m[1], m[2]],
+                [pm[0], pm[1], pm[2]],
+                a4,
+                depth + 1,
+            );
+            return;
+        }
+        self.pieces += 1;
+        // τ += Γ(s) f g v dA at the centroid (Eq. S13, S15).
+        let w = self.pair.gamma * self.prep.integrand(pair, c, n, &tri.material) * area;
+        if !(w > 0.0) {
+            return;
+        }
+        if self.prep.terms.visibility {
+            self.rays += 1;
+            if !self.prep.occ.visible(c, pair.l) {
+                return;
+            }
+            if !pair.same_point {
+                self.rays += 1;
+                if !self.prep.occ.visible(c, pair.s) {
+                    return;
+                }
+            }
+        }
+        let t0 = self.prep.time.t_start_m;
+        let u = pl.map(|x| (x - t0) * self.inv_bin);
+        self.acc.deposit_triangular(u, w);
+    }
+}

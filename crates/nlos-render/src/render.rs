@@ -1,0 +1,625 @@
+//! The entry point [`render`]: validates a [`RenderJob`], prepares the hidden triangles,
+//! Γ(s) (Eq. S14) and the BVH, runs the chosen integrator of Eq. S13 over every
+//! transient on a local thread pool, and applies the sensor of Eq. S18.
+//!
+//! Shared here: the single-bounce integrand (Eq. S13/S15, with the term toggles), the
+//! per-transient histogram accumulator with exact-overlap binning, and the output types.
+
+use crate::bvh::Occluders;
+use crate::error::RenderError;
+use crate::world::{Gamma, Material, Method, RenderJob, Role, Terms};
+use glam::{DVec3, Vec3};
+use nlos_core::{Capture, TimeAxis};
+use rayon::prelude::*;
+use std::f64::consts::PI;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
+/// Counters and energy bookkeeping of one render.
+///
+/// Energies are in the transient's units (expected photons) and cover the Eq. S13 part
+/// only (not the direct return): `energy_binned + energy_out_of_window` is everything the
+/// integrator produced, `energy_binned` equals the sum of `transient`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RenderStats {
+    /// Shadow (occlusion) rays traced.
+    pub shadow_rays: u64,
+    /// Closest-hit rays traced (Monte Carlo continuation of inter-reflected paths).
+    pub continuation_rays: u64,
+    /// Integrand evaluations: triangle pieces (deterministic) or sampled paths (Monte Carlo).
+    pub paths: u64,
+    /// Wall-clock seconds of the whole call.
+    pub seconds: f64,
+    /// Seconds spent building the BVH.
+    pub bvh_seconds: f64,
+    pub energy_binned: f64,
+    /// `energy_before_window + energy_after_window`.
+    pub energy_out_of_window: f64,
+    pub energy_before_window: f64,
+    pub energy_after_window: f64,
+    /// Hidden triangles integrated and the triangles in the BVH.
+    pub hidden_triangles: usize,
+    pub bvh_triangles: usize,
+}
+
+/// What [`render`] returns.
+#[derive(Debug, Clone)]
+pub struct RenderOutput {
+    /// Noise-free τ of Eq. S13 (Γ applied), before the sensor.
+    pub transient: Capture,
+    /// The sensor's expectation τ * j + b (Eq. S18 without Pois).
+    pub expected: Capture,
+    /// Poisson counts drawn from `expected`, when `sensor.poisson`.
+    pub counts: Option<Capture>,
+    /// The direct o → l → d return (when `settings.direct`), through the same sensor
+    /// expectation (jitter and bias), as a capture of its own.
+    pub direct: Option<Capture>,
+    /// With inter-reflection on: the single-hidden-bounce (three-bounce) part of `transient`.
+    pub three_bounce: Option<Capture>,
+    /// Monte Carlo: the standard error of every bin of `transient`.
+    pub std_error: Option<Capture>,
+    /// Monte Carlo: the standard error of each transient's time-integrated total
+    /// (the per-point z-test statistic; bins of one transient are correlated).
+    pub total_std_error: Option<Vec<f64>>,
+    pub stats: RenderStats,
+}
+
+/// Renders a job (Eq. S13 integrated by the job's method, then the Eq. S18 sensor).
+///
+/// `progress(done, total)` is called from worker threads in scan-point (transient) units.
+/// The same seed gives the same bits at any thread count: every transient is computed
+/// sequentially from its own random stream and reductions run in transient order.
+pub fn render(
+    job: &RenderJob,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<RenderOutput, RenderError> {
+    let start = Instant::now();
+    validate(job)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(job.settings.threads)
+        .build()
+        .map_err(|source| RenderError::ThreadPool {
+            threads: job.settings.threads,
+            source,
+        })?;
+    pool.install(|| render_in_pool(job, progress, start))
+}
+
+fn render_in_pool(
+    job: &RenderJob,
+    progress: &(dyn Fn(u64, u64) + Sync),
+    start: Instant,
+) -> Result<RenderOutput, RenderError> {
+    let empty = job.setup.empty_capture()?;
+    let t_bvh = Instant::now();
+    let prep = Prepared::new(job, &empty)?;
+    let bvh_seconds = t_bvh.elapsed().as_secs_f64();
+
+    let n = empty.n_transients();
+    let done = AtomicU64::new(0);
+    let total = n as u64;
+    progress(0, total);
+    let results: Vec<TransientResult> = (0..n)
+        .into_par_iter()
+        .map(|k| {
+            let r = match job.settings.method {
+                Method::Deterministic {
+                    max_solid_angle_sr,
+                    max_footprint_bins,
+                } => crate::deterministic::render_transient(
+                    &prep,
+                    k,
+                    max_solid_angle_sr,
+                    max_footprint_bins,
+                ),
+                Method::MonteCarlo {
+                    samples_per_point,
+                    max_bounces,
+                } => crate::montecarlo::render_transient(&prep, k, samples_per_point, max_bounces),
+            };
+            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+            progress(d, total);
+            r
+        })
+        .collect();
+
+    let mc = matches!(job.settings.method, Method::MonteCarlo { .. });
+    let bins = job.setup.time.bins;
+    let mut transient = empty.clone();
+    let mut three = results
+        .first()
+        .and_then(|r| r.three_bounce.as_ref())
+        .map(|_| empty.clone());
+    let mut se = mc.then(|| empty.clone());
+    let mut total_se = mc.then(|| vec![0.0; n]);
+    let mut stats = RenderStats {
+        bvh_seconds,
+        hidden_triangles: prep.hidden.len(),
+        bvh_triangles: prep.occ.triangle_count(),
+        ..Default::default()
+    };
+    for (k, r) in results.iter().enumerate() {
+        let row = &mut transient.data[k * bins..(k + 1) * bins];
+        row.iter_mut()
+            .zip(&r.acc.bins)
+            .for_each(|(o, &v)| *o = v as f32);
+        if let (Some(c), Some(t)) = (three.as_mut(), r.three_bounce.as_ref()) {
+            c.transient_mut(k)
+                .iter_mut()
+                .zip(t)
+                .for_each(|(o, &v)| *o = v as f32);
+        }
+        if let (Some(c), Some(e)) = (se.as_mut(), r.std_error.as_ref()) {
+            c.transient_mut(k)
+                .iter_mut()
+                .zip(e)
+                .for_each(|(o, &v)| *o = v as f32);
+        }
+        if let Some(t) = total_se.as_mut() {
+            t[k] = r.total_std_error;
+        }
+        stats.shadow_rays += r.shadow_rays;
+        stats.continuation_rays += r.continuation_rays;
+        stats.paths += r.paths;
+        stats.energy_binned += r.acc.bins.iter().sum::<f64>();
+        stats.energy_before_window += r.acc.before;
+        stats.energy_after_window += r.acc.after;
+    }
+    stats.energy_out_of_window = stats.energy_before_window + stats.energy_after_window;
+
+    let mut expected = transient.clone();
+    job.sensor.apply_expected(&mut expected);
+    let counts = job
+        .sensor
+        .poisson
+        .then(|| job.sensor.sample_counts(&expected));
+    let direct = if job.settings.direct {
+        let mut d = crate::direct::render_direct(job, &empty)?;
+        job.sensor.apply_expected(&mut d);
+        Some(d)
+    } else {
+        None
+    };
+    stats.seconds = start.elapsed().as_secs_f64();
+    Ok(RenderOutput {
+        transient,
+        expected,
+        counts,
+        direct,
+        three_bounce: three,
+        std_error: se,
+        total_std_error: total_se,
+        stats,
+    })
+}
+
+fn validate(job: &RenderJob) -> Result<(), RenderError> {
+    let g = &job.geometry;
+    if g.material.len() != g.triangles.len() || g.role.len() != g.triangles.len() {
+        return Err(RenderError::Geometry(format!(
+            "{} triangles but {} material ids and {} roles",
+            g.triangles.len(),
+            g.material.len(),
+            g.role.len()
+        )));
+    }
+    for (i, (t, &m)) in g.triangles.iter().zip(&g.material).enumerate() {
+        if !t.iter().all(|v| v.is_finite()) {
+            return Err(RenderError::Geometry(format!(
+                "triangle {i} has a non-finite vertex"
+            )));
+        }
+        if m as usize >= g.materials.len() {
+            return Err(RenderError::Geometry(format!(
+                "triangle {i} uses material {m} of {}",
+                g.materials.len()
+            )));
+        }
+    }
+    job.sensor.validate()?;
+    let w = &job.wall;
+    if !(w.albedo.is_finite() && w.albedo >= 0.0) || (w.normal.length() - 1.0).abs() > 1e-6 {
+        return Err(RenderError::Geometry(format!(
+            "wall needs albedo >= 0 and a unit normal, got {w:?}"
+        )));
+    }
+    match job.settings.method {
+        Method::Deterministic {
+            max_solid_angle_sr,
+            max_footprint_bins,
+        } => {
+            if !(max_solid_angle_sr > 0.0 && max_footprint_bins > 0.0) {
+                return Err(RenderError::Settings(format!(
+                    "deterministic max_solid_angle_sr ({max_solid_angle_sr}) and max_footprint_bins \
+                     ({max_footprint_bins}) must be positive"
+                )));
+            }
+            if job.settings.terms.interreflection {
+                return Err(RenderError::Settings(
+                    "terms.interreflection needs the monte_carlo method (the deterministic method is single-bounce)"
+                        .into(),
+                ));
+            }
+        }
+        Method::MonteCarlo {
+            samples_per_point,
+            max_bounces,
+        } => {
+            if samples_per_point == 0 || max_bounces == 0 {
+                return Err(RenderError::Settings(format!(
+                    "monte_carlo needs samples_per_point >= 1 and max_bounces >= 1, got {samples_per_point} and {max_bounces}"
+                )));
+            }
+        }
+    }
+    match &job.gamma {
+        Gamma::Map(m) => {
+            if m.len() != job.setup.sensors.len() {
+                return Err(RenderError::Gamma(format!(
+                    "the map has {} values for {} sensor points",
+                    m.len(),
+                    job.setup.sensors.len()
+                )));
+            }
+            if job.settings.direct {
+                return Err(RenderError::Gamma(
+                    "the direct return needs Gamma::FromGeometry (N_o and A_d are not known from a map)".into(),
+                ));
+            }
+        }
+        Gamma::FromGeometry {
+            photons_per_pulse,
+            detector_area_m2,
+            spot_area_m2,
+        } => {
+            if ![*photons_per_pulse, *detector_area_m2, *spot_area_m2]
+                .iter()
+                .all(|v| v.is_finite() && *v >= 0.0)
+            {
+                return Err(RenderError::Gamma(format!(
+                    "FromGeometry values must be finite and >= 0: {:?}",
+                    job.gamma
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A hidden triangle ready for integration.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct HiddenTri {
+    pub v: [DVec3; 3],
+    /// Unit geometric normal (arbitrary orientation; flipped toward l per pair).
+    pub n: DVec3,
+    pub area: f64,
+    pub material: Material,
+}
+
+/// One (l, s) pair of a transient.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Pair {
+    pub l: DVec3,
+    pub nl: DVec3,
+    pub s: DVec3,
+    pub ns: DVec3,
+    /// Γ(s) of Eq. S14.
+    pub gamma: f64,
+    /// |l−o| + |d−s| when the time axis includes the device legs, else 0.
+    pub offset_m: f64,
+    /// l = s (one shadow ray serves both legs).
+    pub same_point: bool,
+}
+
+/// Everything the integrators share, computed once per render.
+pub(crate) struct Prepared<'a> {
+    pub hidden: Vec<HiddenTri>,
+    /// For every BVH input triangle, its index in `hidden` (`u32::MAX` for the wall).
+    pub hidden_of_input: Vec<u32>,
+    pub occ: Occluders,
+    pub terms: Terms,
+    pub time: TimeAxis,
+    pub seed: u64,
+    pairs: Vec<(usize, usize)>,
+    gamma: Vec<f64>,
+    job: &'a RenderJob,
+}
+
+impl<'a> Prepared<'a> {
+    pub fn new(job: &'a RenderJob, empty: &Capture) -> Result<Self, RenderError> {
+        let terms = job.settings.terms;
+        let g = &job.geometry;
+        let mut hidden = Vec::new();
+        let mut hidden_of_input = Vec::with_capacity(g.triangles.len() + 2);
+        let mut bvh_tris: Vec<[Vec3; 3]> = Vec::with_capacity(g.triangles.len() + 2);
+        for (i, t) in g.triangles.iter().enumerate() {
+            bvh_tris.push(*t);
+            if g.role[i] != Role::Hidden {
+                hidden_of_input.push(u32::MAX);
+                continue;
+            }
+            let v = [t[0].as_dvec3(), t[1].as_dvec3(), t[2].as_dvec3()];
+            let c = (v[1] - v[0]).cross(v[2] - v[0]);
+            let len = c.length();
+            if !(len > 0.0) {
+                // Degenerate: zero area, still an (empty) occluder.
+                hidden_of_input.push(u32::MAX);
+                continue;
+            }
+            let mut material = g.materials[g.material[i] as usize];
+            if !terms.brdf_view_dependence {
+                material = material.diffuse_only();
+            }
+            hidden_of_input.push(hidden.len() as u32);
+            hidden.push(HiddenTri {
+                v,
+                n: c / len,
+                area: 0.5 * len,
+                material,
+            });
+        }
+        // The relay wall always occludes (it sits 1e-5 m behind its plane).
+        for t in job.wall.triangles() {
+            bvh_tris.push(t);
+            hidden_of_input.push(u32::MAX);
+        }
+        let occ = Occluders::build(&bvh_tris);
+        let pairs = (0..empty.n_transients()).map(|k| empty.pair(k)).collect();
+        let gamma = gamma_per_sensor(job)?;
+        Ok(Self {
+            hidden,
+            hidden_of_input,
+            occ,
+            terms,
+            time: job.setup.time,
+            seed: job.settings.seed,
+            pairs,
+            gamma,
+            job,
+        })
+    }
+
+    pub fn pair(&self, k: usize) -> Pair {
+        let (li, si) = self.pairs[k];
+        let st = &self.job.setup;
+        let (l, nl) = (st.lasers.points[li], st.lasers.normals[li]);
+        let (s, ns) = (st.sensors.points[si], st.sensors.normals[si]);
+        let offset_m = if st.time.timing.includes_device_legs() && self.terms.device_leg_delays {
+            (l - st.laser_origin).length() + (st.sensor_origin - s).length()
+        } else {
+            0.0
+        };
+        Pair {
+            l,
+            nl,
+            s,
+            ns,
+            gamma: self.gamma[si],
+            offset_m,
+            same_point: l == s && nl == ns,
+        }
+    }
+
+    /// Eq. S13/S15 single-bounce integrand at p without Γ and v:
+    /// f(p; ω_l→p, ω_p→s) · g / v, with
+    /// g = (ω_p→l·n_p)(ω_l→p·n_l)(ω_s→p·n_s)(ω_p→s·n_p) / (|l−p|²|p−s|²).
+    /// `n` must already face l. Zero when s is on the other side of the surface or p is
+    /// behind the wall at l or at s; a switched-off term contributes 1 (the side tests stay).
+    #[inline]
+    pub fn integrand(&self, pair: &Pair, p: DVec3, n: DVec3, material: &Material) -> f64 {
+        let t = &self.terms;
+        let dl = pair.l - p;
+        let rl2 = dl.length_squared();
+        let wl = dl / rl2.sqrt(); // ω_p→l
+        let ds = pair.s - p;
+        let rs2 = ds.length_squared();
+        let ws = ds / rs2.sqrt(); // ω_p→s
+        let cos_pl = n.dot(wl); // ω_p→l·n_p
+        let cos_ps = n.dot(ws); // ω_p→s·n_p
+        let cos_l = -wl.dot(pair.nl); // ω_l→p·n_l
+        let cos_s = -ws.dot(pair.ns); // ω_s→p·n_s
+        if cos_pl <= 0.0 || cos_ps <= 0.0 || cos_l <= 0.0 || cos_s <= 0.0 {
+            return 0.0;
+        }
+        let f = material.eval(n, wl, ws);
+        let pick = |on: bool, v: f64| if on { v } else { 1.0 };
+        // g = cos_p,l cos_l cos_s cos_p,s / (|l−p|² |p−s|²)
+        f * pick(t.object_cos_laser, cos_pl)
+            * pick(t.wall_cos_laser, cos_l)
+            * pick(t.wall_cos_sensor, cos_s)
+            * pick(t.object_cos_sensor, cos_ps)
+            * pick(t.falloff_laser, 1.0 / rl2)
+            * pick(t.falloff_sensor, 1.0 / rs2)
+    }
+
+    /// Optical path |p−l| + |s−p| (+ device legs), metres.
+    #[inline]
+    pub fn path(&self, pair: &Pair, p: DVec3) -> f64 {
+        (p - pair.l).length() + (pair.s - p).length() + pair.offset_m
+    }
+}
+
+/// Γ(s) of Eq. S14 for every sensor point.
+/// Γ(s) = N_o (ρ/π)² (ω_s→d·n_s) A_d A_s / |s−d|²; with `gamma_variation` off, the value
+/// at the wall centre (FromGeometry) or at the sensor point nearest the wall centre (Map).
+fn gamma_per_sensor(job: &RenderJob) -> Result<Vec<f64>, RenderError> {
+    let sensors = &job.setup.sensors;
+    let d = job.setup.sensor_origin;
+    let rho = job.wall.albedo;
+    let vary = job.settings.terms.gamma_variation;
+    match &job.gamma {
+        Gamma::FromGeometry {
+            photons_per_pulse,
+            detector_area_m2,
+            spot_area_m2,
+        } => {
+            let eval = |s: DVec3, ns: DVec3| {
+                let sd = d - s;
+                let r2 = sd.length_squared();
+                let cos = (sd / r2.sqrt()).dot(ns).max(0.0);
+                photons_per_pulse * (rho / PI).powi(2) * cos * detector_area_m2 * spot_area_m2 / r2
+            };
+            if vary {
+                Ok(sensors
+                    .points
+                    .iter()
+                    .zip(&sensors.normals)
+                    .map(|(&s, &n)| eval(s, n))
+                    .collect())
+            } else {
+                Ok(vec![eval(job.wall.centre, job.wall.normal); sensors.len()])
+            }
+        }
+        Gamma::Map(m) => {
+            if vary {
+                Ok(m.clone())
+            } else {
+                let c = job.wall.centre;
+                let i = (0..sensors.len())
+                    .min_by(|&a, &b| {
+                        (sensors.points[a] - c)
+                            .length_squared()
+                            .total_cmp(&(sensors.points[b] - c).length_squared())
+                    })
+                    .ok_or_else(|| RenderError::Gamma("no sensor points".into()))?;
+                Ok(vec![m[i]; sensors.len()])
+            }
+        }
+    }
+}
+
+/// What one transient's integration produced.
+pub(crate) struct TransientResult {
+    pub acc: Accumulator,
+    pub three_bounce: Option<Vec<f64>>,
+    pub std_error: Option<Vec<f64>>,
+    pub total_std_error: f64,
+    pub shadow_rays: u64,
+    pub continuation_rays: u64,
+    pub paths: u64,
+}
+
+/// A histogram over the time axis plus the energy that fell before and after it.
+#[derive(Debug, Clone)]
+pub(crate) struct Accumulator {
+    pub bins: Vec<f64>,
+    pub before: f64,
+    pub after: f64,
+}
+
+impl Accumulator {
+    pub fn new(bins: usize) -> Self {
+        Self {
+            bins: vec![0.0; bins],
+            before: 0.0,
+            after: 0.0,
+        }
+    }
+
+    /// Adds `w` to bin `i` (any integer; outside the window it is booked before/after).
+    #[inline]
+    fn add(&mut self, i: i64, w: f64) {
+        if i < 0 {
+            self.before += w;
+        } else if i as usize >= self.bins.len() {
+            self.after += w;
+        } else {
+            self.bins[i as usize] += w;
+        }
+    }
+
+    /// A Dirac at bin coordinate `u`: all of `w` in the bin containing it (its exact
+    /// integral over each bin).
+    #[inline]
+    pub fn deposit_delta(&mut self, u: f64, w: f64) {
+        self.add(u.floor() as i64, w);
+    }
+
+    /// A unit-area tent of half-width one bin centred at bin coordinate `u` (the Monte
+    /// Carlo splat): linear interpolation between the two nearest bin centres, so the
+    /// mean arrival is preserved and a flat surface gives no comb.
+    #[inline]
+    pub fn deposit_tent(&mut self, u: f64, w: f64, out: &mut impl FnMut(i64, f64)) {
+        let x = u - 0.5;
+        let i0 = x.floor();
+        let fr = x - i0;
+        let i0 = i0 as i64;
+        self.add(i0, w * (1.0 - fr));
+        self.add(i0 + 1, w * fr);
+        out(i0, w * (1.0 - fr));
+        out(i0 + 1, w * fr);
+    }
+
+    /// Spreads `w` over bin coordinates with the triangular density of a linear function
+    /// on a triangle whose vertex values are `u` (exact overlap per bin). For path length
+    /// linear over a planar piece with vertex values a ≤ b ≤ c, the measure of the set
+    /// {path ≤ t} has the CDF F(t) = (t−a)²/((c−a)(b−a)) on [a, b] and
+    /// 1 − (c−t)²/((c−a)(c−b)) on [b, c].
+    pub fn deposit_triangular(&mut self, mut u: [f64; 3], w: f64) {
+        u.sort_by(f64::total_cmp);
+        let [a, b, c] = u;
+        let n = self.bins.len() as f64;
+        if c - a < 1e-9 {
+            self.deposit_delta(0.5 * (a + c), w);
+            return;
+        }
+        let cdf = |t: f64| -> f64 {
+            if t <= a {
+                0.0
+            } else if t >= c {
+                1.0
+            } else if t <= b {
+                (t - a) * (t - a) / ((c - a) * (b - a))
+            } else {
+                1.0 - (c - t) * (c - t) / ((c - a) * (c - b))
+            }
+        };
+        let f0 = cdf(0.0);
+        let fn_ = cdf(n);
+        self.before += w * f0;
+        self.after += w * (1.0 - fn_);
+        if c <= 0.0 || a >= n {
+            return;
+        }
+        let i_lo = a.max(0.0).floor() as usize;
+        let i_hi = (c.min(n).ceil() as usize).min(self.bins.len());
+        let mut prev = cdf(i_lo as f64);
+        for i in i_lo..i_hi {
+            let next = cdf((i + 1) as f64);
+            self.bins[i] += w * (next - prev);
+            prev = next;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn triangular_deposit_conserves_and_matches_cdf() {
+        let mut a = Accumulator::new(10);
+        a.deposit_triangular([-1.3, 2.2, 12.5], 2.0);
+        let s: f64 = a.bins.iter().sum();
+        assert!((s + a.before + a.after - 2.0).abs() < 1e-12);
+        assert!(a.before > 0.0 && a.after > 0.0);
+        // Symmetric case: mass either side of the mode is half.
+        let mut b = Accumulator::new(10);
+        b.deposit_triangular([2.0, 5.0, 8.0], 1.0);
+        let left: f64 = b.bins[..5].iter().sum();
+        assert!((left - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn tent_preserves_mean() {
+        let mut a = Accumulator::new(10);
+        a.deposit_tent(3.8, 1.0, &mut |_, _| {});
+        let mean: f64 = a
+            .bins
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (i as f64 + 0.5) * v)
+            .sum();
+        assert!((mean - 3.8).abs() < 1e-12);
+    }
+}
