@@ -1,0 +1,135 @@
+//! Synthetic direct-return captures with known truth, for tests, the accuracy study
+//! and examples: each scan ray hits a known plane (or, for outliers, something off it),
+//! the direct return o → l → d is placed at its exact sub-bin path, blurred by the
+//! nlos-core jitter kernel (Eq. S19–S21), offset by a bias and Poisson-sampled (Eq. S18)
+//! from seeded streams.
+
+use crate::error::{invalid, CalibError};
+use crate::wall::{galvo_direction, Plane};
+use glam::DVec3;
+use nlos_core::{rng, Capture, CaptureMode, JitterModel, ScanPoints, SensorModel, TimeAxis};
+use rand::RngExt;
+
+/// Domain tag of the synthetic-scene random stream.
+pub const SYNTH_DOMAIN: u64 = 0xCA11_B000 + 2;
+
+/// What to simulate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SynthOptions {
+    /// Expected direct-return photons per scan point.
+    pub photons_per_point: f64,
+    pub bias_per_bin: f64,
+    pub jitter: JitterModel,
+    /// Fraction of rays whose return comes from off the wall (5–30 cm in front or
+    /// behind), and fraction with no return at all.
+    pub outlier_fraction: f64,
+    pub missed_fraction: f64,
+    /// Added to every path (time zero), metres.
+    pub time_zero_m: f64,
+    pub time: TimeAxis,
+    pub seed: u64,
+}
+
+/// The truth behind a synthetic capture.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthTruth {
+    /// Path of each ray's return (without time zero); NaN when missed.
+    pub path_m: Vec<f64>,
+    pub outlier: Vec<bool>,
+    pub missed: Vec<bool>,
+}
+
+/// A regular `n[0] × n[1]` grid of galvo directions over ±`half_angle` radians.
+pub fn scan_rays(n: [usize; 2], half_angle: [f64; 2]) -> Vec<DVec3> {
+    let mut v = Vec::with_capacity(n[0] * n[1]);
+    for i in 0..n[0] {
+        for j in 0..n[1] {
+            let f = |k: usize, m: usize| {
+                if m > 1 {
+                    k as f64 / (m - 1) as f64 * 2.0 - 1.0
+                } else {
+                    0.0
+                }
+            };
+            v.push(galvo_direction([
+                f(i, n[0]) * half_angle[0],
+                f(j, n[1]) * half_angle[1],
+            ]));
+        }
+    }
+    v
+}
+
+/// A capture (confocal, one transient per ray) of direct returns from `plane`.
+pub fn direct_return_capture(
+    plane: &Plane,
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    rays: &[DVec3],
+    opts: &SynthOptions,
+) -> Result<(Capture, SynthTruth), CalibError> {
+    let a = detector_origin - laser_origin;
+    let mut r = rng::stream(opts.seed, SYNTH_DOMAIN, 0);
+    let n = rays.len();
+    let mut truth = SynthTruth {
+        path_m: vec![f64::NAN; n],
+        outlier: vec![false; n],
+        missed: vec![false; n],
+    };
+    let nominal: Vec<DVec3> = rays.iter().map(|w| laser_origin + w.normalize()).collect();
+    let normals = vec![plane.normal.normalize(); n];
+    let scan = ScanPoints::new(nominal, normals, None)?;
+    let mut cap = Capture::zeros(
+        CaptureMode::Confocal,
+        laser_origin,
+        detector_origin,
+        scan.clone(),
+        scan,
+        opts.time,
+    )?;
+    for (k, w) in rays.iter().enumerate() {
+        let w = w.normalize();
+        let u: f64 = r.random();
+        let v: f64 = r.random();
+        let extra: f64 = r.random();
+        if u < opts.missed_fraction {
+            truth.missed[k] = true;
+            continue;
+        }
+        let Some(mut range) = plane.ray_range(laser_origin, w) else {
+            return Err(invalid(
+                "direct_return_capture",
+                format!("ray {k} misses the plane"),
+            ));
+        };
+        if v < opts.outlier_fraction {
+            truth.outlier[k] = true;
+            let off = 0.05 + 0.25 * extra;
+            range += if extra < 0.5 { -off } else { off };
+        }
+        let l = laser_origin + w * range;
+        let path = range + (detector_origin - l).length();
+        debug_assert!((path - (range + (a - w * range).length())).abs() < 1e-9);
+        truth.path_m[k] = path;
+        // Bin b represents a delay-0 peak at coordinate b + ½ (nlos-core's kernel), so
+        // split the impulse linearly between the two bins around x − ½.
+        let x = opts.time.bin_coord(path + opts.time_zero_m) - 0.5;
+        let b0 = x.floor();
+        let f = x - b0;
+        let row = cap.transient_mut(k);
+        for (bin, wgt) in [(b0 as i64, 1.0 - f), (b0 as i64 + 1, f)] {
+            if bin >= 0 && (bin as usize) < row.len() {
+                row[bin as usize] += (opts.photons_per_point * wgt) as f32;
+            }
+        }
+    }
+    let sensor = SensorModel {
+        jitter: Some(opts.jitter),
+        bias: opts.bias_per_bin,
+        poisson: true,
+        seed: opts.seed,
+    };
+    sensor.validate()?;
+    sensor.apply_expected(&mut cap);
+    Ok((sensor.sample_counts(&cap), truth))
+}

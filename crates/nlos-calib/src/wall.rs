@@ -1,0 +1,538 @@
+//! Relay-wall pose from direct returns: the galvo ray model, the wall point on each ray
+//! from its direct path length, a RANSAC plane, and a refinement of the plane (and
+//! optionally of time zero) directly against the measured path lengths.
+
+use crate::error::{invalid, CalibError};
+use crate::optim::{invert_spd, sym3_eigen};
+use glam::DVec3;
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+
+/// Domain tag of the RANSAC random stream (see `nlos_core::rng`).
+pub const RANSAC_DOMAIN: u64 = 0xCA11_B000 + 1;
+
+/// The galvo's voltage-to-angle map θ = ε + β·V (the Onsite `galvo_parameters.mat`:
+/// β 2×2 in rad/V, ε in rad), with optical (beam) angles.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GalvoModel {
+    /// Row-major: θ_a = ε_a + Σ_b β[a][b]·V_b.
+    pub beta: [[f64; 2]; 2],
+    pub epsilon: [f64; 2],
+}
+
+impl GalvoModel {
+    /// Beam angles (θx, θy) in radians for voltages (Vx, Vy).
+    pub fn angles(&self, v: [f64; 2]) -> [f64; 2] {
+        [
+            self.epsilon[0] + self.beta[0][0] * v[0] + self.beta[0][1] * v[1],
+            self.epsilon[1] + self.beta[1][0] * v[0] + self.beta[1][1] * v[1],
+        ]
+    }
+    /// Unit beam direction for voltages (Vx, Vy), see [`galvo_direction`].
+    pub fn direction(&self, v: [f64; 2]) -> DVec3 {
+        galvo_direction(self.angles(v))
+    }
+}
+
+/// Ray model of a two-mirror galvo in the scanner frame (z along the undeflected
+/// beam, x horizontal, y vertical): the x mirror turns the beam by θx about y, the y
+/// mirror then by θy out of the x–z plane,
+///
+/// ω(θx, θy) = (sin θx cos θy, sin θy, cos θx cos θy).
+///
+/// Both angles are optical (twice the mechanical mirror angle). The mirror separation
+/// (a few mm) is neglected: all rays start at the laser origin o.
+pub fn galvo_direction(theta: [f64; 2]) -> DVec3 {
+    let (sx, cx) = theta[0].sin_cos();
+    let (sy, cy) = theta[1].sin_cos();
+    DVec3::new(sx * cy, sy, cx * cy)
+}
+
+/// Distance r along the ray l = o + r·ω for which the direct path o → l → d has
+/// length L: r + |d − o − rω| = L ⇒ r = (L² − |a|²) / (2(L − a·ω)), a = d − o.
+/// `None` when no point on the ray has that path (L ≤ |a|).
+pub fn range_on_ray(
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    dir: DVec3,
+    path_m: f64,
+) -> Option<f64> {
+    let a = detector_origin - laser_origin;
+    let w = dir.normalize();
+    let den = 2.0 * (path_m - a.dot(w));
+    let r = (path_m * path_m - a.length_squared()) / den;
+    (path_m > a.length() && den > 0.0 && r.is_finite() && r > 0.0).then_some(r)
+}
+
+/// dL/dr along the ray: 1 + (r − a·ω)/|rω − a|.
+fn path_slope(a: DVec3, w: DVec3, r: f64) -> f64 {
+    let q = w * r - a;
+    1.0 + (r - a.dot(w)) / q.length().max(1e-12)
+}
+
+/// A plane n·x + offset = 0 with unit n.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Plane {
+    pub normal: DVec3,
+    pub offset: f64,
+}
+
+impl Plane {
+    pub fn distance(&self, p: DVec3) -> f64 {
+        self.normal.dot(p) + self.offset
+    }
+    /// Range r at which the ray o + rω meets the plane.
+    pub fn ray_range(&self, o: DVec3, w: DVec3) -> Option<f64> {
+        let den = self.normal.dot(w);
+        let r = -(self.offset + self.normal.dot(o)) / den;
+        (den.abs() > 1e-12 && r.is_finite() && r > 0.0).then_some(r)
+    }
+}
+
+/// What time zero is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimeZero {
+    /// Measured path lengths are `true + offset_m` with a known offset (0: the
+    /// capture's time axis is already absolute).
+    Known { offset_m: f64 },
+    /// Fit a common offset δ together with the plane. Poorly conditioned when the rays
+    /// are close to the normal (δ trades against the plane offset); see the docs.
+    Estimate,
+}
+
+/// Options of [`fit_wall`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WallFitOptions {
+    pub ransac_iterations: usize,
+    /// A point is a RANSAC inlier if its distance to the plane is below
+    /// max(`inlier_sigmas`·σ_k, `min_inlier_threshold_m`).
+    pub inlier_sigmas: f64,
+    pub min_inlier_threshold_m: f64,
+    pub seed: u64,
+    pub time_zero: TimeZero,
+}
+
+impl Default for WallFitOptions {
+    fn default() -> Self {
+        Self {
+            ransac_iterations: 400,
+            inlier_sigmas: 4.0,
+            min_inlier_threshold_m: 2e-3,
+            seed: 0,
+            time_zero: TimeZero::Known { offset_m: 0.0 },
+        }
+    }
+}
+
+/// One scan direction with its measured direct path length.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RayObservation {
+    pub dir: DVec3,
+    /// Measured |l−o| + |d−l| (plus the time-zero offset), metres.
+    pub path_m: f64,
+    /// Its standard error, metres.
+    pub sigma_m: f64,
+}
+
+/// The fitted wall.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WallFit {
+    /// Oriented towards the laser origin: n·o + offset > 0.
+    pub plane: Plane,
+    /// Projection of the inliers' mean onto the plane.
+    pub centre: DVec3,
+    /// In-plane axes: u is world +x projected onto the plane (+y if x is nearly
+    /// normal), v = n × u.
+    pub u_axis: DVec3,
+    pub v_axis: DVec3,
+    /// Covariance of (n_x, n_y, n_z, offset) (rank 3: n stays unit).
+    pub covariance: [[f64; 4]; 4],
+    /// 1σ of the normal's direction (radians, RMS over the two tilt axes) and offset.
+    pub normal_sigma_rad: f64,
+    pub offset_sigma_m: f64,
+    /// Fitted time-zero offset δ (metres of path) and its 1σ (0 when known).
+    pub time_zero_m: f64,
+    pub time_zero_sigma_m: f64,
+    /// Per observation: used in the final fit.
+    pub inlier: Vec<bool>,
+    /// Per observation: (measured − model) path, metres.
+    pub residual_m: Vec<f64>,
+    /// χ²/dof of the path residuals over inliers.
+    pub chi2_per_dof: f64,
+}
+
+/// Fits the wall plane to direct-return path lengths: closed-form ranges, RANSAC on
+/// the wall points, weighted total least squares on the inliers, then Gauss–Newton
+/// on the normal, offset (and δ) against the path lengths themselves.
+pub fn fit_wall(
+    obs: &[RayObservation],
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    opts: &WallFitOptions,
+) -> Result<WallFit, CalibError> {
+    if !(laser_origin.is_finite() && detector_origin.is_finite()) {
+        return Err(invalid(
+            "fit_wall",
+            "laser and detector origins must be finite",
+        ));
+    }
+    let a = detector_origin - laser_origin;
+    let delta0 = match opts.time_zero {
+        TimeZero::Known { offset_m } => offset_m,
+        TimeZero::Estimate => 0.0,
+    };
+    // Wall points and their along-normal uncertainty scale.
+    let mut pts: Vec<Option<(DVec3, f64)>> = Vec::with_capacity(obs.len());
+    for o in obs {
+        let w = o.dir.normalize_or_zero();
+        let ok =
+            w != DVec3::ZERO && o.path_m.is_finite() && o.sigma_m.is_finite() && o.sigma_m > 0.0;
+        pts.push(if ok {
+            range_on_ray(laser_origin, detector_origin, w, o.path_m - delta0)
+                .map(|r| (laser_origin + w * r, o.sigma_m / path_slope(a, w, r)))
+        } else {
+            None
+        });
+    }
+    let valid: Vec<usize> = (0..pts.len()).filter(|&i| pts[i].is_some()).collect();
+    let needed = if opts.time_zero == TimeZero::Estimate {
+        5
+    } else {
+        4
+    };
+    if valid.len() < needed {
+        return Err(CalibError::TooFewPoints {
+            needed,
+            got: valid.len(),
+            detail: format!(
+                "{} observations, {} with a usable path length",
+                obs.len(),
+                valid.len()
+            ),
+        });
+    }
+    let p = |i: usize| pts[i].map(|v| v.0).unwrap_or(DVec3::ZERO);
+    let s = |i: usize| pts[i].map(|v| v.1).unwrap_or(f64::INFINITY);
+    let thr = |i: usize| (opts.inlier_sigmas * s(i)).max(opts.min_inlier_threshold_m);
+
+    // RANSAC on minimal 3-point planes.
+    let mut rng = nlos_core::rng::stream(opts.seed, RANSAC_DOMAIN, 0);
+    let mut best: Option<(usize, f64, Plane)> = None;
+    for _ in 0..opts.ransac_iterations.max(1) {
+        let i = valid[rng.random_range(0..valid.len())];
+        let j = valid[rng.random_range(0..valid.len())];
+        let k = valid[rng.random_range(0..valid.len())];
+        let n = (p(j) - p(i)).cross(p(k) - p(i));
+        if n.length() < 1e-12 {
+            continue;
+        }
+        let n = n.normalize();
+        let pl = Plane {
+            normal: n,
+            offset: -n.dot(p(i)),
+        };
+        let (mut cnt, mut cost) = (0usize, 0.0);
+        for &q in &valid {
+            let d = pl.distance(p(q)).abs();
+            if d < thr(q) {
+                cnt += 1;
+                cost += d * d;
+            }
+        }
+        if best
+            .as_ref()
+            .is_none_or(|b| cnt > b.0 || (cnt == b.0 && cost < b.1))
+        {
+            best = Some((cnt, cost, pl));
+        }
+    }
+    let Some((_, _, mut plane)) = best else {
+        return Err(CalibError::Degenerate {
+            what: "fit_wall",
+            detail: "all RANSAC samples were collinear".into(),
+        });
+    };
+    let mut inlier: Vec<bool> = (0..obs.len())
+        .map(|q| pts[q].is_some() && plane.distance(p(q)).abs() < thr(q))
+        .collect();
+    plane = tls_plane(&inlier, &p, &s).unwrap_or(plane);
+    orient(&mut plane, laser_origin);
+
+    // Refinement on the path lengths: parameters (α, β, offset[, δ]) with
+    // n = normalize(n0 + α e1 + β e2).
+    let est_t0 = opts.time_zero == TimeZero::Estimate;
+    let np = if est_t0 { 4 } else { 3 };
+    let mut delta = delta0;
+    let mut cov = vec![0.0; np * np];
+    let mut chi2_dof = f64::NAN;
+    let mut resid = vec![f64::NAN; obs.len()];
+    for _round in 0..4 {
+        for _it in 0..30 {
+            let n0 = plane.normal;
+            let e1 = n0.any_orthonormal_vector();
+            let e2 = n0.cross(e1);
+            let model = |q: &[f64], o: &RayObservation| -> Option<f64> {
+                let n = (n0 + e1 * q[0] + e2 * q[1]).normalize();
+                let pl = Plane {
+                    normal: n,
+                    offset: q[2],
+                };
+                let w = o.dir.normalize();
+                let r = pl.ray_range(laser_origin, w)?;
+                Some(r + (a - w * r).length() + if est_t0 { q[3] } else { delta })
+            };
+            let q0 = [0.0, 0.0, plane.offset, delta];
+            let mut jtj = vec![0.0; np * np];
+            let mut jtr = vec![0.0; np];
+            let mut used = 0usize;
+            for (i, o) in obs.iter().enumerate() {
+                if !inlier[i] {
+                    continue;
+                }
+                let Some(m0) = model(&q0, o) else { continue };
+                let r = (o.path_m - m0) / o.sigma_m;
+                let mut g = [0.0; 4];
+                let mut ok = true;
+                for (j, gj) in g.iter_mut().enumerate().take(np) {
+                    let h = 1e-7;
+                    let mut qp = q0;
+                    let mut qm = q0;
+                    qp[j] += h;
+                    qm[j] -= h;
+                    match (model(&qp, o), model(&qm, o)) {
+                        (Some(u), Some(d)) => *gj = (u - d) / (2.0 * h) / o.sigma_m,
+                        _ => ok = false,
+                    }
+                }
+                if !ok {
+                    continue;
+                }
+                used += 1;
+                for r_ in 0..np {
+                    jtr[r_] += g[r_] * r;
+                    for c in 0..np {
+                        jtj[r_ * np + c] += g[r_] * g[c];
+                    }
+                }
+            }
+            if used < np + 1 {
+                return Err(CalibError::TooFewPoints {
+                    needed: np + 1,
+                    got: used,
+                    detail: "inliers after RANSAC".into(),
+                });
+            }
+            let Some(inv) = invert_spd(&jtj, np) else {
+                return Err(CalibError::Degenerate {
+                    what: "fit_wall",
+                    detail: "normal equations are singular (are all rays parallel, or is time zero unconstrained?)".into(),
+                });
+            };
+            let step: Vec<f64> = (0..np)
+                .map(|r_| (0..np).map(|c| inv[r_ * np + c] * jtr[c]).sum())
+                .collect();
+            plane = Plane {
+                normal: (n0 + e1 * step[0] + e2 * step[1]).normalize(),
+                offset: plane.offset + step[2],
+            };
+            if est_t0 {
+                delta += step[3];
+            }
+            cov = inv;
+            if step.iter().take(3).all(|v| v.abs() < 1e-13) && (!est_t0 || step[3].abs() < 1e-13) {
+                break;
+            }
+        }
+        // Re-select inliers on the normalised path residuals.
+        let mut chi = 0.0;
+        let mut cnt = 0usize;
+        for (i, o) in obs.iter().enumerate() {
+            let w = o.dir.normalize_or_zero();
+            resid[i] = match (pts[i], plane.ray_range(laser_origin, w)) {
+                (Some(_), Some(r)) => o.path_m - (r + (a - w * r).length() + delta),
+                _ => f64::NAN,
+            };
+            if inlier[i] && resid[i].is_finite() {
+                chi += (resid[i] / o.sigma_m).powi(2);
+                cnt += 1;
+            }
+        }
+        chi2_dof = chi / cnt.saturating_sub(np).max(1) as f64;
+        let scale = chi2_dof.max(1.0).sqrt();
+        let new: Vec<bool> = (0..obs.len())
+            .map(|i| {
+                resid[i].is_finite()
+                    && resid[i].abs()
+                        < (opts.inlier_sigmas * scale * obs[i].sigma_m)
+                            .max(0.5 * opts.min_inlier_threshold_m)
+            })
+            .collect();
+        if new == inlier {
+            break;
+        }
+        if new.iter().filter(|&&b| b).count() < np + 1 {
+            break;
+        }
+        inlier = new;
+    }
+    orient(&mut plane, laser_origin);
+    // Covariance, inflated by χ²/dof when the residuals are wider than the σ's claim.
+    let infl = chi2_dof.max(1.0);
+    let n0 = plane.normal;
+    let e1 = n0.any_orthonormal_vector();
+    let e2 = n0.cross(e1);
+    // d n = e1 dα + e2 dβ at the optimum (sign of the basis does not matter for cov).
+    let jn = [[e1.x, e2.x], [e1.y, e2.y], [e1.z, e2.z]];
+    let mut c4 = [[0.0; 4]; 4];
+    let cv = |r: usize, c: usize| cov[r * np + c] * infl;
+    // Map (α, β, offset) → (n, offset).
+    let jac = |row: usize, k: usize| -> f64 {
+        if row < 3 {
+            if k < 2 {
+                jn[row][k]
+            } else {
+                0.0
+            }
+        } else if k == 2 {
+            1.0
+        } else {
+            0.0
+        }
+    };
+    for (r, row) in c4.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            let mut s_ = 0.0;
+            for k in 0..3 {
+                for l in 0..3 {
+                    s_ += jac(r, k) * cv(k, l) * jac(c, l);
+                }
+            }
+            *v = s_;
+        }
+    }
+    let normal_sigma_rad = (0.5 * (cv(0, 0) + cv(1, 1))).max(0.0).sqrt();
+    let offset_sigma_m = cv(2, 2).max(0.0).sqrt();
+    let (time_zero_m, time_zero_sigma_m) = if est_t0 {
+        (delta, cv(3, 3).max(0.0).sqrt())
+    } else {
+        (delta, 0.0)
+    };
+
+    let mut sum = DVec3::ZERO;
+    let mut cnt = 0.0f64;
+    for (i, o) in obs.iter().enumerate() {
+        if inlier[i] {
+            if let Some(r) = plane.ray_range(laser_origin, o.dir.normalize()) {
+                sum += laser_origin + o.dir.normalize() * r;
+                cnt += 1.0;
+            }
+        }
+    }
+    let mean = sum / cnt.max(1.0);
+    let centre = mean - plane.normal * plane.distance(mean);
+    let (u_axis, v_axis) = in_plane_axes(plane.normal);
+    Ok(WallFit {
+        plane,
+        centre,
+        u_axis,
+        v_axis,
+        covariance: c4,
+        normal_sigma_rad,
+        offset_sigma_m,
+        time_zero_m,
+        time_zero_sigma_m,
+        inlier,
+        residual_m: resid,
+        chi2_per_dof: chi2_dof,
+    })
+}
+
+/// u = world x projected on the plane (world y when x is within 10° of the normal),
+/// v = n × u.
+pub fn in_plane_axes(n: DVec3) -> (DVec3, DVec3) {
+    let pick = if n.x.abs() < 0.985 {
+        DVec3::X
+    } else {
+        DVec3::Y
+    };
+    let u = (pick - n * pick.dot(n)).normalize();
+    (u, n.cross(u))
+}
+
+fn orient(plane: &mut Plane, o: DVec3) {
+    if plane.distance(o) < 0.0 {
+        plane.normal = -plane.normal;
+        plane.offset = -plane.offset;
+    }
+}
+
+/// Weighted total least squares: the plane through the weighted centroid normal to
+/// the smallest-eigenvalue direction of the weighted scatter matrix.
+fn tls_plane(mask: &[bool], p: &dyn Fn(usize) -> DVec3, s: &dyn Fn(usize) -> f64) -> Option<Plane> {
+    let (mut c, mut wsum) = (DVec3::ZERO, 0.0);
+    for (i, &m) in mask.iter().enumerate() {
+        if m {
+            let w = 1.0 / s(i).powi(2);
+            c += p(i) * w;
+            wsum += w;
+        }
+    }
+    if !(wsum > 0.0) {
+        return None;
+    }
+    c /= wsum;
+    let mut m3 = [[0.0; 3]; 3];
+    for (i, &m) in mask.iter().enumerate() {
+        if m {
+            let w = 1.0 / s(i).powi(2);
+            let d = (p(i) - c).to_array();
+            for r in 0..3 {
+                for k in 0..3 {
+                    m3[r][k] += w * d[r] * d[k];
+                }
+            }
+        }
+    }
+    let (_, vecs) = sym3_eigen(m3);
+    let n = DVec3::from_array(vecs[0]).normalize();
+    n.is_finite().then(|| Plane {
+        normal: n,
+        offset: -n.dot(c),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn range_on_ray_inverts_the_direct_path() {
+        let o = DVec3::new(0.0, 0.0, 0.0);
+        let d = DVec3::new(0.1, -0.05, 0.02);
+        for w in [DVec3::Z, DVec3::new(0.3, 0.2, 1.0).normalize()] {
+            for r in [0.5, 1.3, 3.0] {
+                let l = o + w * r;
+                let path = (l - o).length() + (d - l).length();
+                let got = range_on_ray(o, d, w, path).expect("on ray");
+                assert!((got - r).abs() < 1e-12, "{got} vs {r}");
+            }
+        }
+        assert!(range_on_ray(o, d, DVec3::Z, 0.05).is_none());
+    }
+
+    #[test]
+    fn galvo_direction_is_unit_and_follows_the_angles() {
+        let w = galvo_direction([0.2, -0.1]);
+        assert!((w.length() - 1.0).abs() < 1e-15);
+        assert!((w.x / w.z - 0.2f64.tan()).abs() < 1e-12);
+        assert!((w.y - (-0.1f64).sin()).abs() < 1e-15);
+        let g = GalvoModel {
+            beta: [[-0.07, 0.0], [0.0, 0.07]],
+            epsilon: [0.0, 0.0],
+        };
+        assert!((g.angles([-2.0, 1.0])[0] - 0.14).abs() < 1e-15);
+    }
+}
