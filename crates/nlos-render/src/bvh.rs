@@ -6,10 +6,7 @@
 //! appear more than once, which is harmless for occlusion queries).
 
 use glam::{DVec3, Vec3, Vec3A};
-use obvhs::{
-    cwbvh::builder::build_cwbvh_from_tris, cwbvh::CwBvh, ray::Ray, triangle::Triangle,
-    BvhBuildParams,
-};
+use obvhs::{cwbvh::builder::build_cwbvh_from_tris, cwbvh::CwBvh, ray::Ray, triangle::Triangle, BvhBuildParams};
 use std::time::Duration;
 
 /// Absolute part of the shadow-ray offset, metres: rays start and stop this far from
@@ -46,16 +43,8 @@ impl Occluders {
                 input,
             };
         }
-        let bvh = build_cwbvh_from_tris(
-            &input,
-            BvhBuildParams::very_slow_build(),
-            &mut Duration::default(),
-        );
-        let tris = bvh
-            .primitive_indices
-            .iter()
-            .map(|&i| input[i as usize])
-            .collect();
+        let bvh = build_cwbvh_from_tris(&input, BvhBuildParams::very_slow_build(), &mut Duration::default());
+        let tris = bvh.primitive_indices.iter().map(|&i| input[i as usize]).collect();
         Self {
             bvh: Some(bvh),
             tris,
@@ -78,12 +67,7 @@ impl Occluders {
             return None;
         }
         let dir = d / len;
-        Some(Ray::new(
-            a.as_vec3a(),
-            dir.as_vec3a(),
-            eps as f32,
-            (len - eps) as f32,
-        ))
+        Some(Ray::new(a.as_vec3a(), dir.as_vec3a(), eps as f32, (len - eps) as f32))
     }
 
     /// True when nothing blocks the open segment between `a` and `b` (early-out query).
@@ -108,12 +92,7 @@ impl Occluders {
     /// `(input triangle index, distance)`.
     pub fn closest_hit(&self, origin: DVec3, dir: DVec3, tmin: f64) -> Option<(usize, f64)> {
         let bvh = self.bvh.as_ref()?;
-        let ray = Ray::new(
-            origin.as_vec3a(),
-            dir.as_vec3a(),
-            tmin as f32,
-            f32::INFINITY,
-        );
+        let ray = Ray::new(origin.as_vec3a(), dir.as_vec3a(), tmin as f32, f32::INFINITY);
         let mut hit = obvhs::ray::RayHit::none();
         let tris = &self.tris;
         if bvh.ray_traverse(ray, &mut hit, |r, id| tris[id].intersect(r)) {

@@ -21,9 +21,7 @@ pub(crate) fn render_direct(job: &RenderJob, empty: &Capture) -> Result<Capture,
         ..
     } = job.gamma
     else {
-        return Err(RenderError::Gamma(
-            "the direct return needs Gamma::FromGeometry".into(),
-        ));
+        return Err(RenderError::Gamma("the direct return needs Gamma::FromGeometry".into()));
     };
     let mut cap = empty.clone();
     let o = job.setup.laser_origin;
@@ -38,9 +36,7 @@ pub(crate) fn render_direct(job: &RenderJob, empty: &Capture) -> Result<Capture,
         let ld = d - l;
         let r2 = ld.length_squared();
         // Φ = N_o (ρ/π) (ω_l→d·n_l) A_d / |l−d|²
-        let phi =
-            photons_per_pulse * (rho / PI) * (ld / r2.sqrt()).dot(nl).max(0.0) * detector_area_m2
-                / r2;
+        let phi = photons_per_pulse * (rho / PI) * (ld / r2.sqrt()).dot(nl).max(0.0) * detector_area_m2 / r2;
         let path = (l - o).length() + r2.sqrt();
         let mut acc = Accumulator::new(time.bins);
         acc.deposit_delta(time.bin_coord(path), phi);

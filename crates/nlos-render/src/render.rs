@@ -69,10 +69,7 @@ pub struct RenderOutput {
 /// `progress(done, total)` is called from worker threads in scan-point (transient) units.
 /// The same seed gives the same bits at any thread count: every transient is computed
 /// sequentially from its own random stream and reductions run in transient order.
-pub fn render(
-    job: &RenderJob,
-    progress: &(dyn Fn(u64, u64) + Sync),
-) -> Result<RenderOutput, RenderError> {
+pub fn render(job: &RenderJob, progress: &(dyn Fn(u64, u64) + Sync)) -> Result<RenderOutput, RenderError> {
     let start = Instant::now();
     validate(job)?;
     let pool = rayon::ThreadPoolBuilder::new()
@@ -106,12 +103,7 @@ fn render_in_pool(
                 Method::Deterministic {
                     max_solid_angle_sr,
                     max_footprint_bins,
-                } => crate::deterministic::render_transient(
-                    &prep,
-                    k,
-                    max_solid_angle_sr,
-                    max_footprint_bins,
-                ),
+                } => crate::deterministic::render_transient(&prep, k, max_solid_angle_sr, max_footprint_bins),
                 Method::MonteCarlo {
                     samples_per_point,
                     max_bounces,
@@ -140,20 +132,12 @@ fn render_in_pool(
     };
     for (k, r) in results.iter().enumerate() {
         let row = &mut transient.data[k * bins..(k + 1) * bins];
-        row.iter_mut()
-            .zip(&r.acc.bins)
-            .for_each(|(o, &v)| *o = v as f32);
+        row.iter_mut().zip(&r.acc.bins).for_each(|(o, &v)| *o = v as f32);
         if let (Some(c), Some(t)) = (three.as_mut(), r.three_bounce.as_ref()) {
-            c.transient_mut(k)
-                .iter_mut()
-                .zip(t)
-                .for_each(|(o, &v)| *o = v as f32);
+            c.transient_mut(k).iter_mut().zip(t).for_each(|(o, &v)| *o = v as f32);
         }
         if let (Some(c), Some(e)) = (se.as_mut(), r.std_error.as_ref()) {
-            c.transient_mut(k)
-                .iter_mut()
-                .zip(e)
-                .for_each(|(o, &v)| *o = v as f32);
+            c.transient_mut(k).iter_mut().zip(e).for_each(|(o, &v)| *o = v as f32);
         }
         if let Some(t) = total_se.as_mut() {
             t[k] = r.total_std_error;
@@ -169,10 +153,7 @@ fn render_in_pool(
 
     let mut expected = transient.clone();
     job.sensor.apply_expected(&mut expected);
-    let counts = job
-        .sensor
-        .poisson
-        .then(|| job.sensor.sample_counts(&expected));
+    let counts = job.sensor.poisson.then(|| job.sensor.sample_counts(&expected));
     let direct = if job.settings.direct {
         let mut d = crate::direct::render_direct(job, &empty)?;
         job.sensor.apply_expected(&mut d);
@@ -205,9 +186,7 @@ fn validate(job: &RenderJob) -> Result<(), RenderError> {
     }
     for (i, (t, &m)) in g.triangles.iter().zip(&g.material).enumerate() {
         if !t.iter().all(|v| v.is_finite()) {
-            return Err(RenderError::Geometry(format!(
-                "triangle {i} has a non-finite vertex"
-            )));
+            return Err(RenderError::Geometry(format!("triangle {i} has a non-finite vertex")));
         }
         if m as usize >= g.materials.len() {
             return Err(RenderError::Geometry(format!(
@@ -614,12 +593,7 @@ mod tests {
     fn tent_preserves_mean() {
         let mut a = Accumulator::new(10);
         a.deposit_tent(3.8, 1.0, &mut |_, _| {});
-        let mean: f64 = a
-            .bins
-            .iter()
-            .enumerate()
-            .map(|(i, v)| (i as f64 + 0.5) * v)
-            .sum();
+        let mean: f64 = a.bins.iter().enumerate().map(|(i, v)| (i as f64 + 0.5) * v).sum();
         assert!((mean - 3.8).abs() < 1e-12);
     }
 }

@@ -1,0 +1,203 @@
+//! Fast against slow on real meshes: BVH visibility against brute-force ray–triangle
+//! tests, and the deterministic integrator against Monte Carlo (per-point z-test of the
+//! time-integrated Eq. S13 totals) on the `spot` mesh with self-occlusion.
+//!
+//! Meshes come from `$NLOS_MESHES` or `../shared/meshes` beside the workspace; a missing
+//! folder skips the test with a message, except under `CI` where it fails.
+
+use glam::{DVec3, Vec3};
+use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};
+use nlos_render::bvh::Occluders;
+use nlos_render::*;
+use rand::{Rng, SeedableRng};
+use std::path::PathBuf;
+
+fn mesh_file(name: &str) -> Option<PathBuf> {
+    let dir = match std::env::var_os("NLOS_MESHES") {
+        Some(d) => PathBuf::from(d),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/meshes"),
+    };
+    let p = dir.join(name);
+    if p.is_file() {
+        Some(p)
+    } else {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI must have the mesh {}",
+            p.display()
+        );
+        eprintln!("SKIPPED: mesh {} not found (set NLOS_MESHES)", p.display());
+        None
+    }
+}
+
+/// An OBJ as triangles, scaled so its largest extent is `size` m and centred at `centre`.
+fn load(path: &PathBuf, size: f64, centre: DVec3) -> Vec<[Vec3; 3]> {
+    let (models, _) = tobj::load_obj(
+        path,
+        &tobj::LoadOptions {
+            triangulate: true,
+            single_index: true,
+            ..Default::default()
+        },
+    )
+    .expect("obj");
+    let mut tris = Vec::new();
+    for m in &models {
+        let p = &m.mesh.positions;
+        let v = |i: u32| {
+            DVec3::new(
+                p[3 * i as usize] as f64,
+                p[3 * i as usize + 1] as f64,
+                p[3 * i as usize + 2] as f64,
+            )
+        };
+        for f in m.mesh.indices.chunks_exact(3) {
+            tris.push([v(f[0]), v(f[1]), v(f[2])]);
+        }
+    }
+    let (mut lo, mut hi) = (DVec3::splat(f64::MAX), DVec3::splat(f64::MIN));
+    for t in &tris {
+        for &v in t {
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+    }
+    let s = size / (hi - lo).max_element();
+    let mid = (lo + hi) * 0.5;
+    tris.iter()
+        .map(|t| t.map(|v| ((v - mid) * s + centre).as_vec3()))
+        .collect()
+}
+
+fn uniform(r: &mut impl Rng) -> f64 {
+    (r.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+}
+
+#[test]
+fn bvh_visibility_matches_brute_force_on_random_segments() {
+    let Some(p) = mesh_file("spot.obj") else { return };
+    let tris = load(&p, 0.6, DVec3::new(0.0, 0.0, 0.8));
+    let occ = Occluders::build(&tris);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let (mut blocked, mut n) = (0, 0);
+    for i in 0..20_000 {
+        // Half the segments start on the surface (the integrators' case), half anywhere.
+        let a = if i % 2 == 0 {
+            let t = tris[(rng.next_u64() % tris.len() as u64) as usize];
+            let (u, v) = (uniform(&mut rng), uniform(&mut rng));
+            let (u, v) = if u + v > 1.0 { (1.0 - u, 1.0 - v) } else { (u, v) };
+            t[0].as_dvec3() * (1.0 - u - v) + t[1].as_dvec3() * u + t[2].as_dvec3() * v
+        } else {
+            DVec3::new(
+                uniform(&mut rng) - 0.5,
+                uniform(&mut rng) - 0.5,
+                0.4 + 0.8 * uniform(&mut rng),
+            )
+        };
+        let b = DVec3::new(
+            2.0 * uniform(&mut rng) - 1.0,
+            2.0 * uniform(&mut rng) - 1.0,
+            1.2 * uniform(&mut rng),
+        );
+        let fast = occ.visible(a, b);
+        let slow = occ.visible_brute_force(a, b);
+        assert_eq!(fast, slow, "segment {i}: {a} → {b}");
+        blocked += usize::from(!fast);
+        n += 1;
+    }
+    eprintln!("BVH vs brute force: {n} segments agree, {blocked} blocked");
+    assert!(
+        blocked > n / 10 && blocked < n * 9 / 10,
+        "a meaningful mix ({blocked}/{n})"
+    );
+}
+
+#[test]
+fn deterministic_and_monte_carlo_agree_on_the_spot_mesh() {
+    // Eq. S13 with visibility (spot self-occludes): per-point totals within the MC error.
+    let Some(p) = mesh_file("spot.obj") else { return };
+    let mut g = Geometry::default();
+    g.push_mesh(
+        load(&p, 0.6, DVec3::new(0.0, 0.0, 0.7)),
+        Material::Lambertian { albedo: 0.8 },
+        Role::Hidden,
+    );
+    let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.8, 0.8], [4, 4]);
+    let time = TimeAxis::from_ps(1024, 8.0, 0.0, PathTiming::ExcludeDeviceLegs);
+    let job = |method| RenderJob {
+        geometry: g.clone(),
+        wall: Wall {
+            centre: DVec3::ZERO,
+            normal: DVec3::Z,
+            u_axis: DVec3::X,
+            size: [1.0, 1.0],
+            albedo: 0.7,
+        },
+        setup: CaptureSetup {
+            mode: CaptureMode::Confocal,
+            laser_origin: DVec3::new(0.0, -0.5, 1.5),
+            sensor_origin: DVec3::new(0.0, -0.5, 1.5),
+            lasers: pts.clone(),
+            sensors: pts.clone(),
+            time,
+        },
+        gamma: Gamma::Map(vec![1.0; 16]),
+        sensor: SensorModel::default(),
+        settings: RenderSettings {
+            method,
+            seed: 5,
+            threads: 2,
+            terms: Terms::default(),
+            direct: false,
+        },
+    };
+    let d = render(
+        &job(Method::Deterministic {
+            max_solid_angle_sr: 2e-5,
+            max_footprint_bins: 4.0,
+        }),
+        &|_, _| {},
+    )
+    .expect("det");
+    let m = render(
+        &job(Method::MonteCarlo {
+            samples_per_point: 40_000,
+            max_bounces: 1,
+        }),
+        &|_, _| {},
+    )
+    .expect("mc");
+    let (td, tm) = (d.transient.steady_state(), m.transient.steady_state());
+    let se = m.total_std_error.as_ref().expect("se");
+    let mut chi2 = 0.0;
+    let mut worst = 0.0f64;
+    for k in 0..16 {
+        let z = (tm[k] - td[k]) / se[k];
+        chi2 += z * z;
+        worst = worst.max(z.abs());
+        eprintln!(
+            "point {k:2}: det {:.6e}  mc {:.6e} ± {:.2e}  ({:+.3} %, {z:+.2} σ)",
+            td[k],
+            tm[k],
+            se[k],
+            100.0 * (tm[k] / td[k] - 1.0)
+        );
+        assert!(z.abs() < 4.0, "point {k}: {z:.2} σ");
+    }
+    eprintln!(
+        "chi² = {chi2:.2} over 16 points, worst {worst:.2} σ; det {:.2} s, mc {:.2} s",
+        d.stats.seconds, m.stats.seconds
+    );
+    // χ² with 16 degrees of freedom: p < 0.001 above 39.3.
+    assert!(chi2 < 39.3, "chi² {chi2}");
+    // And the shapes agree: the transients of both, per point, to a few per cent in L2.
+    for k in [0, 5, 10, 15] {
+        let (a, b) = (d.transient.transient(k), m.transient.transient(k));
+        let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
+        let den: f64 = a.iter().map(|&x| (x as f64).powi(2)).sum();
+        let e = m.std_error.as_ref().expect("se").transient(k);
+        let noise: f64 = e.iter().map(|&x| (x as f64).powi(2)).sum();
+        assert!(num < 3.0 * noise + 1e-4 * den, "point {k}: L2² {num} vs noise {noise}");
+    }
+}
