@@ -146,7 +146,7 @@ def setup_mitsuba(threads=None):
 
 
 def mt_scene_dict(mi, scene, grid, bins, bin_width_m, t_start_m, spp, seed,
-                  include_legs=False, max_depth=3):
+                  include_legs=False, max_depth=3, sampling="hgs"):
     T = mi.ScalarTransform4f
     d = {
         "type": "scene",
@@ -154,7 +154,9 @@ def mt_scene_dict(mi, scene, grid, bins, bin_width_m, t_start_m, spp, seed,
             "type": "transient_nlos_path",
             "capture_type": "confocal",
             "nlos_laser_sampling": True,
-            "nlos_hidden_geometry_sampling": True,
+            # hgs: hidden-geometry (area) sampling -- low noise, but biased on self-occluding
+            # objects (docs/mitransient.md); bsdf: cosine sampling -- unbiased, noisier.
+            "nlos_hidden_geometry_sampling": sampling == "hgs",
             "nlos_hidden_geometry_sampling_includes_relay_wall": False,
             "temporal_filter": "box",
             # max_depth 3: sensor->wall (0), wall->hidden (1), laser connection from the
@@ -206,11 +208,11 @@ def patch_obj():
 
 
 def mt_render(scene, grid, spp, bins, bin_width_m, t_start_m, seed=0, include_legs=False,
-              threads=None, max_depth=3, quiet=False):
+              threads=None, max_depth=3, quiet=False, sampling="hgs"):
     """Returns (H[T,Sx,Sy] float64, sensor_xyz[Sx,Sy,3], wall seconds)."""
     mi, dr = setup_mitsuba(threads)
     sd = mt_scene_dict(mi, scene, grid, bins, bin_width_m, t_start_m, spp, seed,
-                       include_legs, max_depth)
+                       include_legs, max_depth, sampling)
     t0 = time.time()
     sc = mi.load_dict(sd)
     integ = sc.integrator()
@@ -228,7 +230,7 @@ def mt_render(scene, grid, spp, bins, bin_width_m, t_start_m, seed=0, include_le
     H = np.transpose(H, (2, 1, 0))       # (y, x, T) -> (T, x, y), y-tal's (T, Sx, Sy)
     if not quiet:
         nsamp = grid * grid * spp
-        print(f"mitransient: {scene} {grid}x{grid} spp={spp} bins={bins}: render {secs:.2f} s "
+        print(f"mitransient: {scene} {grid}x{grid} spp={spp} bins={bins} sampling={sampling}: render {secs:.2f} s "
               f"(+{t_load:.2f} s load) = {nsamp / secs:.3g} samples/s "
               f"({dr.thread_count()} threads)", flush=True)
     return H.astype(np.float64), xyz, secs
@@ -399,7 +401,10 @@ def _scalar(f, key, default=None):
 
 def _info_text(f):
     if "scene_info" not in f:
-        return None
+        a = f.attrs.get("scene_info")
+        if a is None:
+            return None
+        return a.decode("utf-8", "replace") if isinstance(a, bytes) else str(a)
     v = f["scene_info"]
     if v.shape is None:
         return None
@@ -597,7 +602,8 @@ def mt_factor(mt, intensity=None, rho_w=None):
 
 
 def compare(ours, mt, scale_mode="auto", n_o=None, a_d=None, a_s=None, intensity=None,
-            energy_floor=1e-3, png=None, gamma_const=None, ours_wall_albedo=None, mt_wall_albedo=None):
+            energy_floor=1e-3, png=None, gamma_const=None, ours_wall_albedo=None, mt_wall_albedo=None,
+            noise_ref=None, time_rebin=1):
     rep = {"ours": ours["path"], "mt": mt["path"]}
     # -- geometry
     perm, err = match_grids(ours, mt)
@@ -642,25 +648,56 @@ def compare(ours, mt, scale_mode="auto", n_o=None, a_d=None, a_s=None, intensity
                            "scale_min": float(k.min()), "scale_max": float(k.max())}
     else:
         rep["analytic"] = {"gamma": gdesc}
+    Hm2 = None
+    if noise_ref is not None:
+        if noise_ref["H"].shape != Hm.shape or noise_ref["delta_t"] != mt["delta_t"] or noise_ref["t_start"] != mt["t_start"]:
+            raise SystemExit("--noise-ref must be a render of the same scene, grid and time axis as mt.h5")
+        Hm2 = noise_ref["H"]
     if scale_mode == "analytic":
         if k is None:
             raise SystemExit("--scale analytic needs Gamma: ours.h5 scene_info (the nlos scene JSON), "
                              "--n-o/--a-d/--a-s or --gamma-const")
         Hm_s = Hm * k[None]
+        Hm2_s = None if Hm2 is None else Hm2 * k[None]
         rep["scale_used"] = "analytic"
         rep["auto_over_analytic"] = float(auto / k.mean())
     else:
         Hm_s = Hm * auto
+        Hm2_s = None if Hm2 is None else Hm2 * auto
         rep["scale_used"] = "auto"
         if k is not None:
             rep["auto_over_analytic_mean"] = float(auto / k.mean())
-    # -- metrics (a = ours, b = reference = mitransient scaled)
+    if time_rebin > 1:
+        T = (T // time_rebin) * time_rebin
+        Ho = Ho[:T].reshape(-1, time_rebin, X, Y).sum(1)
+        Hm_s = Hm_s[:T].reshape(-1, time_rebin, X, Y).sum(1)
+        Hm2_s = None if Hm2_s is None else Hm2_s[:T].reshape(-1, time_rebin, X, Y).sum(1)
+        T = T // time_rebin
+        rep["metrics_time_rebin"] = time_rebin
+    if Hm2_s is not None:
+        # mitransient's own noise: two independent renders m1, m2 of the same scene.
+        # ||m1 - m2|| / sqrt(2) estimates ||m1 - truth||: the rel L2 a perfect (noise-free)
+        # ours would get against m1; the same for the other metrics below.
+        rep["noise_floor"] = _metrics(Hm2_s, Hm_s, energy_floor)
+        rep["noise_floor"]["rel_l2_expected_vs_truth"] = rep["noise_floor"]["rel_l2"] / math.sqrt(2)
+        rep["noise_floor"]["note"] = "metrics of a second mitransient render (--noise-ref) against the first"
+    rep.update(_metrics(Ho, Hm_s, energy_floor))
+    if png:
+        plot(Ho, Hm_s, mt, png, rep, mt["delta_t"] * max(1, time_rebin))
+    return rep
+
+
+def _metrics(Ho, Hm_s, energy_floor):
+    """Metrics of a = Ho (ours) against the reference b = Hm_s (mitransient, scaled)."""
+    rep = {}
+    T = Ho.shape[0]
     diff = Ho - Hm_s
     rep["rel_l2"] = float(np.linalg.norm(diff) / np.linalg.norm(Hm_s))
     Eo, Em = Ho.sum(0), Hm_s.sum(0)
     mask = Em > energy_floor * Em.max()
     r = Eo[mask] / Em[mask]
-    rep["energy_ratio"] = {"mean": float(r.mean()), "std": float(r.std()), "min": float(r.min()),
+    rep["energy_ratio"] = {"mean": float(r.mean()), "std": float(r.std()), "median": float(np.median(r)),
+                           "min": float(r.min()),
                            "max": float(r.max()), "points": int(mask.sum()),
                            "total": float(Eo.sum() / Em.sum())}
     po = peak_subbin(Ho.reshape(T, -1))[mask.ravel()]
@@ -670,22 +707,20 @@ def compare(ours, mt, scale_mode="auto", n_o=None, a_d=None, a_s=None, intensity
                               "median": float(np.median(sh)), "max_abs": float(np.abs(sh).max())}
     cs = centroid(Ho.reshape(T, -1))[mask.ravel()] - centroid(Hm_s.reshape(T, -1))[mask.ravel()]
     rep["mean_time_shift_bins"] = {"mean": float(cs.mean()), "std": float(cs.std()),
-                                   "max_abs": float(np.abs(cs).max())}
+                                   "median": float(np.median(cs)), "max_abs": float(np.abs(cs).max())}
     rep["ncc"] = ncc(Ho, Hm_s)
     per = [ncc(Ho.reshape(T, -1)[:, i], Hm_s.reshape(T, -1)[:, i]) for i in np.flatnonzero(mask.ravel())]
     rep["ncc_per_point_mean"] = float(np.nanmean(per))
-    if png:
-        plot(Ho, Hm_s, mt, png, rep)
     return rep
 
 
-def plot(Ho, Hm, mt, png, rep):
+def plot(Ho, Hm, mt, png, rep, dt):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     T, X, Y = Hm.shape
     iy = Y // 2
-    t = mt["t_start"] + (np.arange(T) + 0.5) * mt["delta_t"]
+    t = mt["t_start"] + (np.arange(T) + 0.5) * dt
     nz = np.flatnonzero((Hm.sum((1, 2)) + np.abs(Ho).sum((1, 2))) > 0)
     t0, t1 = (nz.min(), nz.max() + 1) if nz.size else (0, T)
     pad = max(2, (t1 - t0) // 20)
@@ -761,7 +796,8 @@ def cmd_render(a):
     Hs, secs_all = [], 0.0
     for i in range(a.seeds):
         H, xyz, secs = mt_render(a.scene, grid, a.spp, bins, bw, t0, seed=a.seed + i,
-                                 include_legs=a.include_device_legs, threads=a.threads)
+                                 include_legs=a.include_device_legs, threads=a.threads,
+                                 sampling=a.sampling)
         Hs.append(H)
         secs_all += secs
     H = np.mean(Hs, 0)
@@ -772,6 +808,7 @@ def cmd_render(a):
     if err > 1e-4:
         print(f"WARNING: mitransient scan points differ from the documented grid by {err:.3g} m")
     info = mt_info(a.scene, grid, a.spp, a.seeds, a.include_device_legs, secs_all)
+    info["sampling"] = a.sampling
     last = H[-max(1, bins // 100):].sum() / max(H.sum(), 1e-300)
     if last > 1e-4:
         print(f"WARNING: {last:.2e} of the energy is in the last 1% of bins: the window may cut the signal")
@@ -816,7 +853,9 @@ def cmd_closedform(a):
 def cmd_compare(a):
     ours = load_capture(a.ours)
     mt = load_capture(a.mt)
-    rep = compare(ours, mt, a.scale, a.n_o, a.a_d, a.a_s, a.intensity, png=a.png,
+    nref = load_capture(a.noise_ref) if a.noise_ref else None
+    rep = compare(ours, mt, a.scale, a.n_o, a.a_d, a.a_s, a.intensity, png=a.png, noise_ref=nref,
+                  time_rebin=a.time_rebin,
                   gamma_const=a.gamma_const, ours_wall_albedo=a.ours_wall_albedo,
                   mt_wall_albedo=a.mt_wall_albedo)
     txt = json.dumps(rep, indent=2)
@@ -914,6 +953,68 @@ def cmd_selftest(a):
     return 0 if ok else 1
 
 
+def cmd_hgsbias(a):
+    """Expected bias of mitransient's hidden-geometry sampling on a self-occluding object.
+
+    mitransient samples p by area on the hidden geometry, weights the first leg with p's
+    geometry, but continues from q, the first surface the ray s -> p hits. With occlusion
+    q != p and q's radiance is counted once per front-facing surface behind it. Here, on
+    the same samples: true = sum w1(p) w2(p) v(s,p);  mt = sum w1(p) w2(q(p)) (no v).
+    w2 includes the visibility q -> l. Both restricted to front-facing p (as mitransient)."""
+    pr = use_preset(a.scene)
+    grid = a.grid or 16
+    mi, dr = setup_mitsuba(a.threads)
+    sc = mi.load_dict(mt_scene_dict(mi, a.scene, grid, 10, 1.0, 0.0, 1, 0))
+    obj = [x for x in sc.shapes() if x.id() == "hidden"][0]
+    area = float(np.array(obj.surface_area()).ravel()[0])
+    xyz = scan_grid(grid).reshape(-1, 3)
+    rng = np.random.default_rng(a.seed)
+    N = a.samples
+    out = np.zeros((xyz.shape[0], 2))
+    t0 = time.time()
+
+    def leg2(S, x, n):
+        v = S - x
+        rr = dr.norm(v)
+        v /= rr
+        c1 = dr.abs(dr.dot(n, v))
+        c2 = -v.z
+        ray = mi.Ray3f(x + n * dr.sign(dr.dot(n, v)) * 1e-4, v)
+        ray.maxt = rr * (1 - 1e-3)
+        vis = ~sc.ray_test(ray)
+        return dr.select(vis & (c2 > 0), c1 * c2 / (rr * rr), 0.0)
+
+    for k, sp in enumerate(xyz):
+        u = rng.random((N, 2)).astype(np.float32)
+        ps = obj.sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
+        S = mi.Point3f(*[mi.Float(np.full(N, v, np.float32)) for v in sp])
+        O = mi.Point3f(S.x, S.y, S.z + float(mt_spawn_offset(sp)))
+        d = ps.p - S
+        r = dr.norm(d)
+        d /= r
+        ok = (d.z > 0) & (-dr.dot(ps.n, d) > 0)
+        w1 = dr.select(ok, d.z * -dr.dot(ps.n, d) / (r * r) * area, 0.0)
+        si = sc.ray_intersect(mi.Ray3f(O, d))
+        rv = mi.Ray3f(O, dr.normalize(ps.p - O))
+        rv.maxt = dr.norm(ps.p - O) * (1 - 1e-4)
+        vis = ~sc.ray_test(rv)
+        true = w1 * leg2(S, ps.p, ps.n) * dr.select(vis, 1.0, 0.0)
+        mtv = dr.select(si.is_valid(), w1 * leg2(S, si.p, si.n), 0.0)
+        out[k] = np.mean(np.array(true)), np.mean(np.array(mtv))
+    ratio = (out[:, 1] / np.where(out[:, 0] > 0, out[:, 0], np.nan)).reshape(grid, grid)
+    rep = {"scene": a.scene, "grid": grid, "samples_per_point": N, "seconds": time.time() - t0,
+           "mt_over_true_energy_weighted": float(out[:, 1].sum() / out[:, 0].sum()),
+           "mt_over_true_per_point": {"mean": float(np.nanmean(ratio)), "min": float(np.nanmin(ratio)),
+                                      "max": float(np.nanmax(ratio))},
+           "note": "front-facing occlusion overcount only; back-facing visible surfaces, which "
+                   "mitransient's HGS never samples, lower its result further"}
+    print(json.dumps(rep, indent=2))
+    if a.json:
+        rep["ratio_map_ix_iy"] = ratio.tolist()
+        with open(a.json, "w") as f:
+            json.dump(rep, f, indent=1)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -931,6 +1032,9 @@ def main(argv=None):
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--include-device-legs", action="store_true",
                    help="mitransient account_first_and_last_bounces=True (time includes |l-o| + |d-s|)")
+    r.add_argument("--sampling", choices=["hgs", "bsdf"], default="hgs",
+                   help="hgs: mitransient's hidden-geometry sampling (default; biased by self-occlusion "
+                        "on the bunny, see docs/mitransient.md); bsdf: cosine sampling, unbiased, noisier")
     r.add_argument("--threads", type=int)
     r.set_defaults(f=cmd_render)
     c = sub.add_parser("closedform", help="patch closed form in our units (photon counts)")
@@ -958,6 +1062,8 @@ def main(argv=None):
     m.add_argument("--gamma-const", type=float, help="Gamma(s) = this constant for ours")
     m.add_argument("--ours-wall-albedo", type=float, help="default: scene_info wall.albedo, else 1")
     m.add_argument("--mt-wall-albedo", type=float, help="default: mt.h5 scene_info, else 1")
+    m.add_argument("--noise-ref", help="a second mitransient render (other --seed): reports the MC noise floor")
+    m.add_argument("--time-rebin", type=int, default=1, help="sum this many bins before the metrics")
     m.add_argument("--png")
     m.add_argument("--json")
     m.set_defaults(f=cmd_compare)
@@ -967,6 +1073,14 @@ def main(argv=None):
     s.add_argument("--seeds", type=int, default=16)
     s.add_argument("--threads", type=int)
     s.set_defaults(f=cmd_selftest)
+    hb = sub.add_parser("hgsbias", help="expected self-occlusion bias of mitransient's HGS (bunny)")
+    hb.add_argument("--scene", choices=["patch", "bunny"], default="bunny")
+    hb.add_argument("--grid", type=int)
+    hb.add_argument("--samples", type=int, default=16384)
+    hb.add_argument("--seed", type=int, default=0)
+    hb.add_argument("--threads", type=int)
+    hb.add_argument("--json")
+    hb.set_defaults(f=cmd_hgsbias)
     g = sub.add_parser("geometry", help="print the scene geometry as JSON")
     g.add_argument("--scene", choices=["patch", "bunny"], required=True)
     g.add_argument("--grid", type=int)
