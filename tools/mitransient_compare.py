@@ -793,6 +793,9 @@ def cmd_render(a):
     if a.include_device_legs and a.t_start_m is None:
         # shift the window by the smallest device legs (2 |s - o|_min)
         t0 += 2 * float(np.linalg.norm(scan_grid(grid) - np.asarray(DEVICE), axis=-1).min())
+    if a.scene == "bunny" and a.sampling == "hgs":
+        print("NOTE: hidden-geometry sampling over-counts self-occluded parts of the bunny by a few % "
+              "(up to ~30 % at some points); use --sampling bsdf for an unbiased reference (docs/mitransient.md)")
     Hs, secs_all = [], 0.0
     for i in range(a.seeds):
         H, xyz, secs = mt_render(a.scene, grid, a.spp, bins, bw, t0, seed=a.seed + i,
