@@ -10,6 +10,7 @@ Subcommands
   compare    compare ours.h5 against mt.h5 (time alignment, device legs, absolute scale)
   selftest   mitransient vs the patch closed form within the Monte Carlo error, plus a
              round trip of `compare` on synthetic data
+  hgsbias    expected self-occlusion bias of mitransient's hidden-geometry sampling
   geometry   print the exact scene geometry as JSON (for writing nlos scene files)
 
 Conventions and the closed form are derived in docs/mitransient.md.
