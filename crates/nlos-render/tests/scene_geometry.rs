@@ -14,7 +14,13 @@ fn tris(obj: Value) -> Vec<[Vec3; 3]> {
     let mut v = base();
     set(&mut v, "/hidden", json!([obj]));
     let job = parse_in(&v, &scenes_dir()).unwrap_or_else(|e| panic!("{e}"));
-    job.geometry.triangles.iter().zip(&job.geometry.role).filter(|(_, r)| **r == Role::Hidden).map(|(t, _)| *t).collect()
+    job.geometry
+        .triangles
+        .iter()
+        .zip(&job.geometry.role)
+        .filter(|(_, r)| **r == Role::Hidden)
+        .map(|(t, _)| *t)
+        .collect()
 }
 
 fn close(a: Vec3, b: [f32; 3]) -> bool {
@@ -29,7 +35,11 @@ fn unit_rect() -> Value {
 fn unit_rectangle_lies_in_xy_with_known_vertices() {
     let t = tris(unit_rect());
     assert_eq!(t.len(), 2);
-    assert!(close(t[0][0], [-0.5, -0.5, 0.0]) && close(t[0][1], [0.5, -0.5, 0.0]) && close(t[0][2], [0.5, 0.5, 0.0]));
+    assert!(
+        close(t[0][0], [-0.5, -0.5, 0.0])
+            && close(t[0][1], [0.5, -0.5, 0.0])
+            && close(t[0][2], [0.5, 0.5, 0.0])
+    );
     assert!(close(t[1][2], [-0.5, 0.5, 0.0]));
 }
 
@@ -42,7 +52,11 @@ fn rotation_90_about_x_maps_y_to_z() {
     assert!(close(t[0][0], [-0.5, 0.0, -0.5]), "{:?}", t[0][0]);
     assert!(close(t[0][2], [0.5, 0.0, 0.5]), "{:?}", t[0][2]);
     // The same as axis-angle.
-    set(&mut o, "/rotation", json!({"axis": [2, 0, 0], "angle_deg": 90}));
+    set(
+        &mut o,
+        "/rotation",
+        json!({"axis": [2, 0, 0], "angle_deg": 90}),
+    );
     let u = tris(o);
     for (a, b) in t.iter().flatten().zip(u.iter().flatten()) {
         assert!((*a - *b).length() < 1e-6);
@@ -65,7 +79,11 @@ fn scale_then_rotate_then_translate() {
     // p' = T + R·(S·p): scale x by 2, rotate 90° about z, move by (1, 2, 3).
     let mut o = unit_rect();
     set(&mut o, "/scale", json!([2, 1, 1]));
-    set(&mut o, "/rotation", json!({"axis": [0, 0, 1], "angle_deg": 90}));
+    set(
+        &mut o,
+        "/rotation",
+        json!({"axis": [0, 0, 1], "angle_deg": 90}),
+    );
     set(&mut o, "/translation", json!([1, 2, 3]));
     let t = tris(o);
     // (0.5, 0.5, 0) → S (1, 0.5, 0) → Rz (−0.5, 1, 0) → T (0.5, 3, 3).
@@ -80,7 +98,12 @@ fn scale_then_rotate_then_translate() {
 fn fit_normalises_the_bounding_box_before_the_transform() {
     let obj = json!({"mesh": "meshes/spot.obj", "fit": {"size_m": 0.5, "center": [0.1, 0.2, 0.6]}});
     let t = tris(obj);
-    let (lo, hi) = t.iter().flatten().fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
+    let (lo, hi) = t
+        .iter()
+        .flatten()
+        .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(l, h), v| {
+            (l.min(*v), h.max(*v))
+        });
     assert!(((hi - lo).max_element() - 0.5).abs() < 1e-5);
     assert!(((lo + hi) * 0.5 - Vec3::new(0.1, 0.2, 0.6)).length() < 1e-5);
 
@@ -88,7 +111,12 @@ fn fit_normalises_the_bounding_box_before_the_transform() {
     let obj = json!({"mesh": "meshes/spot.obj", "fit": {"size_m": 0.5, "center": [0, 0, 1]},
                      "rotation": {"euler_deg": [0, 0, 90]}});
     let t = tris(obj);
-    let (lo, hi) = t.iter().flatten().fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
+    let (lo, hi) = t
+        .iter()
+        .flatten()
+        .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(l, h), v| {
+            (l.min(*v), h.max(*v))
+        });
     assert!(((lo + hi) * 0.5 - Vec3::new(0.0, 0.0, 1.0)).length() < 1e-5);
     // Spot's largest extent is along z, so a rotation about z keeps it 0.5 m deep.
     assert!(((hi - lo).z - 0.5).abs() < 1e-5);
@@ -96,25 +124,57 @@ fn fit_normalises_the_bounding_box_before_the_transform() {
 
 #[test]
 fn procedural_shapes_have_the_documented_resolution() {
-    let shape = |kind, size: Option<[f64; 2]>, r: Option<f64>, sub: Option<u32>, seg: Option<u32>| ShapeSpec {
-        kind,
-        size_m: size,
-        radius_m: r,
-        subdivisions: sub,
-        segments: seg,
-    };
-    assert_eq!(shape_triangles(&shape(ShapeKind::Rectangle, Some([1.0, 2.0]), None, Some(3), None)).unwrap().len(), 18);
-    assert_eq!(shape_triangles(&shape(ShapeKind::Disk, None, Some(0.2), None, None)).unwrap().len(), 64);
-    assert_eq!(shape_triangles(&shape(ShapeKind::Disk, None, Some(0.2), None, Some(8))).unwrap().len(), 8);
+    let shape =
+        |kind, size: Option<[f64; 2]>, r: Option<f64>, sub: Option<u32>, seg: Option<u32>| {
+            ShapeSpec {
+                kind,
+                size_m: size,
+                radius_m: r,
+                subdivisions: sub,
+                segments: seg,
+            }
+        };
+    assert_eq!(
+        shape_triangles(&shape(
+            ShapeKind::Rectangle,
+            Some([1.0, 2.0]),
+            None,
+            Some(3),
+            None
+        ))
+        .unwrap()
+        .len(),
+        18
+    );
+    assert_eq!(
+        shape_triangles(&shape(ShapeKind::Disk, None, Some(0.2), None, None))
+            .unwrap()
+            .len(),
+        64
+    );
+    assert_eq!(
+        shape_triangles(&shape(ShapeKind::Disk, None, Some(0.2), None, Some(8)))
+            .unwrap()
+            .len(),
+        8
+    );
     let sphere = shape_triangles(&shape(ShapeKind::Sphere, None, Some(0.3), None, None)).unwrap();
     assert_eq!(sphere.len(), 20 * 4usize.pow(3));
     for v in sphere.iter().flatten() {
         assert!((v.length() - 0.3).abs() < 1e-12);
     }
-    let area: f64 = sphere.iter().map(|[a, b, c]| 0.5 * (*b - *a).cross(*c - *a).length()).sum();
+    let area: f64 = sphere
+        .iter()
+        .map(|[a, b, c]| 0.5 * (*b - *a).cross(*c - *a).length())
+        .sum();
     let exact = 4.0 * std::f64::consts::PI * 0.09;
     assert!((area / exact - 1.0).abs() < 0.01, "{area} vs {exact}");
-    assert_eq!(shape_triangles(&shape(ShapeKind::Sphere, None, Some(1.0), Some(0), None)).unwrap().len(), 20);
+    assert_eq!(
+        shape_triangles(&shape(ShapeKind::Sphere, None, Some(1.0), Some(0), None))
+            .unwrap()
+            .len(),
+        20
+    );
     let disk = shape_triangles(&shape(ShapeKind::Disk, None, Some(0.2), None, Some(4))).unwrap();
     assert!((disk[0][1] - DVec3::new(0.2, 0.0, 0.0)).length() < 1e-12);
 }
@@ -151,19 +211,36 @@ fn gltf_node_transforms_are_applied() {
 fn wall_triangles_and_materials_are_added() {
     let mut v = base();
     set(&mut v, "/wall/albedo", json!(0.6));
-    set(&mut v, "/hidden/0/material", json!({"type": "retroreflective", "kd": 0.1, "ks": 0.8, "exponent": 40}));
+    set(
+        &mut v,
+        "/hidden/0/material",
+        json!({"type": "retroreflective", "kd": 0.1, "ks": 0.8, "exponent": 40}),
+    );
     let job = parse(&v).unwrap();
     let g = &job.geometry;
     assert_eq!(g.triangles.len(), 4);
-    assert_eq!(g.role, vec![Role::Hidden, Role::Hidden, Role::Wall, Role::Wall]);
-    assert_eq!(g.materials, vec![
-        Material::Retroreflective { kd: 0.1, ks: 0.8, exponent: 40.0 },
-        Material::Lambertian { albedo: 0.6 },
-    ]);
+    assert_eq!(
+        g.role,
+        vec![Role::Hidden, Role::Hidden, Role::Wall, Role::Wall]
+    );
+    assert_eq!(
+        g.materials,
+        vec![
+            Material::Retroreflective {
+                kd: 0.1,
+                ks: 0.8,
+                exponent: 40.0
+            },
+            Material::Lambertian { albedo: 0.6 },
+        ]
+    );
     assert_eq!(&g.triangles[2..], &job.wall.triangles());
     // Default material: Lambertian, albedo 1.
     let job = parse(&base()).unwrap();
-    assert_eq!(job.geometry.materials[0], Material::Lambertian { albedo: 1.0 });
+    assert_eq!(
+        job.geometry.materials[0],
+        Material::Lambertian { albedo: 1.0 }
+    );
 }
 
 #[test]
@@ -179,20 +256,41 @@ fn defaults_are_the_documented_ones() {
     assert_eq!(job.gamma, nlos_render::Gamma::Map(vec![1.0; 16]));
     assert_eq!(job.sensor, nlos_core::SensorModel::default());
     let s = &job.settings;
-    assert_eq!(s.method, nlos_render::Method::Deterministic { max_solid_angle_sr: 1e-3, max_footprint_bins: 0.5 });
+    assert_eq!(
+        s.method,
+        nlos_render::Method::Deterministic {
+            max_solid_angle_sr: 1e-3,
+            max_footprint_bins: 0.5
+        }
+    );
     assert_eq!((s.seed, s.threads, s.direct), (0, 0, false));
     assert_eq!(s.terms, nlos_render::Terms::default());
     assert!(!s.terms.interreflection && s.terms.visibility);
 
     let mut v = base();
-    set(&mut v, "/render", json!({"method": {"type": "monte_carlo"}, "terms": {"visibility": false}, "direct": true}));
+    set(
+        &mut v,
+        "/render",
+        json!({"method": {"type": "monte_carlo"}, "terms": {"visibility": false}, "direct": true}),
+    );
     set(&mut v, "/sensor", json!({"jitter": {"sigma_ps": 50}}));
     set(&mut v, "/time/bin_width", json!({"ns": 0.008}));
     set(&mut v, "/time/start", json!({"m": 0.5}));
     let job = parse(&v).unwrap();
-    assert_eq!(job.settings.method, nlos_render::Method::MonteCarlo { samples_per_point: 4096, max_bounces: 3 });
-    assert!(!job.settings.terms.visibility && job.settings.terms.wall_cos_laser && job.settings.direct);
-    assert_eq!(job.sensor.jitter, Some(nlos_core::JitterModel::gaussian(50.0)));
+    assert_eq!(
+        job.settings.method,
+        nlos_render::Method::MonteCarlo {
+            samples_per_point: 4096,
+            max_bounces: 3
+        }
+    );
+    assert!(
+        !job.settings.terms.visibility && job.settings.terms.wall_cos_laser && job.settings.direct
+    );
+    assert_eq!(
+        job.sensor.jitter,
+        Some(nlos_core::JitterModel::gaussian(50.0))
+    );
     assert!((job.setup.time.bin_width_ps() - 8.0).abs() < 1e-9);
     assert_eq!(job.setup.time.t_start_m, 0.5);
 
@@ -201,6 +299,10 @@ fn defaults_are_the_documented_ones() {
     remove(&mut v, "/wall/u_axis");
     assert_eq!(parse(&v).unwrap().wall.u_axis, DVec3::X);
     set(&mut v, "/wall/normal", json!([1, 0, 0]));
-    set(&mut v, "/capture/scan", json!({"type": "grid", "n": [1, 1]}));
+    set(
+        &mut v,
+        "/capture/scan",
+        json!({"type": "grid", "n": [1, 1]}),
+    );
     assert_eq!(parse(&v).unwrap().wall.u_axis, DVec3::Y);
 }

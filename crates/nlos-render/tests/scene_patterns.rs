@@ -15,7 +15,11 @@ use serde_json::{json, Value};
 fn tilted() -> Value {
     let mut v = base();
     let (s, c) = (0.3f64.sin(), 0.3f64.cos());
-    set(&mut v, "/wall", json!({"center": [1, 2, 3], "normal": [0, s, c], "u_axis": [1, 0, 0], "size_m": [1.6, 1.2], "albedo": 0.7}));
+    set(
+        &mut v,
+        "/wall",
+        json!({"center": [1, 2, 3], "normal": [0, s, c], "u_axis": [1, 0, 0], "size_m": [1.6, 1.2], "albedo": 0.7}),
+    );
     set(&mut v, "/hidden/0/translation", json!([1, 2, 3.5]));
     v
 }
@@ -44,7 +48,10 @@ fn assert_on_wall(w: &Wall, s: &ScanPoints) {
 #[test]
 fn grid_has_nx_ny_cell_centres_in_ix_major_order() {
     let v = tilted();
-    let (w, s) = scan(&v, json!({"type": "grid", "n": [5, 3], "size_m": [1.0, 0.6], "center_uv": [0.1, -0.2]}));
+    let (w, s) = scan(
+        &v,
+        json!({"type": "grid", "n": [5, 3], "size_m": [1.0, 0.6], "center_uv": [0.1, -0.2]}),
+    );
     assert_eq!(s.len(), 15);
     assert_eq!(s.grid, Some([5, 3]));
     assert_on_wall(&w, &s);
@@ -64,7 +71,10 @@ fn grid_has_nx_ny_cell_centres_in_ix_major_order() {
 #[test]
 fn circles_are_rings_of_equal_radius_steps() {
     let v = tilted();
-    let (w, s) = scan(&v, json!({"type": "circles", "rings": 3, "points_per_ring": 12, "radius_m": 0.45}));
+    let (w, s) = scan(
+        &v,
+        json!({"type": "circles", "rings": 3, "points_per_ring": 12, "radius_m": 0.45}),
+    );
     assert_eq!(s.len(), 36);
     assert_eq!(s.grid, None);
     assert_on_wall(&w, &s);
@@ -79,7 +89,8 @@ fn circles_are_rings_of_equal_radius_steps() {
 #[test]
 fn random_is_seeded_uniform_in_its_rectangle() {
     let v = tilted();
-    let pat = |seed: u64| json!({"type": "random", "count": 2000, "size_m": [0.8, 0.4], "seed": seed});
+    let pat =
+        |seed: u64| json!({"type": "random", "count": 2000, "size_m": [0.8, 0.4], "seed": seed});
     let (w, s1) = scan(&v, pat(5));
     let (_, s2) = scan(&v, pat(5));
     let (_, s3) = scan(&v, pat(6));
@@ -110,10 +121,14 @@ fn spiral_fills_its_disk() {
     let (w, s) = scan(&v, json!({"type": "spiral", "count": 300, "radius_m": 0.5}));
     assert_eq!(s.len(), 300);
     assert_on_wall(&w, &s);
-    let r: Vec<f64> = s.points.iter().map(|p| {
-        let (a, b, _) = uv(&w, *p);
-        (a * a + b * b).sqrt()
-    }).collect();
+    let r: Vec<f64> = s
+        .points
+        .iter()
+        .map(|p| {
+            let (a, b, _) = uv(&w, *p);
+            (a * a + b * b).sqrt()
+        })
+        .collect();
     assert!(r.iter().all(|&x| x <= 0.5));
     // Equal-area: half the points inside r = R/√2.
     let inner = r.iter().filter(|&&x| x < 0.5 / 2f64.sqrt()).count();
@@ -128,10 +143,21 @@ fn explicit_points_from_list_csv_and_json() {
     let (w, s) = scan(&v, json!({"type": "grid", "n": [1, 1]}));
     let p = w.centre + w.u_axis * 0.1 + w.v_axis() * 0.2;
     let q = w.centre - w.u_axis * 0.3;
-    fs::write(dir.path().join("xyz.csv"), format!("# two points\nx,y,z\n{},{},{}\n{} {} {}\n", p.x, p.y, p.z, q.x, q.y, q.z)).unwrap();
+    fs::write(
+        dir.path().join("xyz.csv"),
+        format!(
+            "# two points\nx,y,z\n{},{},{}\n{} {} {}\n",
+            p.x, p.y, p.z, q.x, q.y, q.z
+        ),
+    )
+    .unwrap();
     fs::write(dir.path().join("uv.csv"), "u;v\n0.1;0.2\n-0.3;0\n").unwrap();
     fs::write(dir.path().join("uv.json"), "[[0.1, 0.2], [-0.3, 0]]").unwrap();
-    fs::write(dir.path().join("xyz.json"), serde_json::to_string(&[p.to_array(), q.to_array()]).unwrap()).unwrap();
+    fs::write(
+        dir.path().join("xyz.json"),
+        serde_json::to_string(&[p.to_array(), q.to_array()]).unwrap(),
+    )
+    .unwrap();
     let _ = s;
     for f in ["xyz.csv", "uv.csv", "uv.json", "xyz.json"] {
         let mut v2 = v.clone();
@@ -139,11 +165,18 @@ fn explicit_points_from_list_csv_and_json() {
         let job = parse_in(&v2, dir.path()).unwrap_or_else(|e| panic!("{f}: {e}"));
         let s = &job.setup.sensors;
         assert_eq!(s.len(), 2, "{f}");
-        assert!((s.points[0] - p).length() < 1e-9 && (s.points[1] - q).length() < 1e-9, "{f}");
+        assert!(
+            (s.points[0] - p).length() < 1e-9 && (s.points[1] - q).length() < 1e-9,
+            "{f}"
+        );
         assert_on_wall(&job.wall, s);
     }
     let mut v2 = v.clone();
-    set(&mut v2, "/capture/scan", json!({"type": "list", "points": [p.to_array(), q.to_array()]}));
+    set(
+        &mut v2,
+        "/capture/scan",
+        json!({"type": "list", "points": [p.to_array(), q.to_array()]}),
+    );
     let job = parse(&v2).unwrap();
     assert_eq!(job.setup.sensors.len(), 2);
 }
@@ -153,8 +186,16 @@ fn capture_modes_pair_lasers_and_sensors() {
     let mut v = base();
     set(&mut v, "/capture/mode", json!("exhaustive"));
     remove(&mut v, "/capture/scan");
-    set(&mut v, "/capture/lasers", json!({"type": "grid", "n": [2, 3]}));
-    set(&mut v, "/capture/sensors", json!({"type": "spiral", "count": 7, "radius_m": 0.3}));
+    set(
+        &mut v,
+        "/capture/lasers",
+        json!({"type": "grid", "n": [2, 3]}),
+    );
+    set(
+        &mut v,
+        "/capture/sensors",
+        json!({"type": "spiral", "count": 7, "radius_m": 0.3}),
+    );
     let job = parse(&v).unwrap();
     assert_eq!((job.setup.lasers.len(), job.setup.sensors.len()), (6, 7));
     job.setup.empty_capture().unwrap();
@@ -163,7 +204,11 @@ fn capture_modes_pair_lasers_and_sensors() {
     set(&mut v, "/capture/mode", json!("single_laser"));
     remove(&mut v, "/capture/scan");
     set(&mut v, "/capture/laser_point", json!([0.2, -0.1, 0]));
-    set(&mut v, "/capture/sensors", json!({"type": "circles", "rings": 2, "points_per_ring": 5, "radius_m": 0.3}));
+    set(
+        &mut v,
+        "/capture/sensors",
+        json!({"type": "circles", "rings": 2, "points_per_ring": 5, "radius_m": 0.3}),
+    );
     let job = parse(&v).unwrap();
     assert_eq!(job.setup.lasers.points, vec![DVec3::new(0.2, -0.1, 0.0)]);
     assert_eq!(job.setup.sensors.len(), 10);
@@ -171,9 +216,16 @@ fn capture_modes_pair_lasers_and_sensors() {
 
     // Γ as an inline map or a file, one value per sensor point.
     let dir = tempfile::tempdir().unwrap();
-    fs::write(dir.path().join("g.json"), "[[1, 2, 3, 4, 5], [6, 7, 8, 9, 10]]").unwrap();
+    fs::write(
+        dir.path().join("g.json"),
+        "[[1, 2, 3, 4, 5], [6, 7, 8, 9, 10]]",
+    )
+    .unwrap();
     let mut v2 = v.clone();
     set(&mut v2, "/gamma", json!({"map_file": "g.json"}));
     let job = parse_in(&v2, dir.path()).unwrap();
-    assert_eq!(job.gamma, nlos_render::Gamma::Map((1..=10).map(f64::from).collect()));
+    assert_eq!(
+        job.gamma,
+        nlos_render::Gamma::Map((1..=10).map(f64::from).collect())
+    );
 }

@@ -6,7 +6,9 @@ use std::path::Path;
 
 use glam::{DAffine3, DMat3, DMat4, DVec3, Vec3};
 
-use super::spec::{HiddenSpec, MaterialKind, MaterialSpec, RotationSpec, Scale, ShapeKind, ShapeSpec};
+use super::spec::{
+    HiddenSpec, MaterialKind, MaterialSpec, RotationSpec, Scale, ShapeKind, ShapeSpec,
+};
 use super::{Ctx, SceneError};
 use crate::world::Material;
 
@@ -27,7 +29,10 @@ pub fn shape_triangles(s: &ShapeSpec) -> Result<Vec<Tri>, (String, String)> {
         if v.is_finite() && v > 0.0 {
             Ok(v)
         } else {
-            Err((f.to_string(), format!("expected a positive number, got {v}")))
+            Err((
+                f.to_string(),
+                format!("expected a positive number, got {v}"),
+            ))
         }
     };
     let (allowed, name): (&[&str], &str) = match s.kind {
@@ -42,24 +47,43 @@ pub fn shape_triangles(s: &ShapeSpec) -> Result<Vec<Tri>, (String, String)> {
         ("segments", s.segments.is_some()),
     ] {
         if set && !allowed.contains(&f) {
-            return err(f, format!("does not apply to a {name} (it takes: type, {})", allowed.join(", ")));
+            return err(
+                f,
+                format!(
+                    "does not apply to a {name} (it takes: type, {})",
+                    allowed.join(", ")
+                ),
+            );
         }
     }
-    let limit = |f: &str, v: Option<u32>, (def, max): (u32, u32), min: u32| -> Result<u32, (String, String)> {
+    let limit = |f: &str,
+                 v: Option<u32>,
+                 (def, max): (u32, u32),
+                 min: u32|
+     -> Result<u32, (String, String)> {
         let v = v.unwrap_or(def);
         if v < min || v > max {
-            return Err((f.to_string(), format!("expected an integer in [{min}, {max}], got {v}")));
+            return Err((
+                f.to_string(),
+                format!("expected an integer in [{min}, {max}], got {v}"),
+            ));
         }
         Ok(v)
     };
     match s.kind {
         ShapeKind::Rectangle => {
-            let Some(size) = s.size_m else { return err("size_m", "is required by a rectangle".into()) };
+            let Some(size) = s.size_m else {
+                return err("size_m", "is required by a rectangle".into());
+            };
             let w = positive("size_m[0]", size[0])?;
             let h = positive("size_m[1]", size[1])?;
             let n = limit("subdivisions", s.subdivisions, RECTANGLE_SUBDIVISIONS, 1)? as usize;
             let p = |i: usize, j: usize| {
-                DVec3::new((i as f64 / n as f64 - 0.5) * w, (j as f64 / n as f64 - 0.5) * h, 0.0)
+                DVec3::new(
+                    (i as f64 / n as f64 - 0.5) * w,
+                    (j as f64 / n as f64 - 0.5) * h,
+                    0.0,
+                )
             };
             let mut t = Vec::with_capacity(2 * n * n);
             for i in 0..n {
@@ -72,7 +96,9 @@ pub fn shape_triangles(s: &ShapeSpec) -> Result<Vec<Tri>, (String, String)> {
             Ok(t)
         }
         ShapeKind::Disk => {
-            let Some(r) = s.radius_m else { return err("radius_m", "is required by a disk".into()) };
+            let Some(r) = s.radius_m else {
+                return err("radius_m", "is required by a disk".into());
+            };
             let r = positive("radius_m", r)?;
             let n = limit("segments", s.segments, DISK_SEGMENTS, 3)? as usize;
             let p = |k: usize| {
@@ -82,7 +108,9 @@ pub fn shape_triangles(s: &ShapeSpec) -> Result<Vec<Tri>, (String, String)> {
             Ok((0..n).map(|k| [DVec3::ZERO, p(k), p(k + 1)]).collect())
         }
         ShapeKind::Sphere => {
-            let Some(r) = s.radius_m else { return err("radius_m", "is required by a sphere".into()) };
+            let Some(r) = s.radius_m else {
+                return err("radius_m", "is required by a sphere".into());
+            };
             let r = positive("radius_m", r)?;
             let n = limit("subdivisions", s.subdivisions, SPHERE_SUBDIVISIONS, 0)?;
             Ok(icosphere(n).into_iter().map(|t| t.map(|v| v * r)).collect())
@@ -169,7 +197,10 @@ pub fn rotation_matrix(r: &RotationSpec) -> Result<DMat3, (String, String)> {
             let a = DVec3::from_array(axis);
             let len = a.length();
             if !len.is_finite() || len < 1e-12 {
-                return Err(("axis".into(), "is a zero vector; expected a direction".into()));
+                return Err((
+                    "axis".into(),
+                    "is a zero vector; expected a direction".into(),
+                ));
             }
             if !angle.is_finite() {
                 return Err(("angle_deg".into(), "expected a finite number".into()));
@@ -178,35 +209,59 @@ pub fn rotation_matrix(r: &RotationSpec) -> Result<DMat3, (String, String)> {
         }
         (None, Some(_), None) => Err(("angle_deg".into(), "is required with axis".into())),
         (None, None, Some(_)) => Err(("axis".into(), "is required with angle_deg".into())),
-        (None, None, None) => Err(("euler_deg".into(), "give euler_deg, or axis and angle_deg".into())),
-        _ => Err(("euler_deg".into(), "give either euler_deg or axis + angle_deg, not both".into())),
+        (None, None, None) => Err((
+            "euler_deg".into(),
+            "give euler_deg, or axis and angle_deg".into(),
+        )),
+        _ => Err((
+            "euler_deg".into(),
+            "give either euler_deg or axis + angle_deg, not both".into(),
+        )),
     }
 }
 
 fn material(m: Option<&MaterialSpec>, path: &str, ctx: &Ctx) -> Result<Material, SceneError> {
-    let Some(m) = m else { return Ok(Material::Lambertian { albedo: 1.0 }) };
+    let Some(m) = m else {
+        return Ok(Material::Lambertian { albedo: 1.0 });
+    };
     let (name, allowed): (&str, &[&str]) = match m.kind {
         MaterialKind::Lambertian => ("lambertian", &["albedo"]),
         MaterialKind::Phong => ("phong", &["kd", "ks", "exponent"]),
         MaterialKind::Retroreflective => ("retroreflective", &["kd", "ks", "exponent"]),
     };
-    for (f, v) in [("albedo", m.albedo), ("kd", m.kd), ("ks", m.ks), ("exponent", m.exponent)] {
+    for (f, v) in [
+        ("albedo", m.albedo),
+        ("kd", m.kd),
+        ("ks", m.ks),
+        ("exponent", m.exponent),
+    ] {
         if v.is_some() && !allowed.contains(&f) {
             return Err(ctx.field(
                 format!("{path}.{f}"),
-                format!("does not apply to a {name} material (it takes: type, {})", allowed.join(", ")),
+                format!(
+                    "does not apply to a {name} material (it takes: type, {})",
+                    allowed.join(", ")
+                ),
             ));
         }
     }
-    let req = |f: &str, v: Option<f64>| v.ok_or_else(|| ctx.field(format!("{path}.{f}"), format!("is required by a {name} material")));
+    let req = |f: &str, v: Option<f64>| {
+        v.ok_or_else(|| {
+            ctx.field(
+                format!("{path}.{f}"),
+                format!("is required by a {name} material"),
+            )
+        })
+    };
     Ok(match m.kind {
-        MaterialKind::Lambertian => {
-            Material::Lambertian { albedo: ctx.in01(&format!("{path}.albedo"), m.albedo.unwrap_or(1.0))? }
-        }
+        MaterialKind::Lambertian => Material::Lambertian {
+            albedo: ctx.in01(&format!("{path}.albedo"), m.albedo.unwrap_or(1.0))?,
+        },
         MaterialKind::Phong | MaterialKind::Retroreflective => {
             let kd = ctx.in01(&format!("{path}.kd"), req("kd", m.kd)?)?;
             let ks = ctx.in01(&format!("{path}.ks"), req("ks", m.ks)?)?;
-            let exponent = ctx.non_negative(&format!("{path}.exponent"), req("exponent", m.exponent)?)?;
+            let exponent =
+                ctx.non_negative(&format!("{path}.exponent"), req("exponent", m.exponent)?)?;
             if m.kind == MaterialKind::Phong {
                 Material::Phong { kd, ks, exponent }
             } else {
@@ -217,18 +272,29 @@ fn material(m: Option<&MaterialSpec>, path: &str, ctx: &Ctx) -> Result<Material,
 }
 
 /// The triangles (world frame, f32) and material of one hidden object.
-pub(crate) fn build_hidden(h: &HiddenSpec, path: &str, ctx: &Ctx) -> Result<(Vec<[Vec3; 3]>, Material), SceneError> {
+pub(crate) fn build_hidden(
+    h: &HiddenSpec,
+    path: &str,
+    ctx: &Ctx,
+) -> Result<(Vec<[Vec3; 3]>, Material), SceneError> {
     let material = material(h.material.as_ref(), &format!("{path}.material"), ctx)?;
     let (tris, source) = match (&h.mesh, &h.shape) {
-        (Some(_), Some(_)) => return Err(ctx.field(format!("{path}.shape"), "give either mesh or shape, not both")),
+        (Some(_), Some(_)) => {
+            return Err(ctx.field(
+                format!("{path}.shape"),
+                "give either mesh or shape, not both",
+            ))
+        }
         (None, None) => return Err(ctx.field(path, "needs a mesh (file) or a shape")),
         (Some(rel), None) => {
             let file = ctx.resolve(rel);
-            let tris = load_mesh(&file).map_err(|m| ctx.referenced(format!("{path}.mesh"), &file, m))?;
+            let tris =
+                load_mesh(&file).map_err(|m| ctx.referenced(format!("{path}.mesh"), &file, m))?;
             (tris, Some(file))
         }
         (None, Some(s)) => {
-            let tris = shape_triangles(s).map_err(|(f, m)| ctx.field(format!("{path}.shape.{f}"), m))?;
+            let tris =
+                shape_triangles(s).map_err(|(f, m)| ctx.field(format!("{path}.shape.{f}"), m))?;
             (tris, None)
         }
     };
@@ -244,12 +310,17 @@ pub(crate) fn build_hidden(h: &HiddenSpec, path: &str, ctx: &Ctx) -> Result<(Vec
     let mut pre = DAffine3::IDENTITY;
     if let Some(fit) = &h.fit {
         let size = ctx.positive(&format!("{path}.fit.size_m"), fit.size_m)?;
-        let (lo, hi) = tris.iter().flatten().fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), v| {
-            (lo.min(*v), hi.max(*v))
-        });
+        let (lo, hi) = tris
+            .iter()
+            .flatten()
+            .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(*v), hi.max(*v))
+            });
         let ext = (hi - lo).max_element();
         if !(ext.is_finite() && ext > 0.0) {
-            return Err(src_err(format!("cannot fit a mesh whose bounding box has extent {ext}")));
+            return Err(src_err(format!(
+                "cannot fit a mesh whose bounding box has extent {ext}"
+            )));
         }
         let k = size / ext;
         pre = DAffine3::from_scale(DVec3::splat(k)) * DAffine3::from_translation(-(lo + hi) * 0.5);
@@ -266,12 +337,17 @@ pub(crate) fn build_hidden(h: &HiddenSpec, path: &str, ctx: &Ctx) -> Result<(Vec
     };
     let r = match &h.rotation {
         None => DMat3::IDENTITY,
-        Some(r) => rotation_matrix(r).map_err(|(f, m)| ctx.field(format!("{path}.rotation.{f}"), m))?,
+        Some(r) => {
+            rotation_matrix(r).map_err(|(f, m)| ctx.field(format!("{path}.rotation.{f}"), m))?
+        }
     };
     let centre = h.fit.as_ref().and_then(|f| f.center);
     let t = match (h.translation, centre) {
         (Some(_), Some(_)) => {
-            return Err(ctx.field(format!("{path}.translation"), "give either translation or fit.center, not both"))
+            return Err(ctx.field(
+                format!("{path}.translation"),
+                "give either translation or fit.center, not both",
+            ))
         }
         (Some(t), None) => ctx.finite3(&format!("{path}.translation"), t)?,
         (None, Some(c)) => ctx.finite3(&format!("{path}.fit.center"), c)?,
@@ -286,7 +362,9 @@ pub(crate) fn build_hidden(h: &HiddenSpec, path: &str, ctx: &Ctx) -> Result<(Vec
     for (i, tri) in tris.iter().enumerate() {
         let w = tri.map(|v| m.transform_point3(v).as_vec3());
         if w.iter().any(|v| !v.is_finite()) {
-            return Err(src_err(format!("triangle {i} has a non-finite vertex after the transform (overflow?)")));
+            return Err(src_err(format!(
+                "triangle {i} has a non-finite vertex after the transform (overflow?)"
+            )));
         }
         let [a, b, c] = w.map(|v| v.as_dvec3());
         let area = 0.5 * (b - a).cross(c - a).length();
@@ -299,14 +377,16 @@ pub(crate) fn build_hidden(h: &HiddenSpec, path: &str, ctx: &Ctx) -> Result<(Vec
     }
     if degenerate > 0 && !h.drop_degenerate {
         return Err(src_err(format!(
-            "{degenerate} degenerate (zero-area, ≤ {DEGENERATE_AREA_M2} m²) triangle(s) of {}, the first is triangle {}; \
+            "{degenerate} degenerate (zero-area, ≤ {DEGENERATE_AREA_M2:e} m²) triangle(s) of {}, the first is triangle {}; \
              fix the mesh or set \"drop_degenerate\": true on this object to drop them",
             tris.len(),
             first.unwrap_or(0)
         )));
     }
     if out.is_empty() {
-        return Err(src_err("has no triangles left after dropping degenerate ones".into()));
+        return Err(src_err(
+            "has no triangles left after dropping degenerate ones".into(),
+        ));
     }
     Ok((out, material))
 }
@@ -314,11 +394,17 @@ pub(crate) fn build_hidden(h: &HiddenSpec, path: &str, ctx: &Ctx) -> Result<(Vec
 /// Loads a mesh file by extension: `.obj`, `.gltf`, `.glb`. Positions only.
 pub fn load_mesh(file: &Path) -> Result<Vec<[DVec3; 3]>, String> {
     let bytes = std::fs::read(file).map_err(|e| format!("cannot read the mesh file: {e}"))?;
-    let ext = file.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let ext = file
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     match ext.as_str() {
         "obj" => load_obj(&bytes),
         "gltf" | "glb" => load_gltf(&bytes, file.parent().unwrap_or(Path::new("."))),
-        other => Err(format!("unsupported mesh format {other:?} (use .obj, .gltf or .glb)")),
+        other => Err(format!(
+            "unsupported mesh format {other:?} (use .obj, .gltf or .glb)"
+        )),
     }
 }
 
@@ -330,8 +416,11 @@ fn check_vertices(pos: &[[f64; 3]]) -> Result<(), String> {
 }
 
 fn index_tris(pos: &[[f64; 3]], idx: &[u32], what: &str) -> Result<Vec<Tri>, String> {
-    if idx.len() % 3 != 0 {
-        return Err(format!("{what}: index count {} is not a multiple of 3", idx.len()));
+    if !idx.len().is_multiple_of(3) {
+        return Err(format!(
+            "{what}: index count {} is not a multiple of 3",
+            idx.len()
+        ));
     }
     let mut out = Vec::with_capacity(idx.len() / 3);
     for (t, c) in idx.chunks_exact(3).enumerate() {
@@ -339,7 +428,10 @@ fn index_tris(pos: &[[f64; 3]], idx: &[u32], what: &str) -> Result<Vec<Tri>, Str
         for k in 0..3 {
             let i = c[k] as usize;
             let p = pos.get(i).ok_or_else(|| {
-                format!("{what}: triangle {t} refers to vertex {i}, but there are {} vertices", pos.len())
+                format!(
+                    "{what}: triangle {t} refers to vertex {i}, but there are {} vertices",
+                    pos.len()
+                )
             })?;
             tri[k] = DVec3::from_array(*p);
         }
@@ -350,16 +442,30 @@ fn index_tris(pos: &[[f64; 3]], idx: &[u32], what: &str) -> Result<Vec<Tri>, Str
 
 /// OBJ via tobj: faces triangulated as fans, materials ignored.
 fn load_obj(bytes: &[u8]) -> Result<Vec<Tri>, String> {
-    let opts = tobj::LoadOptions { triangulate: true, single_index: false, ignore_points: true, ignore_lines: true };
+    let opts = tobj::LoadOptions {
+        triangulate: true,
+        single_index: false,
+        ignore_points: true,
+        ignore_lines: true,
+    };
     let mut reader = std::io::BufReader::new(bytes);
-    let (models, _materials) = tobj::load_obj_buf(&mut reader, &opts, |_| Err(tobj::LoadError::OpenFileFailed))
-        .map_err(|e| format!("malformed OBJ: {e}"))?;
+    let (models, _materials) =
+        tobj::load_obj_buf(&mut reader, &opts, |_| Err(tobj::LoadError::OpenFileFailed))
+            .map_err(|e| format!("malformed OBJ: {e}"))?;
     let mut out = Vec::new();
     for (mi, m) in models.iter().enumerate() {
-        let pos: Vec<[f64; 3]> =
-            m.mesh.positions.chunks_exact(3).map(|c| [c[0] as f64, c[1] as f64, c[2] as f64]).collect();
+        let pos: Vec<[f64; 3]> = m
+            .mesh
+            .positions
+            .chunks_exact(3)
+            .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
+            .collect();
         check_vertices(&pos).map_err(|e| format!("object {mi} ({}): {e}", m.name))?;
-        out.extend(index_tris(&pos, &m.mesh.indices, &format!("object {mi} ({})", m.name))?);
+        out.extend(index_tris(
+            &pos,
+            &m.mesh.indices,
+            &format!("object {mi} ({})", m.name),
+        )?);
     }
     if out.is_empty() {
         return Err("the OBJ file has no faces".into());
@@ -375,7 +481,10 @@ fn load_gltf(bytes: &[u8], dir: &Path) -> Result<Vec<Tri>, String> {
     let buffers = gltf::import_buffers(&g.document, Some(dir), g.blob.clone())
         .map_err(|e| format!("cannot load the glTF buffers: {e}"))?;
     let mut out = Vec::new();
-    let scene = g.document.default_scene().or_else(|| g.document.scenes().next());
+    let scene = g
+        .document
+        .default_scene()
+        .or_else(|| g.document.scenes().next());
     match scene {
         Some(s) => {
             for n in s.nodes() {
@@ -415,17 +524,28 @@ fn gltf_node(
     Ok(())
 }
 
-fn gltf_mesh(mesh: &gltf::Mesh, m: DMat4, buffers: &[gltf::buffer::Data], out: &mut Vec<Tri>) -> Result<(), String> {
+fn gltf_mesh(
+    mesh: &gltf::Mesh,
+    m: DMat4,
+    buffers: &[gltf::buffer::Data],
+    out: &mut Vec<Tri>,
+) -> Result<(), String> {
     for (pi, p) in mesh.primitives().enumerate() {
         let what = format!("mesh {} primitive {pi}", mesh.index());
         if p.mode() != gltf::mesh::Mode::Triangles {
-            return Err(format!("{what}: mode {:?} is not supported (triangles only)", p.mode()));
+            return Err(format!(
+                "{what}: mode {:?} is not supported (triangles only)",
+                p.mode()
+            ));
         }
         let reader = p.reader(|b| buffers.get(b.index()).map(|d| d.0.as_slice()));
         let pos: Vec<[f64; 3]> = reader
             .read_positions()
             .ok_or_else(|| format!("{what}: no POSITION attribute"))?
-            .map(|v| m.transform_point3(DVec3::new(v[0] as f64, v[1] as f64, v[2] as f64)).to_array())
+            .map(|v| {
+                m.transform_point3(DVec3::new(v[0] as f64, v[1] as f64, v[2] as f64))
+                    .to_array()
+            })
             .collect();
         check_vertices(&pos).map_err(|e| format!("{what}: {e}"))?;
         let idx: Vec<u32> = match reader.read_indices() {

@@ -21,7 +21,7 @@
 //!
 //! let err = parse_scene(&json.replace("\"size_m\": [1, 1]", "\"size_m\": [1, 1], \"albdo\": 1"),
 //!     Path::new(".")).unwrap_err();
-//! assert!(err.to_string().contains("wall: unknown field `albdo`"), "{err}");
+//! assert!(err.to_string().starts_with("<inline>: wall.albdo: unknown field `albdo`"), "{err}");
 //! ```
 
 mod mesh;
@@ -36,7 +36,9 @@ use glam::DVec3;
 use nlos_core::{Capture, CaptureMode, JitterModel, ScanPoints, SensorModel, TimeAxis};
 use thiserror::Error;
 
-use crate::world::{CaptureSetup, Gamma, Geometry, Material, Method, RenderJob, RenderSettings, Role, Wall};
+use crate::world::{
+    CaptureSetup, Gamma, Geometry, Material, Method, RenderJob, RenderSettings, Role, Wall,
+};
 
 pub use mesh::{load_mesh, rotation_matrix, shape_triangles, DEGENERATE_AREA_M2};
 pub use pattern::{EDGE_TOLERANCE_M, PLANE_TOLERANCE_M};
@@ -54,16 +56,34 @@ pub enum SceneError {
     },
     /// The text is not JSON.
     #[error("{file}:{line}:{column}: malformed JSON: {msg}")]
-    Syntax { file: String, line: usize, column: usize, msg: String },
+    Syntax {
+        file: String,
+        line: usize,
+        column: usize,
+        msg: String,
+    },
     /// A field is unknown, missing, of the wrong type or out of range.
     #[error("{file}: {path}: {msg}")]
-    Field { file: String, path: String, msg: String },
+    Field {
+        file: String,
+        path: String,
+        msg: String,
+    },
     /// A mesh, point or Γ file referenced by the scene is missing or bad.
     #[error("{file}: {path}: {referenced}: {msg}")]
-    Referenced { file: String, path: String, referenced: String, msg: String },
+    Referenced {
+        file: String,
+        path: String,
+        referenced: String,
+        msg: String,
+    },
     /// The capture would not fit in memory.
     #[error("{file}: {path}: {msg}")]
-    TooLarge { file: String, path: String, msg: String },
+    TooLarge {
+        file: String,
+        path: String,
+        msg: String,
+    },
     /// A bug in the loader (a caught panic); please report it with the scene.
     #[error("{file}: internal error of the scene loader: {msg}")]
     Internal { file: String, msg: String },
@@ -73,9 +93,9 @@ impl SceneError {
     /// The JSON path the error is about, if any.
     pub fn json_path(&self) -> Option<&str> {
         match self {
-            SceneError::Field { path, .. } | SceneError::Referenced { path, .. } | SceneError::TooLarge { path, .. } => {
-                Some(path)
-            }
+            SceneError::Field { path, .. }
+            | SceneError::Referenced { path, .. }
+            | SceneError::TooLarge { path, .. } => Some(path),
             _ => None,
         }
     }
@@ -90,9 +110,18 @@ pub(crate) struct Ctx {
 
 impl Ctx {
     pub fn field(&self, path: impl Into<String>, msg: impl Into<String>) -> SceneError {
-        SceneError::Field { file: self.file.clone(), path: path.into(), msg: msg.into() }
+        SceneError::Field {
+            file: self.file.clone(),
+            path: path.into(),
+            msg: msg.into(),
+        }
     }
-    pub fn referenced(&self, path: impl Into<String>, referenced: &Path, msg: impl Into<String>) -> SceneError {
+    pub fn referenced(
+        &self,
+        path: impl Into<String>,
+        referenced: &Path,
+        msg: impl Into<String>,
+    ) -> SceneError {
         SceneError::Referenced {
             file: self.file.clone(),
             path: path.into(),
@@ -101,7 +130,11 @@ impl Ctx {
         }
     }
     pub fn too_large(&self, path: impl Into<String>, msg: impl Into<String>) -> SceneError {
-        SceneError::TooLarge { file: self.file.clone(), path: path.into(), msg: msg.into() }
+        SceneError::TooLarge {
+            file: self.file.clone(),
+            path: path.into(),
+            msg: msg.into(),
+        }
     }
     pub fn resolve(&self, rel: &str) -> PathBuf {
         self.base.join(rel)
@@ -156,9 +189,14 @@ pub const FALLBACK_MEMORY_BYTES: u128 = 8 << 30;
 /// 8 GiB when that cannot be read.
 pub fn memory_limit_bytes() -> u128 {
     let avail = std::fs::read_to_string("/proc/meminfo").ok().and_then(|s| {
-        s.lines().find(|l| l.starts_with("MemAvailable:")).and_then(|l| {
-            l.split_whitespace().nth(1).and_then(|kb| kb.parse::<u128>().ok()).map(|kb| kb * 1024)
-        })
+        s.lines()
+            .find(|l| l.starts_with("MemAvailable:"))
+            .and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|kb| kb.parse::<u128>().ok())
+                    .map(|kb| kb * 1024)
+            })
     });
     avail.unwrap_or(FALLBACK_MEMORY_BYTES) / 2
 }
@@ -166,16 +204,27 @@ pub fn memory_limit_bytes() -> u128 {
 /// Reads and compiles a scene file. Relative paths in it are relative to its folder.
 pub fn load_scene(path: &Path) -> Result<RenderJob, SceneError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io { file: file.clone(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+        file: file.clone(),
+        source,
+    })?;
     let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-    let ctx = Ctx { file, base, memory_limit: memory_limit_bytes() };
+    let ctx = Ctx {
+        file,
+        base,
+        memory_limit: memory_limit_bytes(),
+    };
     compile_guarded(&text, &ctx)
 }
 
 /// Compiles scene JSON text; relative paths are resolved against `base_dir`. Errors name
 /// the file `<inline>`.
 pub fn parse_scene(json: &str, base_dir: &Path) -> Result<RenderJob, SceneError> {
-    let ctx = Ctx { file: "<inline>".into(), base: base_dir.to_path_buf(), memory_limit: memory_limit_bytes() };
+    let ctx = Ctx {
+        file: "<inline>".into(),
+        base: base_dir.to_path_buf(),
+        memory_limit: memory_limit_bytes(),
+    };
     compile_guarded(json, &ctx)
 }
 
@@ -198,7 +247,11 @@ fn json_error(file: &str, path: &str, e: serde_json::Error) -> SceneError {
     match e.classify() {
         Category::Data => SceneError::Field {
             file: file.into(),
-            path: if path == "." { "(top level)".into() } else { path.into() },
+            path: if path == "." {
+                "(top level)".into()
+            } else {
+                path.into()
+            },
             msg: e.to_string(),
         },
         Category::Syntax | Category::Eof | Category::Io => {
@@ -207,7 +260,12 @@ fn json_error(file: &str, path: &str, e: serde_json::Error) -> SceneError {
             if let Some(i) = msg.rfind(" at line ") {
                 msg.truncate(i);
             }
-            SceneError::Syntax { file: file.into(), line: e.line(), column: e.column(), msg }
+            SceneError::Syntax {
+                file: file.into(),
+                line: e.line(),
+                column: e.column(),
+                msg,
+            }
         }
     }
 }
@@ -222,15 +280,26 @@ fn compile_guarded(text: &str, ctx: &Ctx) -> Result<RenderJob, SceneError> {
                 .cloned()
                 .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
                 .unwrap_or_else(|| "panic".into());
-            Err(SceneError::Internal { file: ctx.file.clone(), msg })
+            Err(SceneError::Internal {
+                file: ctx.file.clone(),
+                msg,
+            })
         }
     }
 }
 
 /// Compiles a parsed scene. Relative paths resolve against `base_dir`; `file` names the
 /// scene in errors.
-pub fn compile_scene(scene: &SceneFile, file: &str, base_dir: &Path) -> Result<RenderJob, SceneError> {
-    let ctx = Ctx { file: file.into(), base: base_dir.to_path_buf(), memory_limit: memory_limit_bytes() };
+pub fn compile_scene(
+    scene: &SceneFile,
+    file: &str,
+    base_dir: &Path,
+) -> Result<RenderJob, SceneError> {
+    let ctx = Ctx {
+        file: file.into(),
+        base: base_dir.to_path_buf(),
+        memory_limit: memory_limit_bytes(),
+    };
     compile(scene, &ctx)
 }
 
@@ -245,11 +314,24 @@ fn compile(scene: &SceneFile, ctx: &Ctx) -> Result<RenderJob, SceneError> {
         let (tris, material) = mesh::build_hidden(h, &format!("hidden[{i}]"), ctx)?;
         geometry.push_mesh(tris, material, Role::Hidden);
     }
-    geometry.push_mesh(wall.triangles(), Material::Lambertian { albedo: wall.albedo }, Role::Wall);
+    geometry.push_mesh(
+        wall.triangles(),
+        Material::Lambertian {
+            albedo: wall.albedo,
+        },
+        Role::Wall,
+    );
 
     let sensor = compile_sensor(&scene.sensor, ctx)?;
     let settings = compile_render(&scene.render, ctx)?;
-    Ok(RenderJob { geometry, wall, setup, gamma, sensor, settings })
+    Ok(RenderJob {
+        geometry,
+        wall,
+        setup,
+        gamma,
+        sensor,
+        settings,
+    })
 }
 
 fn compile_wall(w: &WallSpec, ctx: &Ctx) -> Result<Wall, SceneError> {
@@ -261,13 +343,20 @@ fn compile_wall(w: &WallSpec, ctx: &Ctx) -> Result<Wall, SceneError> {
             if u.dot(normal).abs() > UNIT_TOLERANCE {
                 return Err(ctx.field(
                     "wall.u_axis",
-                    format!("must be perpendicular to wall.normal (u·n = {})", u.dot(normal)),
+                    format!(
+                        "must be perpendicular to wall.normal (u·n = {})",
+                        u.dot(normal)
+                    ),
                 ));
             }
             (u - normal * u.dot(normal)).normalize()
         }
         None => {
-            let a = if normal.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
+            let a = if normal.x.abs() < 0.9 {
+                DVec3::X
+            } else {
+                DVec3::Y
+            };
             (a - normal * a.dot(normal)).normalize()
         }
     };
@@ -275,7 +364,13 @@ fn compile_wall(w: &WallSpec, ctx: &Ctx) -> Result<Wall, SceneError> {
         ctx.positive(&format!("wall.size_m[{k}]"), *s)?;
     }
     let albedo = ctx.in01("wall.albedo", w.albedo)?;
-    Ok(Wall { centre, normal, u_axis, size: w.size_m, albedo })
+    Ok(Wall {
+        centre,
+        normal,
+        u_axis,
+        size: w.size_m,
+        albedo,
+    })
 }
 
 fn compile_time(t: &TimeSpec, ctx: &Ctx) -> Result<TimeAxis, SceneError> {
@@ -291,12 +386,20 @@ fn compile_time(t: &TimeSpec, ctx: &Ctx) -> Result<TimeAxis, SceneError> {
     }
     let s = t.start.metres();
     if !s.is_finite() {
-        return Err(ctx.field(format!("time.start.{}", t.start.unit()), "expected a finite number"));
+        return Err(ctx.field(
+            format!("time.start.{}", t.start.unit()),
+            "expected a finite number",
+        ));
     }
     TimeAxis::new(t.bins, w, s, t.path_timing).map_err(|e| ctx.field("time", e.to_string()))
 }
 
-fn compile_capture(c: &CaptureSpec, wall: &Wall, time: TimeAxis, ctx: &Ctx) -> Result<CaptureSetup, SceneError> {
+fn compile_capture(
+    c: &CaptureSpec,
+    wall: &Wall,
+    time: TimeAxis,
+    ctx: &Ctx,
+) -> Result<CaptureSetup, SceneError> {
     let laser_origin = ctx.finite3("capture.laser_origin", c.laser_origin)?;
     let sensor_origin = ctx.finite3("capture.sensor_origin", c.sensor_origin)?;
     let mode_name = match c.mode {
@@ -317,14 +420,20 @@ fn compile_capture(c: &CaptureSpec, wall: &Wall, time: TimeAxis, ctx: &Ctx) -> R
     };
     for f in need {
         if !present(f) {
-            return Err(ctx.field(format!("capture.{f}"), format!("is required by a {mode_name} capture")));
+            return Err(ctx.field(
+                format!("capture.{f}"),
+                format!("is required by a {mode_name} capture"),
+            ));
         }
     }
     for f in forbid {
         if present(f) {
             return Err(ctx.field(
                 format!("capture.{f}"),
-                format!("does not apply to a {mode_name} capture (it takes {})", need.join(" and ")),
+                format!(
+                    "does not apply to a {mode_name} capture (it takes {})",
+                    need.join(" and ")
+                ),
             ));
         }
     }
@@ -353,22 +462,38 @@ fn compile_capture(c: &CaptureSpec, wall: &Wall, time: TimeAxis, ctx: &Ctx) -> R
         CaptureMode::Exhaustive => lasers.len().checked_mul(sensors.len()),
         _ => Some(sensors.len()),
     };
-    let n = n.ok_or_else(|| ctx.too_large("capture", "the number of laser × sensor pairs overflows"))?;
+    let n =
+        n.ok_or_else(|| ctx.too_large("capture", "the number of laser × sensor pairs overflows"))?;
     Capture::check_size(n, time.bins, ctx.memory_limit).map_err(|e| {
         ctx.too_large(
             "capture",
             format!("{e} (half the available memory); use fewer points or bins, or a narrower time window"),
         )
     })?;
-    Ok(CaptureSetup { mode: c.mode, laser_origin, sensor_origin, lasers, sensors, time })
+    Ok(CaptureSetup {
+        mode: c.mode,
+        laser_origin,
+        sensor_origin,
+        lasers,
+        sensors,
+        time,
+    })
 }
 
 fn compile_gamma(g: Option<&GammaSpec>, n_sensors: usize, ctx: &Ctx) -> Result<Gamma, SceneError> {
     let Some(g) = g else {
         return Ok(Gamma::Map(vec![1.0; n_sensors]));
     };
-    let geometric = [g.photons_per_pulse.is_some(), g.detector_area_m2.is_some(), g.spot_area_m2.is_some()];
-    let forms = [geometric.iter().any(|&b| b) || g.pulses.is_some(), g.map.is_some(), g.map_file.is_some()];
+    let geometric = [
+        g.photons_per_pulse.is_some(),
+        g.detector_area_m2.is_some(),
+        g.spot_area_m2.is_some(),
+    ];
+    let forms = [
+        geometric.iter().any(|&b| b) || g.pulses.is_some(),
+        g.map.is_some(),
+        g.map_file.is_some(),
+    ];
     let count = forms.iter().filter(|&&b| b).count();
     if count != 1 {
         return Err(ctx.field(
@@ -380,7 +505,10 @@ fn compile_gamma(g: Option<&GammaSpec>, n_sensors: usize, ctx: &Ctx) -> Result<G
         let need = |v: Option<f64>, name: &str| -> Result<f64, SceneError> {
             match v {
                 Some(v) => ctx.positive(&format!("gamma.{name}"), v),
-                None => Err(ctx.field(format!("gamma.{name}"), "is required for Γ from the geometry (Eq. S14)")),
+                None => Err(ctx.field(
+                    format!("gamma.{name}"),
+                    "is required for Γ from the geometry (Eq. S14)",
+                )),
             }
         };
         let n_o = need(g.photons_per_pulse, "photons_per_pulse")?;
@@ -403,14 +531,26 @@ fn compile_gamma(g: Option<&GammaSpec>, n_sensors: usize, ctx: &Ctx) -> Result<G
     } else {
         let rel = g.map_file.clone().unwrap_or_default();
         let p = ctx.resolve(&rel);
-        (pattern::read_numbers(&p, ctx, "gamma.map_file")?, "gamma.map_file".to_string())
+        (
+            pattern::read_numbers(&p, ctx, "gamma.map_file")?,
+            "gamma.map_file".to_string(),
+        )
     };
     if values.len() != n_sensors {
-        return Err(ctx.field(path, format!("has {} values but the capture has {n_sensors} sensor points", values.len())));
+        return Err(ctx.field(
+            path,
+            format!(
+                "has {} values but the capture has {n_sensors} sensor points",
+                values.len()
+            ),
+        ));
     }
     for (i, v) in values.iter().enumerate() {
         if !(v.is_finite() && *v >= 0.0) {
-            return Err(ctx.field(format!("{path}[{i}]"), format!("expected a finite number >= 0, got {v}")));
+            return Err(ctx.field(
+                format!("{path}[{i}]"),
+                format!("expected a finite number >= 0, got {v}"),
+            ));
         }
     }
     Ok(Gamma::Map(values))
@@ -441,13 +581,21 @@ fn compile_sensor(s: &SensorSpec, ctx: &Ctx) -> Result<SensorModel, SceneError> 
                     None => base.gamma,
                 },
             };
-            m.validate().map_err(|e| ctx.field("sensor.jitter", e.to_string()))?;
+            m.validate()
+                .map_err(|e| ctx.field("sensor.jitter", e.to_string()))?;
             Some(m)
         }
     };
     let bias = ctx.non_negative("sensor.bias", s.bias)?;
-    let model = SensorModel { jitter, bias, poisson: s.poisson, seed: s.seed };
-    model.validate().map_err(|e| ctx.field("sensor", e.to_string()))?;
+    let model = SensorModel {
+        jitter,
+        bias,
+        poisson: s.poisson,
+        seed: s.seed,
+    };
+    model
+        .validate()
+        .map_err(|e| ctx.field("sensor", e.to_string()))?;
     Ok(model)
 }
 
@@ -468,7 +616,10 @@ fn compile_render(r: &RenderSpec, ctx: &Ctx) -> Result<RenderSettings, SceneErro
             let (name, forbidden): (&str, &[(&str, bool)]) = match m.kind {
                 MethodKind::Deterministic => (
                     "deterministic",
-                    &[("samples_per_point", m.samples_per_point.is_some()), ("max_bounces", m.max_bounces.is_some())],
+                    &[
+                        ("samples_per_point", m.samples_per_point.is_some()),
+                        ("max_bounces", m.max_bounces.is_some()),
+                    ],
                 ),
                 MethodKind::MonteCarlo => (
                     "monte_carlo",
@@ -479,7 +630,10 @@ fn compile_render(r: &RenderSpec, ctx: &Ctx) -> Result<RenderSettings, SceneErro
                 ),
             };
             if let Some((f, _)) = forbidden.iter().find(|(_, set)| *set) {
-                return Err(ctx.field(format!("render.method.{f}"), format!("does not apply to the {name} method")));
+                return Err(ctx.field(
+                    format!("render.method.{f}"),
+                    format!("does not apply to the {name} method"),
+                ));
             }
             match m.kind {
                 MethodKind::Deterministic => Method::Deterministic {
@@ -495,16 +649,27 @@ fn compile_render(r: &RenderSpec, ctx: &Ctx) -> Result<RenderSettings, SceneErro
                 MethodKind::MonteCarlo => {
                     let samples = m.samples_per_point.unwrap_or(DEFAULT_SAMPLES_PER_POINT);
                     if samples == 0 {
-                        return Err(ctx.field("render.method.samples_per_point", "must be at least 1"));
+                        return Err(
+                            ctx.field("render.method.samples_per_point", "must be at least 1")
+                        );
                     }
                     let bounces = m.max_bounces.unwrap_or(DEFAULT_MAX_BOUNCES);
                     if bounces == 0 {
                         return Err(ctx.field("render.method.max_bounces", "must be at least 1"));
                     }
-                    Method::MonteCarlo { samples_per_point: samples, max_bounces: bounces }
+                    Method::MonteCarlo {
+                        samples_per_point: samples,
+                        max_bounces: bounces,
+                    }
                 }
             }
         }
     };
-    Ok(RenderSettings { method, seed: r.seed, threads: r.threads, terms: r.terms, direct: r.direct })
+    Ok(RenderSettings {
+        method,
+        seed: r.seed,
+        threads: r.threads,
+        terms: r.terms,
+        direct: r.direct,
+    })
 }

@@ -22,7 +22,9 @@ pub fn on_wall(p: DVec3, wall: &Wall) -> Result<DVec3, String> {
     let d = p - wall.centre;
     let off = d.dot(wall.normal);
     if off.abs() > PLANE_TOLERANCE_M {
-        return Err(format!("point {p} is {off:.3e} m off the wall plane (tolerance {PLANE_TOLERANCE_M} m)"));
+        return Err(format!(
+            "point {p} is {off:.3e} m off the wall plane (tolerance {PLANE_TOLERANCE_M} m)"
+        ));
     }
     let a = d.dot(wall.u_axis);
     let b = d.dot(wall.v_axis());
@@ -57,10 +59,20 @@ fn fields_set(p: &PatternSpec) -> Vec<&'static str> {
 }
 
 /// (name, required fields, optional fields)
-fn kind_fields(k: PatternKind) -> (&'static str, &'static [&'static str], &'static [&'static str]) {
+fn kind_fields(
+    k: PatternKind,
+) -> (
+    &'static str,
+    &'static [&'static str],
+    &'static [&'static str],
+) {
     match k {
         PatternKind::Grid => ("grid", &["n"], &["size_m", "center_uv"]),
-        PatternKind::Circles => ("circles", &["rings", "points_per_ring", "radius_m"], &["center_uv"]),
+        PatternKind::Circles => (
+            "circles",
+            &["rings", "points_per_ring", "radius_m"],
+            &["center_uv"],
+        ),
         PatternKind::Random => ("random", &["count"], &["size_m", "center_uv", "seed"]),
         PatternKind::Spiral => ("spiral", &["count", "radius_m"], &["center_uv"]),
         PatternKind::File => ("file", &["path"], &[]),
@@ -69,20 +81,34 @@ fn kind_fields(k: PatternKind) -> (&'static str, &'static [&'static str], &'stat
 }
 
 /// Builds the scan points of `spec` on `wall`; `path` is the JSON path of the pattern.
-pub(crate) fn build(spec: &PatternSpec, path: &str, wall: &Wall, ctx: &Ctx) -> Result<ScanPoints, SceneError> {
+pub(crate) fn build(
+    spec: &PatternSpec,
+    path: &str,
+    wall: &Wall,
+    ctx: &Ctx,
+) -> Result<ScanPoints, SceneError> {
     let (name, required, optional) = kind_fields(spec.kind);
     let set = fields_set(spec);
     for r in required {
         if !set.contains(r) {
-            return Err(ctx.field(format!("{path}.{r}"), format!("is required by a {name} pattern")));
+            return Err(ctx.field(
+                format!("{path}.{r}"),
+                format!("is required by a {name} pattern"),
+            ));
         }
     }
-    if let Some(bad) = set.iter().find(|f| !required.contains(f) && !optional.contains(f)) {
+    if let Some(bad) = set
+        .iter()
+        .find(|f| !required.contains(f) && !optional.contains(f))
+    {
         let mut all: Vec<&str> = required.to_vec();
         all.extend_from_slice(optional);
         return Err(ctx.field(
             format!("{path}.{bad}"),
-            format!("does not apply to a {name} pattern (it takes: type, {})", all.join(", ")),
+            format!(
+                "does not apply to a {name} pattern (it takes: type, {})",
+                all.join(", ")
+            ),
         ));
     }
     let c_uv = spec.center_uv.unwrap_or([0.0, 0.0]);
@@ -104,15 +130,23 @@ pub(crate) fn build(spec: &PatternSpec, path: &str, wall: &Wall, ctx: &Ctx) -> R
         None => 0.0,
     };
     let check_count = |n: Option<usize>, what: &str| -> Result<usize, SceneError> {
-        let n = n.ok_or_else(|| ctx.too_large(format!("{path}.{what}"), "the number of points overflows"))?;
+        let n = n.ok_or_else(|| {
+            ctx.too_large(format!("{path}.{what}"), "the number of points overflows")
+        })?;
         if n == 0 {
-            return Err(ctx.field(format!("{path}.{what}"), "the scan pattern is empty (0 points)"));
+            return Err(ctx.field(
+                format!("{path}.{what}"),
+                "the scan pattern is empty (0 points)",
+            ));
         }
         // A point and its normal: 48 bytes.
         if n as u128 * 48 > ctx.memory_limit {
             return Err(ctx.too_large(
                 format!("{path}.{what}"),
-                format!("{n} points would need more memory than the limit of {} bytes", ctx.memory_limit),
+                format!(
+                    "{n} points would need more memory than the limit of {} bytes",
+                    ctx.memory_limit
+                ),
             ));
         }
         Ok(n)
@@ -175,7 +209,13 @@ pub(crate) fn build(spec: &PatternSpec, path: &str, wall: &Wall, ctx: &Ctx) -> R
             (pts, None)
         }
         PatternKind::List => {
-            let pts: Vec<DVec3> = spec.points.clone().unwrap_or_default().into_iter().map(DVec3::from_array).collect();
+            let pts: Vec<DVec3> = spec
+                .points
+                .clone()
+                .unwrap_or_default()
+                .into_iter()
+                .map(DVec3::from_array)
+                .collect();
             check_count(Some(pts.len()), "points")?;
             (pts, None)
         }
@@ -198,12 +238,18 @@ pub(crate) fn build(spec: &PatternSpec, path: &str, wall: &Wall, ctx: &Ctx) -> R
 
 /// Splits a CSV line on commas, semicolons, tabs or spaces.
 fn cells(line: &str) -> impl Iterator<Item = &str> {
-    line.split(|c: char| c == ',' || c == ';' || c.is_whitespace()).filter(|s| !s.is_empty())
+    line.split(|c: char| c == ',' || c == ';' || c.is_whitespace())
+        .filter(|s| !s.is_empty())
 }
 
 /// Rows of numbers from a CSV file: `#` comments and blank lines skipped, a first row
 /// that is not numeric taken as a header. NaN and infinities are errors.
-fn csv_rows(text: &str, file: &Path, ctx: &Ctx, path: &str) -> Result<Vec<(usize, Vec<f64>)>, SceneError> {
+fn csv_rows(
+    text: &str,
+    file: &Path,
+    ctx: &Ctx,
+    path: &str,
+) -> Result<Vec<(usize, Vec<f64>)>, SceneError> {
     let mut rows = Vec::new();
     let mut first = true;
     for (ln, line) in text.lines().enumerate() {
@@ -218,14 +264,23 @@ fn csv_rows(text: &str, file: &Path, ctx: &Ctx, path: &str) -> Result<Vec<(usize
                     return Err(ctx.referenced(
                         path,
                         file,
-                        format!("line {}: value {} is not finite ({})", ln + 1, c + 1, vals[c]),
+                        format!(
+                            "line {}: value {} is not finite ({})",
+                            ln + 1,
+                            c + 1,
+                            vals[c]
+                        ),
                     ));
                 }
                 rows.push((ln + 1, vals));
             }
             Err(_) if first => {}
             Err(e) => {
-                return Err(ctx.referenced(path, file, format!("line {}: not a number ({e}): {line:?}", ln + 1)))
+                return Err(ctx.referenced(
+                    path,
+                    file,
+                    format!("line {}: not a number ({e}): {line:?}", ln + 1),
+                ))
             }
         }
         first = false;
@@ -234,11 +289,13 @@ fn csv_rows(text: &str, file: &Path, ctx: &Ctx, path: &str) -> Result<Vec<(usize
 }
 
 fn read_text(file: &Path, ctx: &Ctx, path: &str) -> Result<String, SceneError> {
-    std::fs::read_to_string(file).map_err(|e| ctx.referenced(path, file, format!("cannot read: {e}")))
+    std::fs::read_to_string(file)
+        .map_err(|e| ctx.referenced(path, file, format!("cannot read: {e}")))
 }
 
 fn is_json(file: &Path) -> bool {
-    file.extension().is_some_and(|e| e.eq_ignore_ascii_case("json"))
+    file.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"))
 }
 
 /// Wall points from a CSV or JSON file: rows of `x, y, z` (world metres) or `u, v`
@@ -247,9 +304,13 @@ fn read_points(file: &Path, wall: &Wall, ctx: &Ctx, path: &str) -> Result<Vec<DV
     let text = read_text(file, ctx, path)?;
     let rows: Vec<(usize, Vec<f64>)> = if is_json(file) {
         let v: Vec<Vec<f64>> = serde_json::from_str(&text).map_err(|e| {
-            ctx.referenced(path, file, format!("expected a JSON array of [x, y, z] or [u, v] points: {e}"))
+            ctx.referenced(
+                path,
+                file,
+                format!("expected a JSON array of [x, y, z] or [u, v] points: {e}"),
+            )
         })?;
-        v.into_iter().enumerate().map(|(i, r)| (i, r)).collect()
+        v.into_iter().enumerate().collect()
     } else {
         csv_rows(&text, file, ctx, path)?
     };
@@ -261,7 +322,11 @@ fn read_points(file: &Path, wall: &Wall, ctx: &Ctx, path: &str) -> Result<Vec<DV
             return Err(ctx.referenced(
                 path,
                 file,
-                format!("{what} {at}: expected {} numbers (x, y, z or u, v), got {}", width.clamp(2, 3), r.len()),
+                format!(
+                    "{what} {at}: expected {} numbers (x, y, z or u, v), got {}",
+                    width.clamp(2, 3),
+                    r.len()
+                ),
             ));
         }
         pts.push(if width == 3 {
@@ -286,16 +351,29 @@ pub(crate) fn read_numbers(file: &Path, ctx: &Ctx, path: &str) -> Result<Vec<f64
             match x {
                 serde_json::Value::Number(n) => match n.as_f64() {
                     Some(f) => out.push(f),
-                    None => return Err(ctx.referenced(path, file, format!("number {n} is out of range"))),
+                    None => {
+                        return Err(ctx.referenced(
+                            path,
+                            file,
+                            format!("number {n} is out of range"),
+                        ))
+                    }
                 },
                 serde_json::Value::Array(a) => stack.extend(a.iter().rev()),
                 other => {
-                    return Err(ctx.referenced(path, file, format!("expected numbers or arrays of numbers, found {other}")))
+                    return Err(ctx.referenced(
+                        path,
+                        file,
+                        format!("expected numbers or arrays of numbers, found {other}"),
+                    ))
                 }
             }
         }
         Ok(out)
     } else {
-        Ok(csv_rows(&text, file, ctx, path)?.into_iter().flat_map(|r| r.1).collect())
+        Ok(csv_rows(&text, file, ctx, path)?
+            .into_iter()
+            .flat_map(|r| r.1)
+            .collect())
     }
 }

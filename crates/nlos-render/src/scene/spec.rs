@@ -373,7 +373,7 @@ pub struct JitterSpec {
 }
 
 /// `"render": {"method": {...}, "seed": 0, "threads": 0, "terms": {...}, "direct": false}`
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct RenderSpec {
     #[serde(default)]
@@ -387,12 +387,6 @@ pub struct RenderSpec {
     pub terms: Terms,
     #[serde(default)]
     pub direct: bool,
-}
-
-impl Default for RenderSpec {
-    fn default() -> Self {
-        Self { method: None, seed: 0, threads: 0, terms: Terms::default(), direct: false }
-    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]

@@ -32,7 +32,11 @@ pub fn base() -> Value {
 /// Sets the value at a JSON pointer (creating object members as needed).
 pub fn set(v: &mut Value, pointer: &str, x: Value) {
     let (parent, key) = pointer.rsplit_once('/').unwrap();
-    let p = if parent.is_empty() { v } else { v.pointer_mut(parent).unwrap() };
+    let p = if parent.is_empty() {
+        v
+    } else {
+        v.pointer_mut(parent).unwrap()
+    };
     match p {
         Value::Object(m) => {
             m.insert(key.to_string(), x);
@@ -47,7 +51,11 @@ pub fn set(v: &mut Value, pointer: &str, x: Value) {
 
 pub fn remove(v: &mut Value, pointer: &str) {
     let (parent, key) = pointer.rsplit_once('/').unwrap();
-    let p = if parent.is_empty() { v } else { v.pointer_mut(parent).unwrap() };
+    let p = if parent.is_empty() {
+        v
+    } else {
+        v.pointer_mut(parent).unwrap()
+    };
     p.as_object_mut().unwrap().remove(key);
 }
 
