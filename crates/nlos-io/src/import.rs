@@ -13,7 +13,7 @@
 use crate::mat::{read_mat, MatFile};
 use crate::IoError;
 use glam::{DMat3, DVec3};
-use nlos_core::{Capture, CaptureMode, PathTiming, ScanPoints, TimeAxis, DEFAULT_CAPTURE_LIMIT_BYTES, M_PER_PS};
+use nlos_core::{Capture, CaptureMode, PathTiming, ScanPoints, TimeAxis, M_PER_PS};
 use std::path::Path;
 
 /// LCT bin width. The files do not store it; the authors' code hard-codes
@@ -43,31 +43,71 @@ pub(crate) fn lct_from_mat(m: &MatFile) -> Result<Capture, IoError> {
     let path = m.path();
     let width = m.scalar("width")?;
     if !(width.is_finite() && width > 0.0) {
-        return Err(IoError::unexpected(path, "width", "a positive half side in metres", format!("{width}")));
+        return Err(IoError::unexpected(
+            path,
+            "width",
+            "a positive half side in metres",
+            format!("{width}"),
+        ));
     }
     let r = m.get("rect_data")?;
     let &[n1, n2, bins] = r.dims.as_slice() else {
-        return Err(IoError::unexpected(path, "rect_data", "a 3-D array (N1, N2, T)", format!("size {:?}", r.dims)));
+        return Err(IoError::unexpected(
+            path,
+            "rect_data",
+            "a 3-D array (N1, N2, T)",
+            format!("size {:?}", r.dims),
+        ));
     };
     if n1 == 0 || n2 == 0 || bins == 0 {
-        return Err(IoError::unexpected(path, "rect_data", "a non-empty array", format!("size {:?}", r.dims)));
+        return Err(IoError::unexpected(
+            path,
+            "rect_data",
+            "a non-empty array",
+            format!("size {:?}", r.dims),
+        ));
     }
     if let Some(i) = r.data.iter().position(|v| !v.is_finite()) {
-        return Err(IoError::unexpected(path, "rect_data", "finite counts", format!("{} at element {i}", r.data[i])));
+        return Err(IoError::unexpected(
+            path,
+            "rect_data",
+            "finite counts",
+            format!("{} at element {i}", r.data[i]),
+        ));
     }
     let n = n1 * n2;
-    Capture::check_size(n, bins, DEFAULT_CAPTURE_LIMIT_BYTES).map_err(|e| IoError::capture(path, e))?;
+    Capture::check_size(n, bins, crate::CAPTURE_LIMIT_BYTES)
+        .map_err(|e| IoError::capture(path, e))?;
     let mut data = vec![0f32; n * bins];
     for (k, tr) in data.chunks_exact_mut(bins).enumerate() {
         for (t, v) in tr.iter_mut().enumerate() {
             *v = r.data[k + n * t] as f32;
         }
     }
-    let wall = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [2.0 * width, 2.0 * width], [n2, n1]);
-    let time = TimeAxis::new(bins, LCT_BIN_PS * M_PER_PS, 0.0, PathTiming::ExcludeDeviceLegs)
-        .map_err(|e| IoError::capture(path, e))?;
-    let mut cap = Capture::from_data(CaptureMode::Confocal, DVec3::ZERO, DVec3::ZERO, wall.clone(), wall, time, data)
-        .map_err(|e| IoError::capture(path, e))?;
+    let wall = ScanPoints::grid_on_plane(
+        DVec3::ZERO,
+        DVec3::Z,
+        DVec3::X,
+        [2.0 * width, 2.0 * width],
+        [n2, n1],
+    );
+    let time = TimeAxis::new(
+        bins,
+        LCT_BIN_PS * M_PER_PS,
+        0.0,
+        PathTiming::ExcludeDeviceLegs,
+    )
+    .map_err(|e| IoError::capture(path, e))?;
+    let mut cap = Capture::from_data(
+        CaptureMode::Confocal,
+        DVec3::ZERO,
+        DVec3::ZERO,
+        wall.clone(),
+        wall,
+        time,
+        data,
+    )
+    .map_err(|e| IoError::capture(path, e))?;
     cap.scene_info = Some(format!(
         "{{\"original_format\": \"LCT_MAT\", \"source\": {src}, \"width_m\": {width}, \
          \"bin_width_ps\": {LCT_BIN_PS}, \"grid\": \"ix = rect_data column j (x), iy = rect_data row i (y)\", \
@@ -104,7 +144,9 @@ pub fn load_onsite(path: impl AsRef<Path>) -> Result<Capture, IoError> {
 /// `scene_info`); if the fit is poor the origins are left at the wall origin.
 ///
 /// Returns the capture and the scanner-frame points (metres), in the same order.
-pub fn load_onsite_with_coordinates(path: impl AsRef<Path>) -> Result<(Capture, Vec<DVec3>), IoError> {
+pub fn load_onsite_with_coordinates(
+    path: impl AsRef<Path>,
+) -> Result<(Capture, Vec<DVec3>), IoError> {
     let m = read_mat(path.as_ref())?;
     onsite_from_mat(&m)
 }
@@ -113,10 +155,20 @@ pub(crate) fn onsite_from_mat(m: &MatFile) -> Result<(Capture, Vec<DVec3>), IoEr
     let path = m.path();
     let d = m.get("data")?;
     let &[n, bins] = d.dims.as_slice() else {
-        return Err(IoError::unexpected(path, "data", "a 2-D array (points, bins)", format!("size {:?}", d.dims)));
+        return Err(IoError::unexpected(
+            path,
+            "data",
+            "a 2-D array (points, bins)",
+            format!("size {:?}", d.dims),
+        ));
     };
     if n == 0 || bins == 0 {
-        return Err(IoError::unexpected(path, "data", "a non-empty array", format!("size {:?}", d.dims)));
+        return Err(IoError::unexpected(
+            path,
+            "data",
+            "a non-empty array",
+            format!("size {:?}", d.dims),
+        ));
     }
     let pos = m.get_dims("positions", &[2, n])?;
     let coords = m.get_dims("coordinates", &[3, n])?;
@@ -133,10 +185,16 @@ pub(crate) fn onsite_from_mat(m: &MatFile) -> Result<(Capture, Vec<DVec3>), IoEr
     }
     for (name, a) in [("data", d), ("positions", pos), ("coordinates", coords)] {
         if let Some(i) = a.data.iter().position(|v| !v.is_finite()) {
-            return Err(IoError::unexpected(path, name, "finite values", format!("{} at element {i}", a.data[i])));
+            return Err(IoError::unexpected(
+                path,
+                name,
+                "finite values",
+                format!("{} at element {i}", a.data[i]),
+            ));
         }
     }
-    Capture::check_size(n, bins, DEFAULT_CAPTURE_LIMIT_BYTES).map_err(|e| IoError::capture(path, e))?;
+    Capture::check_size(n, bins, crate::CAPTURE_LIMIT_BYTES)
+        .map_err(|e| IoError::capture(path, e))?;
     let mut data = vec![0f32; n * bins];
     for (k, tr) in data.chunks_exact_mut(bins).enumerate() {
         for (t, v) in tr.iter_mut().enumerate() {
@@ -144,19 +202,42 @@ pub(crate) fn onsite_from_mat(m: &MatFile) -> Result<(Capture, Vec<DVec3>), IoEr
         }
     }
     let p2: Vec<[f64; 2]> = pos.data.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
-    let scanner: Vec<DVec3> = coords.data.chunks_exact(3).map(|c| DVec3::new(c[0], c[1], c[2])).collect();
+    let scanner: Vec<DVec3> = coords
+        .data
+        .chunks_exact(3)
+        .map(|c| DVec3::new(c[0], c[1], c[2]))
+        .collect();
     let grid = detect_grid(&p2);
     let points: Vec<DVec3> = p2.iter().map(|p| DVec3::new(p[0], p[1], 0.0)).collect();
-    let wall = ScanPoints::new(points, vec![DVec3::Z; n], grid.map(|g| g.dims)).map_err(|e| IoError::capture(path, e))?;
+    let wall = ScanPoints::new(points, vec![DVec3::Z; n], grid.map(|g| g.dims))
+        .map_err(|e| IoError::capture(path, e))?;
     let fit = fit_wall_frame(&p2, &scanner);
     let (origin, fit_note) = match fit {
-        Some((o, rms)) if rms < 1e-3 => (o, format!("\"device_origin_wall_m\": [{}, {}, {}], \"wall_fit_rms_m\": {rms:e}", o.x, o.y, o.z)),
-        Some((_, rms)) => (DVec3::ZERO, format!("\"device_origin_wall_m\": null, \"wall_fit_rms_m\": {rms:e}")),
+        Some((o, rms)) if rms < 1e-3 => (
+            o,
+            format!(
+                "\"device_origin_wall_m\": [{}, {}, {}], \"wall_fit_rms_m\": {rms:e}",
+                o.x, o.y, o.z
+            ),
+        ),
+        Some((_, rms)) => (
+            DVec3::ZERO,
+            format!("\"device_origin_wall_m\": null, \"wall_fit_rms_m\": {rms:e}"),
+        ),
         None => (DVec3::ZERO, "\"device_origin_wall_m\": null".to_string()),
     };
-    let time = TimeAxis::new(bins, bin_m, 0.0, PathTiming::ExcludeDeviceLegs).map_err(|e| IoError::capture(path, e))?;
-    let mut cap = Capture::from_data(CaptureMode::Confocal, origin, origin, wall.clone(), wall, time, data)
+    let time = TimeAxis::new(bins, bin_m, 0.0, PathTiming::ExcludeDeviceLegs)
         .map_err(|e| IoError::capture(path, e))?;
+    let mut cap = Capture::from_data(
+        CaptureMode::Confocal,
+        origin,
+        origin,
+        wall.clone(),
+        wall,
+        time,
+        data,
+    )
+    .map_err(|e| IoError::capture(path, e))?;
     let grid_note = match grid {
         Some(g) => json_str(&g.describe()),
         None => "null".to_string(),
@@ -205,12 +286,18 @@ fn detect_grid(p: &[[f64; 2]]) -> Option<Grid2> {
     if n < 4 {
         return None;
     }
-    let extent = p.iter().flat_map(|q| q.iter()).fold(0.0f64, |m, v| m.max(v.abs()));
+    let extent = p
+        .iter()
+        .flat_map(|q| q.iter())
+        .fold(0.0f64, |m, v| m.max(v.abs()));
     let tol = 1e-9 * extent.max(1e-3);
     for fast in [0usize, 1] {
         let slow = 1 - fast;
-        let r = p.iter().take_while(|q| (q[slow] - p[0][slow]).abs() <= tol).count();
-        if r < 2 || n % r != 0 || n / r < 2 {
+        let r = p
+            .iter()
+            .take_while(|q| (q[slow] - p[0][slow]).abs() <= tol)
+            .count();
+        if r < 2 || !n.is_multiple_of(r) || n / r < 2 {
             continue;
         }
         let step_fast = p[1][fast] - p[0][fast];
@@ -224,7 +311,12 @@ fn detect_grid(p: &[[f64; 2]]) -> Option<Grid2> {
                 && (q[slow] - (p[0][slow] + a as f64 * step_slow)).abs() <= tol * (1.0 + a as f64)
         });
         if ok {
-            return Some(Grid2 { dims: [n / r, r], fast, step_fast, step_slow });
+            return Some(Grid2 {
+                dims: [n / r, r],
+                fast,
+                step_fast,
+                step_slow,
+            });
         }
     }
     None
@@ -253,7 +345,11 @@ fn fit_wall_frame(p: &[[f64; 2]], s: &[DVec3]) -> Option<(DVec3, f64)> {
     let a = DVec3::new(cx.x, cy.x, cz.x);
     let b = DVec3::new(cx.y, cy.y, cz.y);
     let t = DVec3::new(cx.z, cy.z, cz.z);
-    let rss: f64 = p.iter().zip(s).map(|(q, v)| (a * q[0] + b * q[1] + t - *v).length_squared()).sum();
+    let rss: f64 = p
+        .iter()
+        .zip(s)
+        .map(|(q, v)| (a * q[0] + b * q[1] + t - *v).length_squared())
+        .sum();
     let rms = (rss / p.len() as f64).sqrt();
     let nrm = a.cross(b);
     if nrm.length() < 1e-9 {
@@ -312,7 +408,9 @@ pub fn load_any(path: impl AsRef<Path>) -> Result<Capture, IoError> {
 }
 
 fn file_name(path: &Path) -> String {
-    path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+    path.file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
 }
 
 /// A JSON string literal (also valid YAML, which is what y-tal parses `scene_info` with).
@@ -361,7 +459,9 @@ mod tests {
         let a = DVec3::new(c, 0.0, -s);
         let b = DVec3::Y;
         let t = DVec3::new(0.2, -0.1, 1.3);
-        let p: Vec<[f64; 2]> = (0..36).map(|k| [(k % 6) as f64 * 0.1, (k / 6) as f64 * 0.1]).collect();
+        let p: Vec<[f64; 2]> = (0..36)
+            .map(|k| [(k % 6) as f64 * 0.1, (k / 6) as f64 * 0.1])
+            .collect();
         let sc: Vec<DVec3> = p.iter().map(|q| a * q[0] + b * q[1] + t).collect();
         let (o, rms) = fit_wall_frame(&p, &sc).expect("fit");
         assert!(rms < 1e-12);

@@ -15,14 +15,68 @@
 //! file behind.
 //!
 //! ```
-//! use nlos_io::mat::{MatArray, MatClass};
-//! // MATLAB's A = [1 3 5; 2 4 6], stored column-major.
-//! let a = MatArray { dims: vec![2, 3], data: vec![1., 2., 3., 4., 5., 6.], imag: None,
-//!     class: MatClass::Double };
-//! assert_eq!(a.at(&[1, 2]), Some(6.0)); // A(2,3)
+//! use nlos_core::{Capture, CaptureMode, PathTiming, ScanPoints, TimeAxis, DVec3};
+//!
+//! let time = TimeAxis::from_ps(64, 4.0, 0.0, PathTiming::ExcludeDeviceLegs);
+//! let wall = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [1.0, 1.0], [4, 3]);
+//! let mut cap = Capture::zeros(CaptureMode::Confocal, DVec3::Z, DVec3::Z,
+//!     wall.clone(), wall, time).unwrap();
+//! cap.transient_mut(5)[10] = 7.0;
+//!
+//! let dir = tempfile::tempdir().unwrap();
+//! let file = dir.path().join("cap.h5");
+//! nlos_io::hdf5::write_capture(&file, &cap).unwrap();
+//! let back = nlos_io::load_any(&file).unwrap();
+//! assert_eq!(back, cap);
+//! assert!(nlos_io::describe(&back).contains("confocal"));
 //! ```
 
+mod describe;
 mod error;
+pub mod hdf5;
+pub mod image;
+pub mod import;
 pub mod mat;
 
+pub use describe::describe;
 pub use error::IoError;
+pub use import::load_any;
+
+use std::io::{BufWriter, Write};
+
+/// Largest capture a reader will allocate: 8 GiB of f32 samples (nlos-core's default,
+/// which it does not export).
+pub const CAPTURE_LIMIT_BYTES: u128 = 8 << 30;
+use std::path::Path;
+
+/// Writes a file atomically: `fill` writes into a temporary file in the destination's
+/// folder, which is then renamed over `path`. On any error the temporary file is removed
+/// and `path` is untouched.
+pub(crate) fn write_atomic(
+    path: &Path,
+    fill: impl FnOnce(&mut BufWriter<&mut std::fs::File>) -> std::io::Result<()>,
+) -> Result<(), IoError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let io = |e| IoError::io(path, e);
+    let mut tmp = tempfile::Builder::new()
+        .prefix(".nlos-partial-")
+        .tempfile_in(dir)
+        .map_err(io)?;
+    {
+        let mut w = BufWriter::new(tmp.as_file_mut());
+        fill(&mut w).map_err(io)?;
+        w.flush().map_err(io)?;
+    }
+    tmp.as_file().sync_all().map_err(io)?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        // tempfile creates 0600; give the result the usual permissions of a new file.
+        std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(0o644)).map_err(io)?;
+    }
+    tmp.persist(path).map_err(|e| IoError::io(path, e.error))?;
+    Ok(())
+}

@@ -306,7 +306,7 @@ fn mi_size(ty: u32) -> Option<usize> {
 
 fn decode_numeric(ty: u32, data: &[u8], endian: Endian) -> Option<Vec<f64>> {
     let sz = mi_size(ty)?;
-    if data.len() % sz != 0 {
+    if !data.len().is_multiple_of(sz) {
         return None;
     }
     macro_rules! conv {
@@ -655,7 +655,7 @@ mod tests {
         v
     }
     fn padded(mut v: Vec<u8>) -> Vec<u8> {
-        while v.len() % 8 != 0 {
+        while !v.len().is_multiple_of(8) {
             v.push(0);
         }
         v
@@ -696,13 +696,8 @@ mod tests {
         assert_eq!(a.at(&[1, 2]), Some(6.0)); // MATLAB A(2,3)
         assert_eq!(a.at(&[0, 1]), Some(3.0));
         assert_eq!(a.at(&[2, 0]), None);
-        assert_eq!(
-            m.scalar("A")
-                .map_err(|e| e.to_string())
-                .unwrap_err()
-                .contains("expected a scalar"),
-            true
-        );
+        let e = m.scalar("A").expect_err("2x3 is not a scalar").to_string();
+        assert!(e.contains("expected a scalar"), "{e}");
     }
 
     #[test]
@@ -748,7 +743,7 @@ mod tests {
     fn missing_variable_error_names_file_variable_and_contents() {
         let b = matrix_bytes(&[2, 3], None);
         let m = read_v5(Path::new("some/file.mat"), &b).expect("parses");
-        let e = m.get("rect_data").unwrap_err().to_string();
+        let e = m.get("rect_data").expect_err("absent").to_string();
         assert!(
             e.contains("some/file.mat") && e.contains("rect_data") && e.contains("A"),
             "{e}"

@@ -1,0 +1,444 @@
+//! Images: PNG with a perceptual colour map (viridis), single-channel EXR, and the
+//! previews `nlos` writes next to a capture.
+//!
+//! Pixel arrays are row-major with row 0 at the top.
+
+use crate::IoError;
+use nlos_core::{Capture, CaptureMode, DVec3};
+use std::path::{Path, PathBuf};
+
+/// How values are mapped to [0, 1] before colouring.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Scale {
+    /// (v − lo) / (hi − lo).
+    Linear,
+    /// log10 of v between `hi · floor` and hi (v ≤ 0 maps to 0). Suits counts spanning
+    /// decades.
+    Log { floor: f64 },
+    /// Linear, then raised to this power (< 1 brightens faint detail).
+    Gamma(f64),
+}
+
+/// Options for [`write_png`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PngOptions {
+    pub scale: Scale,
+    /// Value range mapped to the ends of the colour map; `None` uses the finite min / max.
+    pub range: Option<(f64, f64)>,
+}
+
+impl Default for PngOptions {
+    fn default() -> Self {
+        Self {
+            scale: Scale::Linear,
+            range: None,
+        }
+    }
+}
+
+/// matplotlib's viridis sampled at 17 evenly spaced points (from `matplotlib.colormaps`),
+/// linearly interpolated between them.
+const VIRIDIS: [[f64; 3]; 17] = [
+    [0.2670, 0.0049, 0.3294],
+    [0.2823, 0.0950, 0.4173],
+    [0.2788, 0.1755, 0.4834],
+    [0.2590, 0.2515, 0.5247],
+    [0.2297, 0.3224, 0.5457],
+    [0.1994, 0.3876, 0.5546],
+    [0.1727, 0.4488, 0.5579],
+    [0.1490, 0.5081, 0.5573],
+    [0.1276, 0.5669, 0.5506],
+    [0.1206, 0.6258, 0.5335],
+    [0.1579, 0.6838, 0.5017],
+    [0.2461, 0.7389, 0.4520],
+    [0.3692, 0.7889, 0.3829],
+    [0.5160, 0.8312, 0.2943],
+    [0.6785, 0.8637, 0.1895],
+    [0.8456, 0.8873, 0.0997],
+    [0.9932, 0.9062, 0.1439],
+];
+
+/// Viridis colour of `u` ∈ [0, 1] (clamped; NaN is black).
+pub fn viridis(u: f64) -> [u8; 3] {
+    if u.is_nan() {
+        return [0, 0, 0];
+    }
+    let x = u.clamp(0.0, 1.0) * (VIRIDIS.len() - 1) as f64;
+    let i = (x.floor() as usize).min(VIRIDIS.len() - 2);
+    let f = x - i as f64;
+    let mut out = [0u8; 3];
+    for (c, o) in out.iter_mut().enumerate() {
+        let v = VIRIDIS[i][c] * (1.0 - f) + VIRIDIS[i + 1][c] * f;
+        *o = (v * 255.0).round().clamp(0.0, 255.0) as u8;
+    }
+    out
+}
+
+/// Maps values to [0, 1] (NaN for non-finite input).
+pub fn normalise(values: &[f64], opts: &PngOptions) -> Vec<f64> {
+    let (lo, hi) = opts.range.unwrap_or_else(|| {
+        values
+            .iter()
+            .filter(|v| v.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            })
+    });
+    let span = if hi > lo { hi - lo } else { 1.0 };
+    values
+        .iter()
+        .map(|&v| {
+            if !v.is_finite() || !lo.is_finite() {
+                return f64::NAN;
+            }
+            match opts.scale {
+                Scale::Linear => ((v - lo) / span).clamp(0.0, 1.0),
+                Scale::Gamma(g) => ((v - lo) / span).clamp(0.0, 1.0).powf(g),
+                Scale::Log { floor } => {
+                    if hi <= 0.0 || v <= 0.0 {
+                        return 0.0;
+                    }
+                    let f = floor.clamp(1e-300, 1.0);
+                    let l0 = (hi * f).log10();
+                    let l1 = hi.log10();
+                    if l1 <= l0 {
+                        return 1.0;
+                    }
+                    ((v.log10() - l0) / (l1 - l0)).clamp(0.0, 1.0)
+                }
+            }
+        })
+        .collect()
+}
+
+fn check_dims(path: &Path, width: usize, height: usize, len: usize) -> Result<(), IoError> {
+    if width == 0 || height == 0 || width.checked_mul(height) != Some(len) {
+        return Err(IoError::Image {
+            path: path.to_path_buf(),
+            detail: format!(
+                "{width}x{height} image needs {} values, got {len}",
+                width.saturating_mul(height)
+            ),
+        });
+    }
+    if width > u32::MAX as usize || height > u32::MAX as usize {
+        return Err(IoError::Image {
+            path: path.to_path_buf(),
+            detail: format!("{width}x{height} is too large"),
+        });
+    }
+    Ok(())
+}
+
+/// Writes `values` (row-major, `width × height`, row 0 at the top) as an 8-bit RGB PNG
+/// coloured with viridis.
+pub fn write_png(
+    path: impl AsRef<Path>,
+    width: usize,
+    height: usize,
+    values: &[f64],
+    opts: &PngOptions,
+) -> Result<(), IoError> {
+    let path = path.as_ref();
+    check_dims(path, width, height, values.len())?;
+    let mut rgb = Vec::with_capacity(values.len() * 3);
+    for u in normalise(values, opts) {
+        rgb.extend(viridis(u));
+    }
+    crate::write_atomic(path, |w| {
+        let mut enc = png::Encoder::new(w, width as u32, height as u32);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut wr = enc.write_header().map_err(std::io::Error::other)?;
+        wr.write_image_data(&rgb).map_err(std::io::Error::other)?;
+        wr.finish().map_err(std::io::Error::other)
+    })
+}
+
+/// Writes a single-channel (`Y`) float32 EXR, row-major with row 0 at the top.
+pub fn write_exr(
+    path: impl AsRef<Path>,
+    width: usize,
+    height: usize,
+    values: &[f32],
+) -> Result<(), IoError> {
+    use exr::prelude::*;
+    let path = path.as_ref();
+    check_dims(path, width, height, values.len())?;
+    let channel = AnyChannel::new("Y", FlatSamples::F32(values.to_vec()));
+    let layer = Layer::new(
+        (width, height),
+        LayerAttributes::named("steady"),
+        Encoding::FAST_LOSSLESS,
+        AnyChannels::sort(SmallVec::from_vec(vec![channel])),
+    );
+    let image = Image::from_layer(layer);
+    crate::write_atomic(path, |w| {
+        image.write().to_buffered(w).map_err(std::io::Error::other)
+    })
+}
+
+/// How the wall is laid out in the preview images.
+struct Layout {
+    width: usize,
+    height: usize,
+    /// Pixel index of each sensor point.
+    pixel_of: Vec<Option<usize>>,
+    /// For grids: (number of columns, sensor index of each column along the middle row).
+    middle_row: Vec<usize>,
+}
+
+/// A frame in the wall plane: u to the right, v up, as seen from the side the normals
+/// point to.
+fn wall_frame(cap: &Capture) -> (DVec3, DVec3) {
+    let n = cap
+        .sensors
+        .normals
+        .iter()
+        .fold(DVec3::ZERO, |a, &b| a + b)
+        .normalize_or(DVec3::Z);
+    let mut u = DVec3::X - n * DVec3::X.dot(n);
+    if u.length() < 1e-6 {
+        u = DVec3::Y - n * DVec3::Y.dot(n);
+    }
+    let u = u.normalize();
+    (u, n.cross(u))
+}
+
+fn layout(cap: &Capture) -> Layout {
+    let s = &cap.sensors;
+    let (u, v) = wall_frame(cap);
+    if let Some([nx, ny]) = s.grid {
+        if nx >= 1 && ny >= 1 {
+            let d0 = if nx > 1 {
+                s.points[ny] - s.points[0]
+            } else {
+                u
+            };
+            let d1 = if ny > 1 { s.points[1] - s.points[0] } else { v };
+            let axis0_horizontal = d0.dot(u).abs() >= d0.dot(v).abs();
+            let (width, height) = if axis0_horizontal { (nx, ny) } else { (ny, nx) };
+            let mut pixel_of = vec![None; s.len()];
+            for ix in 0..nx {
+                for iy in 0..ny {
+                    let (col, row) = if axis0_horizontal {
+                        let c = if d0.dot(u) >= 0.0 { ix } else { nx - 1 - ix };
+                        let r = if d1.dot(v) >= 0.0 { ny - 1 - iy } else { iy };
+                        (c, r)
+                    } else {
+                        let c = if d1.dot(u) >= 0.0 { iy } else { ny - 1 - iy };
+                        let r = if d0.dot(v) >= 0.0 { nx - 1 - ix } else { ix };
+                        (c, r)
+                    };
+                    pixel_of[ix * ny + iy] = Some(row * width + col);
+                }
+            }
+            let mid = height / 2;
+            let mut middle_row = vec![0; width];
+            for (k, p) in pixel_of.iter().enumerate() {
+                if let Some(p) = p {
+                    if p / width == mid {
+                        middle_row[p % width] = k;
+                    }
+                }
+            }
+            return Layout {
+                width,
+                height,
+                pixel_of,
+                middle_row,
+            };
+        }
+    }
+    // Point list: splat into the bounding box of the wall.
+    let uv: Vec<(f64, f64)> = s.points.iter().map(|p| (p.dot(u), p.dot(v))).collect();
+    let (mut u0, mut u1, mut v0, mut v1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for &(a, b) in &uv {
+        u0 = u0.min(a);
+        u1 = u1.max(a);
+        v0 = v0.min(b);
+        v1 = v1.max(b);
+    }
+    let long = ((s.len() as f64).sqrt() * 2.0).clamp(16.0, 512.0);
+    let (du, dv) = ((u1 - u0).max(1e-12), (v1 - v0).max(1e-12));
+    let (width, height) = if du >= dv {
+        (long as usize, ((long * dv / du).round() as usize).max(1))
+    } else {
+        (((long * du / dv).round() as usize).max(1), long as usize)
+    };
+    let pixel_of = uv
+        .iter()
+        .map(|&(a, b)| {
+            let c = (((a - u0) / du) * (width - 1) as f64).round() as usize;
+            let r = (((v1 - b) / dv) * (height - 1) as f64).round() as usize;
+            Some(r.min(height - 1) * width + c.min(width - 1))
+        })
+        .collect();
+    Layout {
+        width,
+        height,
+        pixel_of,
+        middle_row: (0..s.len()).collect(),
+    }
+}
+
+/// Transient of each sensor point (summed over lasers for an exhaustive capture).
+fn sensor_transient(cap: &Capture, s: usize, out: &mut [f64]) {
+    out.iter_mut().for_each(|v| *v = 0.0);
+    let mut add = |k: usize| {
+        for (o, &x) in out.iter_mut().zip(cap.transient(k)) {
+            *o += x as f64;
+        }
+    };
+    match cap.mode {
+        CaptureMode::Confocal | CaptureMode::SingleLaser => add(s),
+        CaptureMode::Exhaustive => {
+            for l in 0..cap.lasers.len() {
+                add(l * cap.sensors.len() + s);
+            }
+        }
+    }
+}
+
+/// The steady-state (time-summed) image over the wall: `(width, height, values)`, row 0
+/// at the top, x to the right and y up as seen from the side the wall normals face.
+/// Pixels no scan point falls in are NaN.
+pub fn steady_image(cap: &Capture) -> (usize, usize, Vec<f64>) {
+    let lay = layout(cap);
+    let mut sum = vec![0.0; lay.width * lay.height];
+    let mut cnt = vec![0u32; lay.width * lay.height];
+    let mut tr = vec![0.0; cap.time.bins];
+    for (s, p) in lay.pixel_of.iter().enumerate() {
+        if let Some(p) = *p {
+            sensor_transient(cap, s, &mut tr);
+            sum[p] += tr.iter().sum::<f64>();
+            cnt[p] += 1;
+        }
+    }
+    let img = sum
+        .iter()
+        .zip(&cnt)
+        .map(|(&s, &c)| if c == 0 { f64::NAN } else { s / c as f64 })
+        .collect();
+    (lay.width, lay.height, img)
+}
+
+/// The x–t slice through the middle row of the steady image: one column per point
+/// along that row, time downwards, cropped to the bins that hold signal (at least 1% of
+/// the peak of the summed slice, with a margin) and binned to at most 1024 rows.
+/// Returns `(width, height, values, first_bin, bins_per_row)`.
+pub fn xt_image(cap: &Capture) -> (usize, usize, Vec<f64>, usize, usize) {
+    let lay = layout(cap);
+    let bins = cap.time.bins;
+    let cols = &lay.middle_row;
+    let mut slice = vec![0.0; cols.len() * bins];
+    for (c, &s) in cols.iter().enumerate() {
+        sensor_transient(cap, s, &mut slice[c * bins..(c + 1) * bins]);
+    }
+    let mut per_bin = vec![0.0f64; bins];
+    for c in 0..cols.len() {
+        for (t, p) in per_bin.iter_mut().enumerate() {
+            *p += slice[c * bins + t].abs();
+        }
+    }
+    let peak = per_bin.iter().cloned().fold(0.0, f64::max);
+    let (mut t0, mut t1) = (0, bins);
+    if peak > 0.0 {
+        let thr = 0.01 * peak;
+        t0 = per_bin.iter().position(|&p| p >= thr).unwrap_or(0);
+        t1 = per_bin
+            .iter()
+            .rposition(|&p| p >= thr)
+            .map_or(bins, |i| i + 1);
+        let margin = ((t1 - t0) / 20).max(2);
+        t0 = t0.saturating_sub(margin);
+        t1 = (t1 + margin).min(bins);
+    }
+    let span = t1 - t0;
+    let per_row = span.div_ceil(1024).max(1);
+    let height = span.div_ceil(per_row);
+    let width = cols.len();
+    let mut img = vec![0.0; width * height];
+    for c in 0..width {
+        for t in t0..t1 {
+            img[((t - t0) / per_row) * width + c] += slice[c * bins + t];
+        }
+    }
+    (width, height, img, t0, per_row)
+}
+
+/// Writes `<stem>_steady.png`, `<stem>_xt.png` and `<stem>_steady.exr` into `dir` and
+/// returns their paths.
+pub fn write_previews(
+    cap: &Capture,
+    dir: impl AsRef<Path>,
+    stem: &str,
+) -> Result<Vec<PathBuf>, IoError> {
+    let dir = dir.as_ref();
+    let (w, h, steady) = steady_image(cap);
+    let p_steady = dir.join(format!("{stem}_steady.png"));
+    write_png(
+        &p_steady,
+        w,
+        h,
+        &steady,
+        &PngOptions {
+            scale: Scale::Gamma(0.5),
+            range: None,
+        },
+    )?;
+    let p_exr = dir.join(format!("{stem}_steady.exr"));
+    let steady32: Vec<f32> = steady.iter().map(|&v| v as f32).collect();
+    write_exr(&p_exr, w, h, &steady32)?;
+    let (xw, xh, xt, _, _) = xt_image(cap);
+    let p_xt = dir.join(format!("{stem}_xt.png"));
+    write_png(
+        &p_xt,
+        xw,
+        xh,
+        &xt,
+        &PngOptions {
+            scale: Scale::Log { floor: 1e-3 },
+            range: None,
+        },
+    )?;
+    Ok(vec![p_steady, p_xt, p_exr])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn viridis_ends_and_middle_match_matplotlib() {
+        // matplotlib: viridis(0) = (0.267, 0.0049, 0.3294), viridis(1) = (0.9932, 0.9062, 0.1439),
+        // viridis(0.5) = (0.1276, 0.5669, 0.5506).
+        assert_eq!(viridis(0.0), [68, 1, 84]);
+        assert_eq!(viridis(1.0), [253, 231, 37]);
+        assert_eq!(viridis(0.5), [33, 145, 140]);
+        assert_eq!(viridis(f64::NAN), [0, 0, 0]);
+    }
+
+    #[test]
+    fn log_and_gamma_scales() {
+        let o = PngOptions {
+            scale: Scale::Log { floor: 1e-3 },
+            range: None,
+        };
+        let u = normalise(&[1000.0, 10.0, 1.0, 0.0], &o);
+        assert_eq!(u, vec![1.0, 1.0 / 3.0, 0.0, 0.0]);
+        let g = normalise(
+            &[0.0, 0.25, 1.0],
+            &PngOptions {
+                scale: Scale::Gamma(0.5),
+                range: None,
+            },
+        );
+        assert_eq!(g, vec![0.0, 0.5, 1.0]);
+    }
+}
