@@ -689,3 +689,50 @@ fn full_messages_read_well() {
     );
     eprintln!("{m}");
 }
+
+#[test]
+fn corrupted_mesh_files_are_errors_not_panics() {
+    // Truncated and bit-flipped GLB / glTF / OBJ files, loaded through the scene loader
+    // (which turns any library panic into SceneError::Internal) and directly.
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let meshes = scenes_dir().join("meshes");
+    let glb = fs::read(meshes.join("spot.glb")).unwrap();
+    let gltf = fs::read(meshes.join("quad.gltf")).unwrap();
+    let obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\nf -1 -2 -3\n".to_vec();
+    let mut variants: Vec<(&str, Vec<u8>)> = Vec::new();
+    for cut in [0, 4, 12, 20, 100, 1000, glb.len() / 2, glb.len() - 1] {
+        variants.push(("glb", glb[..cut].to_vec()));
+    }
+    for k in 0..64 {
+        let mut g = glb.clone();
+        let i = (k * 7919 + 13) % 1200; // inside the header and the JSON chunk
+        g[i] ^= 0x5a;
+        variants.push(("glb", g));
+        let mut t = gltf.clone();
+        let j = (k * 104_729 + 7) % t.len();
+        t[j] = b"0123456789-e.,[]{}\"x"[k % 20];
+        variants.push(("gltf", t));
+        let mut o = obj.clone();
+        let m = (k * 31 + 3) % o.len();
+        o[m] = b"0123456789-/ vf\n#"[k % 17];
+        variants.push(("obj", o));
+    }
+    let mut internal = 0;
+    for (i, (ext, bytes)) in variants.iter().enumerate() {
+        let f = d.join(format!("m{i}.{ext}"));
+        fs::write(&f, bytes).unwrap();
+        let _ = nlos_render::scene::load_mesh(&f);
+        let mut v = base();
+        set(
+            &mut v,
+            "/hidden/0",
+            json!({"mesh": format!("m{i}.{ext}"), "drop_degenerate": true}),
+        );
+        if let Err(SceneError::Internal { msg, .. }) = parse_in(&v, d) {
+            eprintln!("m{i}.{ext}: library panic caught: {msg}");
+            internal += 1;
+        }
+    }
+    assert_eq!(internal, 0, "a mesh library panicked (caught) on a corrupted file");
+}

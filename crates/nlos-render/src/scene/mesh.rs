@@ -399,13 +399,17 @@ pub fn load_mesh(file: &Path) -> Result<Vec<[DVec3; 3]>, String> {
         .and_then(|e| e.to_str())
         .unwrap_or("")
         .to_ascii_lowercase();
-    match ext.as_str() {
+    let dir = file.parent().unwrap_or(Path::new("."));
+    // Last line of defence: a panic inside a mesh library becomes an error.
+    let load = std::panic::AssertUnwindSafe(|| match ext.as_str() {
         "obj" => load_obj(&bytes),
-        "gltf" | "glb" => load_gltf(&bytes, file.parent().unwrap_or(Path::new("."))),
+        "gltf" | "glb" => load_gltf(&bytes, dir),
         other => Err(format!(
             "unsupported mesh format {other:?} (use .obj, .gltf or .glb)"
         )),
-    }
+    });
+    std::panic::catch_unwind(load)
+        .unwrap_or_else(|_| Err("the mesh library panicked on this file (malformed?)".into()))
 }
 
 fn check_vertices(pos: &[[f64; 3]]) -> Result<(), String> {
@@ -477,6 +481,31 @@ fn load_obj(bytes: &[u8]) -> Result<Vec<Tri>, String> {
 /// mesh reachable from the default scene (else the first scene; else every mesh
 /// untransformed), with node transforms applied.
 fn load_gltf(bytes: &[u8], dir: &Path) -> Result<Vec<Tri>, String> {
+    // gltf-json 1.4's validation indexes `accessors` with the POSITION index unchecked, so
+    // check every accessor reference first on the unvalidated document.
+    let raw = gltf::Gltf::from_slice_without_validation(bytes)
+        .map_err(|e| format!("malformed glTF: {e}"))?;
+    let root = raw.document.as_json();
+    let n_acc = root.accessors.len();
+    for (mi, m) in root.meshes.iter().enumerate() {
+        for (pi, p) in m.primitives.iter().enumerate() {
+            let mut refs: Vec<usize> = p.attributes.values().map(|i| i.value()).collect();
+            refs.extend(p.indices.iter().map(|i| i.value()));
+            for t in p.targets.iter().flatten() {
+                refs.extend(
+                    [&t.positions, &t.normals, &t.tangents]
+                        .into_iter()
+                        .flatten()
+                        .map(|i| i.value()),
+                );
+            }
+            if let Some(bad) = refs.into_iter().find(|&i| i >= n_acc) {
+                return Err(format!(
+                    "malformed glTF: mesh {mi} primitive {pi} refers to accessor {bad}, but there are {n_acc}"
+                ));
+            }
+        }
+    }
     let g = gltf::Gltf::from_slice(bytes).map_err(|e| format!("malformed glTF: {e}"))?;
     let buffers = gltf::import_buffers(&g.document, Some(dir), g.blob.clone())
         .map_err(|e| format!("cannot load the glTF buffers: {e}"))?;
