@@ -19,9 +19,9 @@ fn points_line(name: &str, p: &ScanPoints) -> String {
         None => "point list".to_string(),
     };
     if p.is_empty() {
-        return format!("{name}: none");
+        return format!("{name:<13}none");
     }
-    format!("{name}: {} ({grid}); {}", p.len(), bounds(p))
+    format!("{name:<13}{} ({grid}); {}", p.len(), bounds(p))
 }
 
 /// A human-readable summary of a capture (what `nlos info FILE` prints).
@@ -33,9 +33,9 @@ pub fn describe(cap: &Capture) -> String {
         CaptureMode::SingleLaser => "single laser, many sensor points",
     };
     let _ = writeln!(s, "mode:        {mode}; {} transients", cap.n_transients());
-    let _ = writeln!(s, "{}", points_line("sensors:    ", &cap.sensors));
+    let _ = writeln!(s, "{}", points_line("sensors:", &cap.sensors));
     if cap.mode != CaptureMode::Confocal {
-        let _ = writeln!(s, "{}", points_line("lasers:     ", &cap.lasers));
+        let _ = writeln!(s, "{}", points_line("lasers:", &cap.lasers));
     }
     let o = |v: nlos_core::DVec3| format!("({:.4}, {:.4}, {:.4})", v.x, v.y, v.z);
     let _ = writeln!(

@@ -328,9 +328,44 @@ pub fn steady_image(cap: &Capture) -> (usize, usize, Vec<f64>) {
     (lay.width, lay.height, img)
 }
 
+/// The bins `[t0, t1)` that hold signal: the slice summed over its columns, smoothed over
+/// ±bins/200, compared with its median (the background floor) plus five Poisson standard
+/// deviations of the smoothed floor plus 0.2% of the peak above it; then widened by a
+/// margin. All bins when nothing rises above the floor.
+fn signal_range(per_bin: &[f64]) -> (usize, usize) {
+    let bins = per_bin.len();
+    let r = (bins / 200).max(1);
+    let mut prefix = vec![0.0; bins + 1];
+    for (i, &v) in per_bin.iter().enumerate() {
+        prefix[i + 1] = prefix[i] + v;
+    }
+    let smooth: Vec<f64> = (0..bins)
+        .map(|i| {
+            let (a, b) = (i.saturating_sub(r), (i + r + 1).min(bins));
+            (prefix[b] - prefix[a]) / (b - a) as f64
+        })
+        .collect();
+    let mut sorted: Vec<f64> = smooth.iter().copied().filter(|v| v.is_finite()).collect();
+    if sorted.is_empty() {
+        return (0, bins);
+    }
+    sorted.sort_by(f64::total_cmp);
+    let med = sorted[sorted.len() / 2];
+    let peak = sorted[sorted.len() - 1];
+    let thr = med + 5.0 * (med.max(1.0) / (2 * r + 1) as f64).sqrt() + 0.002 * (peak - med);
+    let (Some(first), Some(last)) = (
+        smooth.iter().position(|&v| v > thr),
+        smooth.iter().rposition(|&v| v > thr),
+    ) else {
+        return (0, bins);
+    };
+    let margin = ((last + 1 - first) / 20).max(r).max(2);
+    (first.saturating_sub(margin), (last + 1 + margin).min(bins))
+}
+
 /// The x–t slice through the middle row of the steady image: one column per point
-/// along that row, time downwards, cropped to the bins that hold signal (at least 1% of
-/// the peak of the summed slice, with a margin) and binned to at most 1024 rows.
+/// along that row, time downwards, cropped to the bins that hold signal (see
+/// `signal_range`) and binned to at most 1024 rows.
 /// Returns `(width, height, values, first_bin, bins_per_row)`.
 pub fn xt_image(cap: &Capture) -> (usize, usize, Vec<f64>, usize, usize) {
     let lay = layout(cap);
@@ -346,19 +381,7 @@ pub fn xt_image(cap: &Capture) -> (usize, usize, Vec<f64>, usize, usize) {
             *p += slice[c * bins + t].abs();
         }
     }
-    let peak = per_bin.iter().cloned().fold(0.0, f64::max);
-    let (mut t0, mut t1) = (0, bins);
-    if peak > 0.0 {
-        let thr = 0.01 * peak;
-        t0 = per_bin.iter().position(|&p| p >= thr).unwrap_or(0);
-        t1 = per_bin
-            .iter()
-            .rposition(|&p| p >= thr)
-            .map_or(bins, |i| i + 1);
-        let margin = ((t1 - t0) / 20).max(2);
-        t0 = t0.saturating_sub(margin);
-        t1 = (t1 + margin).min(bins);
-    }
+    let (t0, t1) = signal_range(&per_bin);
     let span = t1 - t0;
     let per_row = span.div_ceil(1024).max(1);
     let height = span.div_ceil(per_row);

@@ -174,3 +174,52 @@ fn a_failed_write_leaves_no_file() {
     // Into a folder that does not exist.
     assert!(write_capture(dir.path().join("nope/out.h5"), &build("confocal_grid")).is_err());
 }
+
+/// The LCT recording exported for y-tal: y-tal sees the same counts (scipy:
+/// rect_data.sum() = 53190216, rect_data[31, 40, :].sum() = 11882, i.e. H[:, 40, 31])
+/// and the same geometry.
+#[test]
+fn d_ytal_reads_the_lct_recording_we_export() {
+    let Some(src) = nlos_core::data::shared_data_file("lct/data_s_u.mat") else {
+        return;
+    };
+    let cap = nlos_io::import::load_lct(&src).expect("load");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let p = dir.path().join("s_u.h5");
+    write_capture(&p, &cap).expect("write");
+    let Some(out) = python("ytal_summary.py", &[p.to_str().expect("utf-8"), "40", "31"]) else {
+        return;
+    };
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{s}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let field = |k: &str| -> String {
+        s.split_whitespace()
+            .find_map(|kv| kv.strip_prefix(&format!("{k}=")))
+            .unwrap_or_else(|| panic!("no {k} in {s}"))
+            .to_string()
+    };
+    assert_eq!(field("shape"), "2048,64,64");
+    assert_eq!(field("format"), "T_Sx_Sy");
+    assert_eq!(field("sum").parse::<f64>().expect("num"), 53190216.0);
+    assert_eq!(field("col").parse::<f64>().expect("num"), 11882.0);
+    assert_eq!(
+        field("delta_t").parse::<f64>().expect("num"),
+        cap.time.bin_width_m
+    );
+    assert_eq!(field("t_start").parse::<f64>().expect("num"), 0.0);
+    assert_eq!(field("legs"), "False");
+    let k = 40 * 64 + 31;
+    assert_eq!(
+        field("x").parse::<f64>().expect("num"),
+        cap.sensors.points[k].x
+    );
+    assert_eq!(
+        field("y").parse::<f64>().expect("num"),
+        cap.sensors.points[k].y
+    );
+    assert_eq!(read_capture(&p).expect("read back"), cap);
+}
