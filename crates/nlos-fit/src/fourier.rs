@@ -3,7 +3,7 @@
 //! [`ConfocalCube`](crate::frame::ConfocalCube). Both return the native volume
 //! `[ix][iy][t]` (n × n × m) whose depth sample `t` covers `[t, t+1)·bin_m/2`.
 
-use crate::fft3::fft3;
+use crate::fft3::{fft3, fft3_region};
 use crate::frame::ConfocalCube;
 use rayon::prelude::*;
 use rustfft::{num_complex::Complex32, FftDirection};
@@ -98,13 +98,13 @@ pub fn lct(cube: &ConfocalCube, snr: f64) -> Vec<f32> {
     let norm = (ones as f32).sqrt();
     psf.par_iter_mut().for_each(|v| *v /= norm);
     fft3(&mut psf, [n2, n2, m2], FftDirection::Forward);
-    fft3(&mut t, [n2, n2, m2], FftDirection::Forward);
+    fft3_region(&mut t, [n2, n2, m2], FftDirection::Forward, [n, n]);
     let inv_snr = (1.0 / snr) as f32;
     let scale = 1.0 / (n2 * n2 * m2) as f32;
     t.par_iter_mut().zip(psf.par_iter()).for_each(|(x, h)| {
         *x = *x * h.conj() / (h.norm_sqr() + inv_snr) * scale;
     });
-    fft3(&mut t, [n2, n2, m2], FftDirection::Inverse);
+    fft3_region(&mut t, [n2, n2, m2], FftDirection::Inverse, [n, n]);
     // Inverse resampling: vol[t] = Σ_v mtx[v][t] · tvol[v].
     let mut vol = vec![0.0f32; n * n * m];
     vol.par_chunks_mut(m).enumerate().for_each(|(cell, out)| {
@@ -134,7 +134,7 @@ pub fn fk(cube: &ConfocalCube) -> Vec<f32> {
             *d = Complex32::new((v * z * z).max(0.0).sqrt(), 0.0);
         }
     });
-    fft3(&mut t, [n2, n2, m2], FftDirection::Forward);
+    fft3_region(&mut t, [n2, n2, m2], FftDirection::Forward, [n, n]);
     let alpha2 = (cube.bin_m / (2.0 * cube.pitch)).powi(2);
     let freq = |i: usize, len: usize| -> f64 {
         let h = len / 2;
@@ -171,7 +171,7 @@ pub fn fk(cube: &ConfocalCube) -> Vec<f32> {
             *out = v * (zn / zs.max(1e-6)) as f32;
         }
     });
-    fft3(&mut t, [n2, n2, m2], FftDirection::Inverse);
+    fft3_region(&mut t, [n2, n2, m2], FftDirection::Inverse, [n, n]);
     let mut vol = vec![0.0f32; n * n * m];
     vol.par_chunks_mut(m).enumerate().for_each(|(cell, out)| {
         let (ix, iy) = (cell / n, cell % n);

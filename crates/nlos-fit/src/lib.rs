@@ -102,7 +102,7 @@ pub struct ReconParams {
     /// zero the first 600 bins of their captures: `Some([600, 2048])`). `None`: all.
     pub bin_range: Option<[usize; 2]>,
     /// Sum this many bins into one before reconstructing; `None`: as many as fit in a
-    /// path of one voxel depth dz (bp, fbp, poisson-tv) or 2·dz (lct, f-k), at least 1.
+    /// path of one voxel depth dz (half a voxel of depth), at least 1.
     pub time_downsample: Option<usize>,
     /// LCT Wiener signal-to-noise ratio (the authors use 0.8 for their captures).
     pub lct_snr: f64,
@@ -329,10 +329,8 @@ pub fn reconstruct_with_report(
         Some(f) => f,
         None => ((dz / capture.time.bin_width_m).floor() as usize).max(1),
     };
-    // LCT/f-k bin to the voxel depth (path 2·dz): their cubes are 2m deep in time.
-    let fourier_factor = params
-        .time_downsample
-        .unwrap_or_else(|| ((2.0 * dz / capture.time.bin_width_m).floor() as usize).max(1));
+    // LCT/f-k bin to half the voxel depth (path dz), and max-pool into the voxels.
+    let fourier_factor = factor;
     progress(0, 1);
     let out = match method {
         Method::Bp | Method::Fbp => {
@@ -396,7 +394,7 @@ pub fn reconstruct_with_report(
                 },
                 data,
             };
-            (native.resample(params.resolution, bbox)?, None)
+            (native.resample_max_z(params.resolution, bbox)?, None)
         }
         Method::PoissonTv => {
             let (cap, r) = coarsen(capture, factor, range);

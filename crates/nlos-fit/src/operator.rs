@@ -108,38 +108,61 @@ impl Operator {
         self.geom.len() * self.time.bins
     }
 
-    /// The weight g and the lower bin index/fraction of voxel (x, y, z) for transient `g`.
+    /// Visits the taps of voxel column (ix, iy) for transient `g`: for each depth index
+    /// whose path falls inside the histogram, `visit(iz, i0, frac, w)` with the lower bin
+    /// `i0`, the interpolation fraction toward `i0 + 1` and the attenuation g. Forward and
+    /// adjoint both go through here, so they use bit-identical weights.
     #[inline(always)]
-    fn tap(&self, g: &PairGeom, p: [f64; 3]) -> Option<(usize, f64, f64)> {
-        let dl = [p[0] - g.l.x, p[1] - g.l.y, p[2] - g.l.z];
-        let ds = [p[0] - g.s.x, p[1] - g.s.y, p[2] - g.s.z];
-        let rl2 = dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2];
-        let rs2 = ds[0] * ds[0] + ds[1] * ds[1] + ds[2] * ds[2];
-        let (rl, rs) = (rl2.sqrt(), rs2.sqrt());
-        let path = rl + rs + g.offset_m;
+    fn column_taps(
+        &self,
+        g: &PairGeom,
+        ix: usize,
+        iy: usize,
+        mut visit: impl FnMut(usize, usize, f64, f64),
+    ) {
+        let (x, y) = (self.xs[ix], self.ys[iy]);
+        let (lx, ly, sx, sy) = (x - g.l.x, y - g.l.y, x - g.s.x, y - g.s.y);
+        let lat_l = lx * lx + ly * ly;
+        let lat_s = sx * sx + sy * sy;
+        let confocal = g.l == g.s;
+        let inv_w = 1.0 / self.time.bin_width_m;
         // Bin centres sit at integer coordinates.
-        let b = (path - self.time.t_start_m) / self.time.bin_width_m - 0.5;
-        if b < 0.0 {
-            return None;
-        }
-        let i0 = b as usize;
-        if i0 + 1 >= self.time.bins {
-            return None;
-        }
-        let frac = b - i0 as f64;
-        let w = match self.falloff {
-            Falloff::None => 1.0,
-            Falloff::InverseSquare => 1.0 / (rl2 * rs2).max(1e-12),
-            Falloff::InverseSquareCosine => {
-                // Eq. S15: cos at the wall points and at the voxel (normal −z, facing the wall).
-                let cl = ((dl[0] * g.nl.x + dl[1] * g.nl.y + dl[2] * g.nl.z) / rl).max(0.0);
-                let cs = ((ds[0] * g.ns.x + ds[1] * g.ns.y + ds[2] * g.ns.z) / rs).max(0.0);
-                let cpl = (dl[2] / rl).max(0.0);
-                let cps = (ds[2] / rs).max(0.0);
-                cl * cs * cpl * cps / (rl2 * rs2).max(1e-12)
+        let b0 = (g.offset_m - self.time.t_start_m) * inv_w - 0.5;
+        let last = self.time.bins - 1;
+        for (iz, &z) in self.zs.iter().enumerate() {
+            let (dlz, dsz) = (z - g.l.z, z - g.s.z);
+            let rl2 = lat_l + dlz * dlz;
+            let rl = rl2.sqrt();
+            let (rs2, rs) = if confocal {
+                (rl2, rl)
+            } else {
+                let r2 = lat_s + dsz * dsz;
+                (r2, r2.sqrt())
+            };
+            let b = (rl + rs) * inv_w + b0;
+            if b < 0.0 {
+                continue;
             }
-        };
-        Some((i0, frac, w))
+            let i0 = b as usize;
+            if i0 >= last {
+                continue;
+            }
+            let frac = b - i0 as f64;
+            let w = match self.falloff {
+                Falloff::None => 1.0,
+                Falloff::InverseSquare => 1.0 / (rl2 * rs2).max(1e-12),
+                Falloff::InverseSquareCosine => {
+                    // Eq. S15: cosines at the wall points and at the voxel, whose normal is
+                    // taken as −z (facing the wall).
+                    let cl = ((lx * g.nl.x + ly * g.nl.y + dlz * g.nl.z) / rl).max(0.0);
+                    let cs = ((sx * g.ns.x + sy * g.ns.y + dsz * g.ns.z) / rs).max(0.0);
+                    let cpl = (dlz / rl).max(0.0);
+                    let cps = (dsz / rs).max(0.0);
+                    cl * cs * cpl * cps / (rl2 * rs2).max(1e-12)
+                }
+            };
+            visit(iz, i0, frac, w);
+        }
     }
 
     fn in_range(&self, i: usize) -> bool {
@@ -158,20 +181,15 @@ impl Operator {
                 let mut acc = vec![0.0f64; bins];
                 for ix in 0..nx {
                     for iy in 0..ny {
-                        let base = (ix * ny + iy) * nz;
-                        for iz in 0..nz {
-                            let a = f[base + iz];
-                            if a == 0.0 {
-                                continue;
-                            }
-                            if let Some((i0, fr, w)) =
-                                self.tap(g, [self.xs[ix], self.ys[iy], self.zs[iz]])
-                            {
-                                let v = a as f64 * w;
-                                acc[i0] += v * (1.0 - fr);
-                                acc[i0 + 1] += v * fr;
-                            }
+                        let col = &f[(ix * ny + iy) * nz..(ix * ny + iy + 1) * nz];
+                        if col.iter().all(|&a| a == 0.0) {
+                            continue;
                         }
+                        self.column_taps(g, ix, iy, |iz, i0, fr, w| {
+                            let v = col[iz] as f64 * w;
+                            acc[i0] += v * (1.0 - fr);
+                            acc[i0 + 1] += v * fr;
+                        });
                     }
                 }
                 let mut r: Vec<f32> = acc.into_iter().map(|v| v as f32).collect();
@@ -218,7 +236,6 @@ impl Operator {
                         }
                     }
                 });
-            // The forward pass rounds to f32 after projection; keep the same precision here.
             y
         };
         let mut f = vec![0.0f32; self.n_voxels()];
@@ -227,12 +244,9 @@ impl Operator {
             let mut acc = vec![0.0f64; nz];
             for (k, g) in self.geom.iter().enumerate() {
                 let yk = &y[k * bins..(k + 1) * bins];
-                for (iz, a) in acc.iter_mut().enumerate() {
-                    if let Some((i0, fr, w)) = self.tap(g, [self.xs[ix], self.ys[iy], self.zs[iz]])
-                    {
-                        *a += w * (yk[i0] * (1.0 - fr) + yk[i0 + 1] * fr);
-                    }
-                }
+                self.column_taps(g, ix, iy, |iz, i0, fr, w| {
+                    acc[iz] += w * (yk[i0] * (1.0 - fr) + yk[i0 + 1] * fr);
+                });
             }
             for (o, a) in out.iter_mut().zip(acc) {
                 *o = a as f32;

@@ -222,23 +222,60 @@ impl Volume {
         }
     }
 
-    /// Trilinear resampling onto another grid (zero outside this volume's voxel centres'
-    /// hull, clamped at its faces).
+    /// Resampling onto another grid: each output voxel averages trilinear samples of this
+    /// volume taken ⌈h_out/h_in⌉ times per axis across the voxel (a box filter when the
+    /// output is coarser, so a thin surface keeps its brightness whatever its sub-voxel
+    /// depth). Samples outside this volume's voxel-centre hull count as zero.
     pub fn resample(&self, dims: [usize; 3], bbox: VolumeBox) -> Result<Volume, FitError> {
+        self.resample_pooled(dims, bbox, false)
+    }
+
+    /// Like [`Volume::resample`], but along z each output voxel takes the maximum of its
+    /// sub-samples instead of their mean, so a surface thinner than an output voxel keeps
+    /// its peak (no depth banding in a front MIP). Used for LCT and f-k, whose native
+    /// depth sampling is finer than the requested one.
+    pub fn resample_max_z(&self, dims: [usize; 3], bbox: VolumeBox) -> Result<Volume, FitError> {
+        self.resample_pooled(dims, bbox, true)
+    }
+
+    fn resample_pooled(
+        &self,
+        dims: [usize; 3],
+        bbox: VolumeBox,
+        max_z: bool,
+    ) -> Result<Volume, FitError> {
         use rayon::prelude::*;
         let mut out = Volume::zeros(dims, bbox)?;
-        let coords: Vec<Vec<(usize, usize, f32, bool)>> = (0..3)
+        // Per axis and output index: the native indices and weights it draws on.
+        let taps: Vec<Vec<Vec<(usize, f32)>>> = (0..3)
             .map(|a| {
+                let n = self.dims[a];
+                let h_in = (self.bbox.max[a] - self.bbox.min[a]) / n as f64;
+                let h_out = (bbox.max[a] - bbox.min[a]) / dims[a] as f64;
+                let sub = ((h_out / h_in).ceil() as usize).clamp(1, 64);
                 (0..dims[a])
                     .map(|i| {
-                        let x = out.centre(a, i);
-                        let n = self.dims[a];
-                        let h = (self.bbox.max[a] - self.bbox.min[a]) / n as f64;
-                        let inside = x >= self.bbox.min[a] && x <= self.bbox.max[a];
-                        let c = ((x - self.bbox.min[a]) / h - 0.5).clamp(0.0, (n - 1) as f64);
-                        let i0 = c.floor() as usize;
-                        let i1 = (i0 + 1).min(n - 1);
-                        (i0, i1, (c - i0 as f64) as f32, inside)
+                        let mut t: Vec<(usize, f32)> = Vec::new();
+                        for s in 0..sub {
+                            let x =
+                                out.centre(a, i) + ((s as f64 + 0.5) / sub as f64 - 0.5) * h_out;
+                            let c = (x - self.bbox.min[a]) / h_in - 0.5;
+                            if c < -0.5 || c > n as f64 - 0.5 {
+                                continue;
+                            }
+                            let c = c.clamp(0.0, (n - 1) as f64);
+                            let i0 = c.floor() as usize;
+                            let i1 = (i0 + 1).min(n - 1);
+                            let f = (c - i0 as f64) as f32;
+                            let w = if max_z && a == 2 {
+                                1.0
+                            } else {
+                                1.0 / sub as f32
+                            };
+                            t.push((i0, w * (1.0 - f)));
+                            t.push((i1, w * f));
+                        }
+                        t
                     })
                     .collect()
             })
@@ -248,22 +285,27 @@ impl Volume {
             .par_chunks_mut(ny * nz)
             .enumerate()
             .for_each(|(ix, slab)| {
-                let (x0, x1, fx, inx) = coords[0][ix];
                 for iy in 0..ny {
-                    let (y0, y1, fy, iny) = coords[1][iy];
                     for iz in 0..nz {
-                        let (z0, z1, fz, inz) = coords[2][iz];
-                        if !(inx && iny && inz) {
-                            continue;
-                        }
-                        let g = |a, b, c| self.get(a, b, c);
-                        let c00 = g(x0, y0, z0) * (1.0 - fz) + g(x0, y0, z1) * fz;
-                        let c01 = g(x0, y1, z0) * (1.0 - fz) + g(x0, y1, z1) * fz;
-                        let c10 = g(x1, y0, z0) * (1.0 - fz) + g(x1, y0, z1) * fz;
-                        let c11 = g(x1, y1, z0) * (1.0 - fz) + g(x1, y1, z1) * fz;
-                        let c0 = c00 * (1.0 - fy) + c01 * fy;
-                        let c1 = c10 * (1.0 - fy) + c11 * fy;
-                        slab[iy * nz + iz] = c0 * (1.0 - fx) + c1 * fx;
+                        let zt = &taps[2][iz];
+                        let lateral = |zt: &[(usize, f32)]| {
+                            let mut acc = 0.0f32;
+                            for &(i, wi) in &taps[0][ix] {
+                                for &(j, wj) in &taps[1][iy] {
+                                    let base = self.index(i, j, 0);
+                                    let s: f32 =
+                                        zt.iter().map(|&(k, wk)| wk * self.data[base + k]).sum();
+                                    acc += wi * wj * s;
+                                }
+                            }
+                            acc
+                        };
+                        slab[iy * nz + iz] = if max_z {
+                            // Taps come in (i0, i1) pairs, one pair per sub-sample.
+                            zt.chunks(2).map(lateral).fold(0.0f32, f32::max)
+                        } else {
+                            lateral(zt)
+                        };
                     }
                 }
             });
