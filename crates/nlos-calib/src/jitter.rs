@@ -776,7 +776,14 @@ fn fit_model(
     let mut best: Option<crate::optim::Minimum> = None;
     for s in &starts {
         warm.set(ab0);
-        let m = nelder_mead_restarts(&mut objective, s, &step, 1e-10, opts.max_evals, 1);
+        let m = nelder_mead_restarts(
+            &mut objective,
+            s,
+            &step,
+            1e-9,
+            (opts.max_evals / 3).max(200),
+            0,
+        );
         if best.as_ref().is_none_or(|b| m.f < b.f) {
             best = Some(m);
         }
