@@ -1657,3 +1657,35 @@ fn indexed_values_match_scipy() {
     assert_eq!(m.scalar("speed_light").expect("c"), 3e8);
     assert_eq!(m.scalar("time_bin").expect("bin"), 4e-12);
 }
+
+/// Damaged copies of real files (truncated, or one byte flipped) are errors or smaller
+/// files, never panics; v5 compressed and v7.3 (HDF5) alike.
+#[test]
+fn damaged_real_files_never_panic() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for rel in [
+        "onsite/galvo_parameters.mat",
+        "onsite/jitter_fit_reference.mat",
+        "jitter/cmu_spad_jitter_info.mat",
+        "jitter/cmu_spad_jitter.mat",
+    ] {
+        let Some(p) = nlos_core::data::shared_data_file(rel) else {
+            return;
+        };
+        let bytes = std::fs::read(&p).expect("read");
+        let q = dir.path().join("damaged.mat");
+        let step = (bytes.len() / 150).max(1);
+        for cut in (0..bytes.len()).step_by(step) {
+            std::fs::write(&q, &bytes[..cut]).expect("write");
+            if let Err(e) = read_mat(&q) {
+                assert!(e.to_string().contains("damaged.mat"), "{e}");
+            }
+        }
+        for i in (0..bytes.len()).step_by(step) {
+            let mut b = bytes.clone();
+            b[i] ^= 0xa5;
+            std::fs::write(&q, &b).expect("write");
+            let _ = read_mat(&q);
+        }
+    }
+}
