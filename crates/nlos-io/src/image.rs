@@ -209,7 +209,7 @@ fn layout(cap: &Capture) -> Layout {
     let s = &cap.sensors;
     let (u, v) = wall_frame(cap);
     if let Some([nx, ny]) = s.grid {
-        if nx >= 1 && ny >= 1 {
+        if nx >= 1 && ny >= 1 && nx.checked_mul(ny) == Some(s.len()) {
             let d0 = if nx > 1 {
                 s.points[ny] - s.points[0]
             } else {
@@ -395,14 +395,30 @@ pub fn xt_image(cap: &Capture) -> (usize, usize, Vec<f64>, usize, usize) {
     (width, height, img, t0, per_row)
 }
 
-/// Writes `<stem>_steady.png`, `<stem>_xt.png` and `<stem>_steady.exr` into `dir` and
-/// returns their paths.
+/// Writes `<stem>_steady.png` (steady-state image over the wall, gamma 0.5),
+/// `<stem>_xt.png` (x–t slice through the middle row, log scale, time downwards) and
+/// `<stem>_steady.exr` (the raw steady-state values) into `dir` and returns their paths.
 pub fn write_previews(
     cap: &Capture,
     dir: impl AsRef<Path>,
     stem: &str,
 ) -> Result<Vec<PathBuf>, IoError> {
     let dir = dir.as_ref();
+    let expected = cap.n_transients().checked_mul(cap.time.bins);
+    if expected != Some(cap.data.len())
+        || cap.sensors.is_empty()
+        || cap.sensors.points.len() != cap.sensors.normals.len()
+    {
+        return Err(IoError::Image {
+            path: dir.join(stem),
+            detail: format!(
+                "inconsistent capture: {} samples for {} transients x {} bins",
+                cap.data.len(),
+                cap.n_transients(),
+                cap.time.bins
+            ),
+        });
+    }
     let (w, h, steady) = steady_image(cap);
     let p_steady = dir.join(format!("{stem}_steady.png"));
     write_png(

@@ -156,3 +156,16 @@ fn point_lists_are_splatted_into_the_wall_bounding_box() {
     assert_eq!(img[w - 1], 2.0); // (1, 0.5): top-right
     assert_eq!(img.iter().filter(|v| v.is_finite()).sum::<f64>(), 6.0);
 }
+
+#[test]
+fn an_inconsistent_capture_is_an_error_not_a_panic() {
+    let mut c = grid_capture();
+    c.data.truncate(100);
+    let dir = tempfile::tempdir().expect("tempdir");
+    assert!(write_previews(&c, dir.path(), "bad").is_err());
+    let mut c = grid_capture();
+    c.sensors.grid = Some([7, 7]); // does not match the 20 points
+    c.lasers = c.sensors.clone();
+    assert!(write_previews(&c, dir.path(), "odd").is_ok());
+    assert_eq!(std::fs::read_dir(dir.path()).expect("ls").count(), 3);
+}
