@@ -103,3 +103,184 @@ impl Occluders {
         }
     }
 }
+
+/// Amortised visibility from one wall point x: a perspective depth map of all geometry
+/// in front of the wall, projected along the wall normal onto the plane z = 1 of x's
+/// frame (straight edges stay straight, 1/z is linear in the image), rasterised at pixel
+/// centres with the nearest 1/z kept.
+///
+/// A query point p (on a hidden surface, in front of the wall) is
+/// * visible when no pixel of its 3 × 3 neighbourhood holds a surface in front of it by
+///   more than a slope-scaled bias (p's own surface, or farther ones, only),
+/// * occluded when every pixel of the neighbourhood holds a surface clearly in front,
+/// * otherwise undecided ([`None`]): the caller traces the exact shadow ray.
+///
+/// The map is refused (every query undecided) when a triangle straddles the wall plane.
+pub struct DepthMap {
+    res: usize,
+    origin: DVec3,
+    frame: [DVec3; 3],
+    u0: f64,
+    v0: f64,
+    /// Pixels per unit of u = x/z.
+    scale: f64,
+    inv_z: Vec<f32>,
+    valid: bool,
+    scratch: Vec<[f64; 3]>,
+}
+
+/// Triangles closer to the wall plane than this (m) make the map invalid.
+const Z_NEAR: f64 = 1e-3;
+
+impl DepthMap {
+    pub fn new(res: usize) -> Self {
+        let res = res.max(16);
+        Self {
+            res,
+            origin: DVec3::ZERO,
+            frame: [DVec3::X, DVec3::Y, DVec3::Z],
+            u0: 0.0,
+            v0: 0.0,
+            scale: 1.0,
+            inv_z: vec![0.0; res * res],
+            valid: false,
+            scratch: Vec::new(),
+        }
+    }
+
+    /// Rasterises `tris` as seen from `x` with wall normal `nx`.
+    pub fn build(&mut self, x: DVec3, nx: DVec3, tris: &[[DVec3; 3]]) {
+        let n = nx.normalize();
+        let t = if n.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
+        let t = (t - n * t.dot(n)).normalize();
+        let b = n.cross(t);
+        self.origin = x;
+        self.frame = [t, b, n];
+        self.valid = false;
+        self.scratch.clear();
+        let (mut umin, mut umax, mut vmin, mut vmax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for tri in tris {
+            let mut front = 0;
+            let mut behind = 0;
+            let mut pv = [[0.0; 3]; 3];
+            for (k, &v) in tri.iter().enumerate() {
+                let d = v - x;
+                let z = d.dot(n);
+                if z > Z_NEAR {
+                    front += 1;
+                } else {
+                    behind += 1;
+                }
+                pv[k] = [d.dot(t) / z, d.dot(b) / z, 1.0 / z];
+            }
+            if front == 0 {
+                continue; // At or behind the wall: cannot block a segment in front of it.
+            }
+            if behind > 0 {
+                return; // Straddles the wall plane: leave the map invalid.
+            }
+            for q in &pv {
+                umin = umin.min(q[0]);
+                umax = umax.max(q[0]);
+                vmin = vmin.min(q[1]);
+                vmax = vmax.max(q[1]);
+            }
+            self.scratch.extend_from_slice(&pv);
+        }
+        self.inv_z.iter_mut().for_each(|v| *v = 0.0);
+        if self.scratch.is_empty() {
+            self.valid = true;
+            self.scale = 1.0;
+            return;
+        }
+        let span = (umax - umin).max(vmax - vmin).max(1e-9);
+        // Half a pixel of margin on each side.
+        self.scale = (self.res as f64 - 1.0) / span;
+        self.u0 = umin - 0.5 / self.scale;
+        self.v0 = vmin - 0.5 / self.scale;
+        let res = self.res as i64;
+        let (u0, v0, sc) = (self.u0, self.v0, self.scale);
+        for q in self.scratch.chunks_exact(3) {
+            let p = [0, 1, 2].map(|k| ((q[k][0] - u0) * sc, (q[k][1] - v0) * sc, q[k][2]));
+            let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[2].0 - p[0].0) * (p[1].1 - p[0].1);
+            if area.abs() < 1e-12 {
+                continue;
+            }
+            let inv_area = 1.0 / area;
+            let xmin = p[0].0.min(p[1].0).min(p[2].0);
+            let xmax = p[0].0.max(p[1].0).max(p[2].0);
+            let ymin = p[0].1.min(p[1].1).min(p[2].1);
+            let ymax = p[0].1.max(p[1].1).max(p[2].1);
+            let i0 = ((xmin - 0.5).ceil() as i64).max(0);
+            let i1 = ((xmax - 0.5).floor() as i64).min(res - 1);
+            let j0 = ((ymin - 0.5).ceil() as i64).max(0);
+            let j1 = ((ymax - 0.5).floor() as i64).min(res - 1);
+            for j in j0..=j1 {
+                let py = j as f64 + 0.5;
+                for i in i0..=i1 {
+                    let px = i as f64 + 0.5;
+                    // Barycentric weights from edge functions.
+                    let w0 = ((p[1].0 - px) * (p[2].1 - py) - (p[2].0 - px) * (p[1].1 - py)) * inv_area;
+                    let w1 = ((p[2].0 - px) * (p[0].1 - py) - (p[0].0 - px) * (p[2].1 - py)) * inv_area;
+                    let w2 = 1.0 - w0 - w1;
+                    if w0 < -1e-9 || w1 < -1e-9 || w2 < -1e-9 {
+                        continue;
+                    }
+                    let iz = (w0 * p[0].2 + w1 * p[1].2 + w2 * p[2].2) as f32;
+                    let cell = &mut self.inv_z[j as usize * self.res + i as usize];
+                    if iz > *cell {
+                        *cell = iz;
+                    }
+                }
+            }
+        }
+        self.valid = true;
+    }
+
+    /// Whether p, on a surface whose unit normal is `n`, is seen from the map's origin:
+    /// `Some` when the map decides it, `None` when an exact ray is needed.
+    #[inline]
+    pub fn query(&self, p: DVec3, n: DVec3) -> Option<bool> {
+        if !self.valid {
+            return None;
+        }
+        let d = p - self.origin;
+        let z = d.dot(self.frame[2]);
+        if z <= Z_NEAR {
+            return None;
+        }
+        let len = d.length();
+        let cos = (n.dot(d) / len).abs();
+        if cos < 0.2 {
+            return None; // Grazing: the bias would be too large to trust.
+        }
+        let x = (d.dot(self.frame[0]) / z - self.u0) * self.scale;
+        let y = (d.dot(self.frame[1]) / z - self.v0) * self.scale;
+        let (i, j) = (x.floor() as i64, y.floor() as i64);
+        let res = self.res as i64;
+        if i < 1 || j < 1 || i >= res - 1 || j >= res - 1 {
+            return None;
+        }
+        // Depth (along the normal) spanned by 2 pixels on a surface at this slope.
+        let pixel_m = z / self.scale;
+        let bias = 2.0 * pixel_m / cos + 1e-4;
+        // Count neighbours holding a surface clearly in front of p.
+        let mut in_front = 0;
+        for jj in j - 1..=j + 1 {
+            for ii in i - 1..=i + 1 {
+                let iz = self.inv_z[jj as usize * self.res + ii as usize] as f64;
+                if iz > 0.0 && 1.0 / iz < z - bias {
+                    in_front += 1;
+                }
+            }
+        }
+        let (all_same, all_front) = (in_front == 0, in_front == 9);
+        if all_same {
+            Some(true)
+        } else if all_front {
+            Some(false)
+        } else {
+            None
+        }
+    }
+}

@@ -10,7 +10,8 @@
 //! triangle (see [`crate::render`]'s `deposit_triangular`): no temporal aliasing, a flat
 //! surface gives a smooth transient.
 
-use crate::render::{Accumulator, HiddenTri, Pair, Prepared, TransientResult};
+use crate::bvh::DepthMap;
+use crate::render::{Accumulator, HiddenTri, Pair, Prepared, TransientResult, Visibility};
 use glam::DVec3;
 
 /// Subdivision depth cap: at most 4^MAX_DEPTH pieces per triangle and pair.
@@ -25,6 +26,9 @@ struct Ctx<'p, 'a> {
     acc: Accumulator,
     rays: u64,
     pieces: u64,
+    map_hits: u64,
+    /// Depth maps at l and at s (one when l = s), with the fast visibility path.
+    maps: Option<(DepthMap, Option<DepthMap>)>,
 }
 
 /// Eq. S13 for transient `k` by adaptive subdivision.
@@ -40,7 +44,19 @@ pub(crate) fn render_transient(prep: &Prepared, k: usize, max_sa: f64, max_fp_bi
         acc: Accumulator::new(time.bins),
         rays: 0,
         pieces: 0,
+        map_hits: 0,
+        maps: None,
     };
+    if let (true, Visibility::DepthMap { resolution }) = (prep.terms.visibility, prep.visibility) {
+        let mut ml = DepthMap::new(resolution);
+        ml.build(pair.l, pair.nl, &prep.occluder_tris);
+        let ms = (!pair.same_point).then(|| {
+            let mut m = DepthMap::new(resolution);
+            m.build(pair.s, pair.ns, &prep.occluder_tris);
+            m
+        });
+        ctx.maps = Some((ml, ms));
+    }
     for tri in &prep.hidden {
         let Some(n) = facing_normal(tri, &pair) else {
             continue;
@@ -56,6 +72,7 @@ pub(crate) fn render_transient(prep: &Prepared, k: usize, max_sa: f64, max_fp_bi
         shadow_rays: ctx.rays,
         continuation_rays: 0,
         paths: ctx.pieces,
+        depth_map_decisions: ctx.map_hits,
     }
 }
 
@@ -100,20 +117,46 @@ impl Ctx<'_, '_> {
         if !(w > 0.0) {
             return;
         }
-        if self.prep.terms.visibility {
-            self.rays += 1;
-            if !self.prep.occ.visible(c, pair.l) {
-                return;
-            }
-            if !pair.same_point {
-                self.rays += 1;
-                if !self.prep.occ.visible(c, pair.s) {
-                    return;
-                }
-            }
+        if self.prep.terms.visibility && !self.visible(c, n) {
+            return;
         }
         let t0 = self.prep.time.t_start_m;
         let u = pl.map(|x| (x - t0) * self.inv_bin);
         self.acc.deposit_triangular(u, w);
+    }
+
+    /// v(p; l, s) for a piece centroid: the depth maps where they decide, else exact
+    /// shadow rays (one when l = s).
+    #[inline]
+    fn visible(&mut self, c: DVec3, n: DVec3) -> bool {
+        let pair = self.pair;
+        let occ = &self.prep.occ;
+        let (from_l, from_s) = match &self.maps {
+            Some((ml, ms)) => (ml.query(c, n), ms.as_ref().and_then(|m| m.query(c, n))),
+            None => (None, None),
+        };
+        let vl = match from_l {
+            Some(v) => {
+                self.map_hits += 1;
+                v
+            }
+            None => {
+                self.rays += 1;
+                occ.visible(c, pair.l)
+            }
+        };
+        if !vl || pair.same_point {
+            return vl;
+        }
+        match from_s {
+            Some(v) => {
+                self.map_hits += 1;
+                v
+            }
+            None => {
+                self.rays += 1;
+                occ.visible(c, pair.s)
+            }
+        }
     }
 }

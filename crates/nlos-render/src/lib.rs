@@ -13,4 +13,4 @@ mod montecarlo;
 mod render;
 
 pub use error::RenderError;
-pub use render::{render, RenderOutput, RenderStats};
+pub use render::{render, render_with, RenderOptions, RenderOutput, RenderStats, Visibility};

@@ -196,6 +196,7 @@ pub(crate) fn render_transient(prep: &Prepared, k: usize, spp: u64, max_bounces:
         shadow_rays: rays,
         continuation_rays: cont_rays,
         paths: spp,
+        depth_map_decisions: 0,
     }
 }
 

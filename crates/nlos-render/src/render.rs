@@ -26,6 +26,8 @@ pub struct RenderStats {
     pub shadow_rays: u64,
     /// Closest-hit rays traced (Monte Carlo continuation of inter-reflected paths).
     pub continuation_rays: u64,
+    /// Visibility decisions made by depth maps instead of shadow rays.
+    pub depth_map_decisions: u64,
     /// Integrand evaluations: triangle pieces (deterministic) or sampled paths (Monte Carlo).
     pub paths: u64,
     /// Wall-clock seconds of the whole call.
@@ -70,6 +72,41 @@ pub struct RenderOutput {
 /// The same seed gives the same bits at any thread count: every transient is computed
 /// sequentially from its own random stream and reductions run in transient order.
 pub fn render(job: &RenderJob, progress: &(dyn Fn(u64, u64) + Sync)) -> Result<RenderOutput, RenderError> {
+    render_with(job, &RenderOptions::default(), progress)
+}
+
+/// How the deterministic integrator evaluates v(p; l, s).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Visibility {
+    /// One exact BVH shadow ray per piece and leg (the reference).
+    ShadowRays,
+    /// A per-scan-point depth map decides most pieces; pieces near depth discontinuities,
+    /// at grazing angles or off the map fall back to exact shadow rays
+    /// (see [`crate::bvh::DepthMap`]).
+    DepthMap { resolution: usize },
+}
+
+/// Implementation choices that do not change the physics (beyond the accuracy of the
+/// fast visibility path).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RenderOptions {
+    pub visibility: Visibility,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self {
+            visibility: Visibility::DepthMap { resolution: 512 },
+        }
+    }
+}
+
+/// [`render`] with explicit [`RenderOptions`].
+pub fn render_with(
+    job: &RenderJob,
+    options: &RenderOptions,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<RenderOutput, RenderError> {
     let start = Instant::now();
     validate(job)?;
     let pool = rayon::ThreadPoolBuilder::new()
@@ -79,17 +116,18 @@ pub fn render(job: &RenderJob, progress: &(dyn Fn(u64, u64) + Sync)) -> Result<R
             threads: job.settings.threads,
             source,
         })?;
-    pool.install(|| render_in_pool(job, progress, start))
+    pool.install(|| render_in_pool(job, options, progress, start))
 }
 
 fn render_in_pool(
     job: &RenderJob,
+    options: &RenderOptions,
     progress: &(dyn Fn(u64, u64) + Sync),
     start: Instant,
 ) -> Result<RenderOutput, RenderError> {
     let empty = job.setup.empty_capture()?;
     let t_bvh = Instant::now();
-    let prep = Prepared::new(job, &empty)?;
+    let prep = Prepared::new(job, &empty, options.visibility)?;
     let bvh_seconds = t_bvh.elapsed().as_secs_f64();
 
     let n = empty.n_transients();
@@ -145,6 +183,7 @@ fn render_in_pool(
         stats.shadow_rays += r.shadow_rays;
         stats.continuation_rays += r.continuation_rays;
         stats.paths += r.paths;
+        stats.depth_map_decisions += r.depth_map_decisions;
         stats.energy_binned += r.acc.bins.iter().sum::<f64>();
         stats.energy_before_window += r.acc.before;
         stats.energy_after_window += r.acc.after;
@@ -299,13 +338,16 @@ pub(crate) struct Prepared<'a> {
     pub terms: Terms,
     pub time: TimeAxis,
     pub seed: u64,
+    pub visibility: Visibility,
+    /// Every geometry triangle (all roles), for depth maps.
+    pub occluder_tris: Vec<[DVec3; 3]>,
     pairs: Vec<(usize, usize)>,
     gamma: Vec<f64>,
     job: &'a RenderJob,
 }
 
 impl<'a> Prepared<'a> {
-    pub fn new(job: &'a RenderJob, empty: &Capture) -> Result<Self, RenderError> {
+    pub fn new(job: &'a RenderJob, empty: &Capture, visibility: Visibility) -> Result<Self, RenderError> {
         let terms = job.settings.terms;
         let g = &job.geometry;
         let mut hidden = Vec::new();
@@ -345,7 +387,13 @@ impl<'a> Prepared<'a> {
         let occ = Occluders::build(&bvh_tris);
         let pairs = (0..empty.n_transients()).map(|k| empty.pair(k)).collect();
         let gamma = gamma_per_sensor(job)?;
+        let occluder_tris = match visibility {
+            Visibility::ShadowRays => Vec::new(),
+            Visibility::DepthMap { .. } => g.triangles.iter().map(|t| t.map(|v| v.as_dvec3())).collect(),
+        };
         Ok(Self {
+            visibility,
+            occluder_tris,
             hidden,
             hidden_of_input,
             occ,
@@ -476,6 +524,7 @@ pub(crate) struct TransientResult {
     pub shadow_rays: u64,
     pub continuation_rays: u64,
     pub paths: u64,
+    pub depth_map_decisions: u64,
 }
 
 /// A histogram over the time axis plus the energy that fell before and after it.

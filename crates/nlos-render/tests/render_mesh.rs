@@ -201,3 +201,92 @@ fn deterministic_and_monte_carlo_agree_on_the_spot_mesh() {
         assert!(num < 3.0 * noise + 1e-4 * den, "point {k}: L2² {num} vs noise {noise}");
     }
 }
+
+#[test]
+fn depth_map_visibility_matches_exact_shadow_rays() {
+    // The fast v(p; l, s) path against the reference, confocal and non-confocal.
+    let Some(p) = mesh_file("spot.obj") else { return };
+    let mut g = Geometry::default();
+    g.push_mesh(
+        load(&p, 0.6, DVec3::new(0.0, 0.0, 0.6)),
+        Material::Lambertian { albedo: 0.8 },
+        Role::Hidden,
+    );
+    let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.8, 0.8], [3, 3]);
+    let wall = Wall {
+        centre: DVec3::ZERO,
+        normal: DVec3::Z,
+        u_axis: DVec3::X,
+        size: [1.0, 1.0],
+        albedo: 0.7,
+    };
+    // The loader also puts the wall into the geometry: it must not disturb the maps.
+    g.push_mesh(wall.triangles(), Material::Lambertian { albedo: 0.7 }, Role::Wall);
+    for mode in [CaptureMode::Confocal, CaptureMode::Exhaustive] {
+        let lasers = match mode {
+            CaptureMode::Confocal => pts.clone(),
+            _ => ScanPoints::new(vec![DVec3::new(0.3, -0.2, 0.0)], vec![DVec3::Z], None).expect("laser"),
+        };
+        let job = RenderJob {
+            geometry: g.clone(),
+            wall,
+            setup: CaptureSetup {
+                mode,
+                laser_origin: DVec3::new(0.0, -0.5, 1.5),
+                sensor_origin: DVec3::new(0.0, -0.5, 1.5),
+                lasers,
+                sensors: pts.clone(),
+                time: TimeAxis::from_ps(1024, 8.0, 0.0, PathTiming::ExcludeDeviceLegs),
+            },
+            gamma: Gamma::Map(vec![1.0; 9]),
+            sensor: SensorModel::default(),
+            settings: RenderSettings {
+                method: Method::Deterministic {
+                    max_solid_angle_sr: 1e-4,
+                    max_footprint_bins: 4.0,
+                },
+                seed: 5,
+                threads: 2,
+                terms: Terms::default(),
+                direct: false,
+            },
+        };
+        let exact = render_with(
+            &job,
+            &RenderOptions {
+                visibility: Visibility::ShadowRays,
+            },
+            &|_, _| {},
+        )
+        .expect("exact");
+        let fast = render(&job, &|_, _| {}).expect("fast");
+        let (a, b) = (exact.transient.steady_state(), fast.transient.steady_state());
+        let mut worst = 0.0f64;
+        for k in 0..a.len() {
+            worst = worst.max((b[k] / a[k] - 1.0).abs());
+        }
+        let frac =
+            fast.stats.depth_map_decisions as f64 / (fast.stats.depth_map_decisions + fast.stats.shadow_rays) as f64;
+        eprintln!(
+            "{mode:?}: depth map vs shadow rays worst per-point total {:.4} %, {:.1} % of tests decided by the map \
+             ({} rays instead of {}); {:.2} s vs {:.2} s",
+            100.0 * worst,
+            100.0 * frac,
+            fast.stats.shadow_rays,
+            exact.stats.shadow_rays,
+            fast.stats.seconds,
+            exact.stats.seconds
+        );
+        assert!(worst < 3e-3, "per-point totals differ by {worst}");
+        assert!(frac > 0.5, "the map decides only {frac}");
+        let num: f64 = exact
+            .transient
+            .data
+            .iter()
+            .zip(&fast.transient.data)
+            .map(|(x, y)| ((x - y) as f64).powi(2))
+            .sum();
+        let den: f64 = exact.transient.data.iter().map(|&x| (x as f64).powi(2)).sum();
+        assert!((num / den).sqrt() < 1e-2, "relative L2 {}", (num / den).sqrt());
+    }
+}

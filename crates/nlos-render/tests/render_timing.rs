@@ -1,0 +1,239 @@
+//! Timing of the supplement's bunny scene (scenes/bunny.json geometry): 69k triangles,
+//! a 64 × 64 confocal grid over 0.8 m, 2048 bins of 4 ps. Ignored by default; run with
+//! `cargo test --release -p nlos-render --test render_timing -- --ignored --nocapture`
+//! (`NLOS_GRID`, `NLOS_SPP`, `NLOS_FOOTPRINT`, `NLOS_SA` override the defaults).
+
+use glam::{DVec3, Vec3};
+use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};
+use nlos_render::*;
+use std::path::PathBuf;
+
+fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
+    std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d)
+}
+
+fn bunny() -> Option<Vec<[Vec3; 3]>> {
+    let dir = std::env::var_os("NLOS_MESHES")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/meshes"));
+    let p = dir.join("stanford-bunny.obj");
+    if !p.is_file() {
+        eprintln!("SKIPPED: {} not found", p.display());
+        return None;
+    }
+    let (models, _) = tobj::load_obj(
+        &p,
+        &tobj::LoadOptions {
+            triangulate: true,
+            single_index: true,
+            ..Default::default()
+        },
+    )
+    .ok()?;
+    let mut tris = Vec::new();
+    for m in &models {
+        let q = &m.mesh.positions;
+        let v = |i: u32| {
+            DVec3::new(
+                q[3 * i as usize] as f64,
+                q[3 * i as usize + 1] as f64,
+                q[3 * i as usize + 2] as f64,
+            )
+        };
+        for f in m.mesh.indices.chunks_exact(3) {
+            tris.push([v(f[0]), v(f[1]), v(f[2])]);
+        }
+    }
+    let (mut lo, mut hi) = (DVec3::splat(f64::MAX), DVec3::splat(f64::MIN));
+    for t in &tris {
+        for &v in t {
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+    }
+    // Largest extent 0.6 m, bbox centre at (0, 0, 0.5).
+    let s = 0.6 / (hi - lo).max_element();
+    let mid = (lo + hi) * 0.5;
+    Some(
+        tris.iter()
+            .map(|t| t.map(|v| ((v - mid) * s + DVec3::new(0.0, 0.0, 0.5)).as_vec3()))
+            .collect(),
+    )
+}
+
+pub fn bunny_job(method: Method, grid: usize) -> Option<RenderJob> {
+    let mut g = Geometry::default();
+    g.push_mesh(bunny()?, Material::Lambertian { albedo: 1.0 }, Role::Hidden);
+    let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.8, 0.8], [grid, grid]);
+    Some(RenderJob {
+        geometry: g,
+        wall: Wall {
+            centre: DVec3::ZERO,
+            normal: DVec3::Z,
+            u_axis: DVec3::X,
+            size: [2.0, 2.0],
+            albedo: 0.8,
+        },
+        setup: CaptureSetup {
+            mode: CaptureMode::Confocal,
+            laser_origin: DVec3::new(1.5, 0.0, 0.5),
+            sensor_origin: DVec3::new(1.5, 0.0, 0.5),
+            lasers: pts.clone(),
+            sensors: pts,
+            time: TimeAxis::from_ps(2048, 4.0, 0.0, PathTiming::ExcludeDeviceLegs),
+        },
+        gamma: Gamma::FromGeometry {
+            photons_per_pulse: 1e14,
+            detector_area_m2: 5e-4,
+            spot_area_m2: 1e-5,
+        },
+        sensor: SensorModel::default(),
+        settings: RenderSettings {
+            method,
+            seed: 0,
+            threads: 0,
+            terms: Terms::default(),
+            direct: false,
+        },
+    })
+}
+
+#[test]
+#[ignore]
+fn time_bunny_64x64() {
+    let grid = env_or("NLOS_GRID", 64usize);
+    let spp = env_or("NLOS_SPP", 4096u64);
+    let fp = env_or("NLOS_FOOTPRINT", 8.0f64);
+    let sa = env_or("NLOS_SA", 1e-3f64);
+    let methods = [
+        Method::Deterministic {
+            max_solid_angle_sr: sa,
+            max_footprint_bins: fp,
+        },
+        Method::MonteCarlo {
+            samples_per_point: spp,
+            max_bounces: 1,
+        },
+    ];
+    let only = std::env::var("NLOS_METHOD").unwrap_or_default();
+    for m in methods {
+        let name = match m {
+            Method::Deterministic { .. } => "deterministic",
+            Method::MonteCarlo { .. } => "monte_carlo",
+        };
+        if !only.is_empty() && only != name {
+            continue;
+        }
+        let Some(job) = bunny_job(m, grid) else { return };
+        let out = render(&job, &|_, _| {}).expect("render");
+        let st = &out.stats;
+        eprintln!(
+            "{name} {grid}x{grid}: {:.2} s (BVH {:.2} s), {} shadow rays ({:.1} M rays/s), {} paths/pieces, total {:.6e}",
+            st.seconds,
+            st.bvh_seconds,
+            st.shadow_rays,
+            st.shadow_rays as f64 / (st.seconds - st.bvh_seconds) / 1e6,
+            st.paths,
+            out.transient.total()
+        );
+        if let Some(se) = &out.total_std_error {
+            let tot = out.transient.steady_state();
+            let rel: f64 = se.iter().zip(&tot).map(|(s, t)| s / t).sum::<f64>() / se.len() as f64;
+            eprintln!(
+                "  MC mean relative standard error of per-point totals: {:.3} %",
+                100.0 * rel
+            );
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn time_shadow_rays() {
+    use nlos_render::bvh::Occluders;
+    let Some(tris) = bunny() else { return };
+    let wall = Wall {
+        centre: DVec3::ZERO,
+        normal: DVec3::Z,
+        u_axis: DVec3::X,
+        size: [2.0, 2.0],
+        albedo: 0.8,
+    };
+    let mut with_wall = tris.clone();
+    with_wall.extend(wall.triangles());
+    for (name, t) in [("bunny only", &tris), ("bunny + wall", &with_wall)] {
+        let t0 = std::time::Instant::now();
+        let occ = Occluders::build(t);
+        let build = t0.elapsed().as_secs_f64();
+        let n = 1_000_000;
+        let t0 = std::time::Instant::now();
+        let mut vis = 0;
+        for i in 0..n {
+            let tri = tris[(i * 7919) % tris.len()];
+            let p = (tri[0].as_dvec3() + tri[1].as_dvec3() + tri[2].as_dvec3()) / 3.0;
+            let s = DVec3::new(
+                ((i % 64) as f64 / 63.0 - 0.5) * 0.8,
+                ((i / 64 % 64) as f64 / 63.0 - 0.5) * 0.8,
+                0.0,
+            );
+            vis += usize::from(occ.visible(p, s));
+        }
+        let dt = t0.elapsed().as_secs_f64();
+        eprintln!(
+            "{name}: build {build:.2} s, {:.2} M rays/s single-threaded ({vis} visible)",
+            n as f64 / dt / 1e6
+        );
+    }
+}
+
+#[test]
+#[ignore]
+fn time_obvhs_params() {
+    use obvhs::{cwbvh::builder::build_cwbvh_from_tris, ray::Ray, triangle::Triangle, BvhBuildParams};
+    let Some(tris) = bunny() else { return };
+    let input: Vec<Triangle> = tris
+        .iter()
+        .map(|t| Triangle {
+            v0: t[0].into(),
+            v1: t[1].into(),
+            v2: t[2].into(),
+        })
+        .collect();
+    for (name, params) in [
+        ("fast", BvhBuildParams::fast_build()),
+        ("medium", BvhBuildParams::medium_build()),
+        ("very_slow", BvhBuildParams::very_slow_build()),
+    ] {
+        let t0 = std::time::Instant::now();
+        let bvh = build_cwbvh_from_tris(&input, params, &mut std::time::Duration::default());
+        let build = t0.elapsed().as_secs_f64();
+        let ordered: Vec<Triangle> = bvh.primitive_indices.iter().map(|&i| input[i as usize]).collect();
+        let n = 1_000_000;
+        let t0 = std::time::Instant::now();
+        let (mut vis, mut calls) = (0, 0u64);
+        for i in 0..n {
+            let tri = tris[(i * 7919) % tris.len()];
+            let p = (tri[0].as_dvec3() + tri[1].as_dvec3() + tri[2].as_dvec3()) / 3.0;
+            let s = DVec3::new(
+                ((i % 64) as f64 / 63.0 - 0.5) * 0.8,
+                ((i / 64 % 64) as f64 / 63.0 - 0.5) * 0.8,
+                0.0,
+            );
+            let d = s - p;
+            let len = d.length();
+            let ray = Ray::new(p.as_vec3a(), (d / len).as_vec3a(), 1e-4, (len - 1e-4) as f32);
+            vis += usize::from(bvh.ray_traverse_miss(ray, |r, id| {
+                calls += 1;
+                ordered[id].intersect(r)
+            }));
+        }
+        let dt = t0.elapsed().as_secs_f64();
+        eprintln!(
+            "{name}: build {build:.2} s, nodes {}, prims {}, {:.2} M rays/s, {:.1} tri tests/ray, {vis} visible",
+            bvh.nodes.len(),
+            bvh.primitive_indices.len(),
+            n as f64 / dt / 1e6,
+            calls as f64 / n as f64
+        );
+    }
+}
