@@ -203,6 +203,7 @@ pub fn invert_spd(a: &[f64], n: usize) -> Option<Vec<f64>> {
 
 /// Eigen-decomposition of a symmetric 3×3 matrix by cyclic Jacobi rotations:
 /// eigenvalues ascending, eigenvectors as the matching columns (returned as rows here).
+#[allow(clippy::needless_range_loop)] // index-heavy rotations read better with indices
 pub fn sym3_eigen(a: [[f64; 3]; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
     let mut m = a;
     let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];

@@ -480,7 +480,7 @@ fn tls_plane(mask: &[bool], p: &dyn Fn(usize) -> DVec3, s: &dyn Fn(usize) -> f64
             wsum += w;
         }
     }
-    if !(wsum > 0.0) {
+    if wsum.is_nan() || wsum <= 0.0 {
         return None;
     }
     c /= wsum;
