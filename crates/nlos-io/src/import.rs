@@ -24,11 +24,14 @@ pub const LCT_BIN_PS: f64 = 4.0;
 ///
 /// Geometry: the wall is the plane z = 0 with normal +z (towards the hidden scene and the
 /// device); the scanned square is x, y ∈ [−width, width] and the points are the centres
-/// of an N2 × N1 grid of cells. Axis convention (that of the authors' later f-k code,
-/// whose measurements are documented as `(y, x, t)`): `rect_data(i, j, t)` is row i
-/// (y) and column j (x), both increasing with the index. Our grid is `[N2, N1]` with
-/// `ix = j` (x) and `iy = i` (y), so transient `k = ix·N1 + iy` is exactly MATLAB's
-/// linear index `i + N1·j` of the spatial part.
+/// of an N1 × N2 grid of cells. Axes: `rect_data(i, j, t)` has x increasing with i and y
+/// *decreasing* with j: `ix = i`, `iy = N2 − 1 − j` (0-based), transient `k = ix·N2 + iy`.
+/// Why: a port of the authors' `cnlos_reconstruction.m` on `data_s_u.mat` reads "SU"
+/// when drawn with rows = j downwards and columns = i decreasing rightwards (their own
+/// front view: they permute to `(t, j, i)` and flip i). The letters face the wall, so
+/// that view is the one from the wall towards the scene, whose right is −x and up is +y
+/// in a right-handed frame with +z towards the scene; hence x ∥ +i and y ∥ −j. (Their
+/// axis labels, x = flipped i and y = j, describe the mirror image of this frame.)
 ///
 /// Time: 4 ps bins from t = 0 with [`PathTiming::ExcludeDeviceLegs`] (the direct return is
 /// at bin 0). All bins are kept; the authors' reconstruction zeroes the first 600 bins,
@@ -80,8 +83,11 @@ pub(crate) fn lct_from_mat(m: &MatFile) -> Result<Capture, IoError> {
         .map_err(|e| IoError::capture(path, e))?;
     let mut data = vec![0f32; n * bins];
     for (k, tr) in data.chunks_exact_mut(bins).enumerate() {
+        let (ix, iy) = (k / n2, k % n2);
+        // MATLAB linear index of rect_data(i, j, t) with i = ix, j = n2 - 1 - iy.
+        let base = ix + n1 * (n2 - 1 - iy);
         for (t, v) in tr.iter_mut().enumerate() {
-            *v = r.data[k + n * t] as f32;
+            *v = r.data[base + n * t] as f32;
         }
     }
     let wall = ScanPoints::grid_on_plane(
@@ -89,7 +95,7 @@ pub(crate) fn lct_from_mat(m: &MatFile) -> Result<Capture, IoError> {
         DVec3::Z,
         DVec3::X,
         [2.0 * width, 2.0 * width],
-        [n2, n1],
+        [n1, n2],
     );
     let time = TimeAxis::new(
         bins,
@@ -110,7 +116,7 @@ pub(crate) fn lct_from_mat(m: &MatFile) -> Result<Capture, IoError> {
     .map_err(|e| IoError::capture(path, e))?;
     cap.scene_info = Some(format!(
         "{{\"original_format\": \"LCT_MAT\", \"source\": {src}, \"width_m\": {width}, \
-         \"bin_width_ps\": {LCT_BIN_PS}, \"grid\": \"ix = rect_data column j (x), iy = rect_data row i (y)\", \
+         \"bin_width_ps\": {LCT_BIN_PS}, \"grid\": \"ix = i (x), iy = N2-1-j (y) for rect_data(i, j, t); +z towards the scene\", \
          \"note\": \"bin width hard-coded by the authors (not in the file); direct return at bin 0; \
          the authors' reconstruction zeroes bins 1-600, not done here; device position unknown (origins = wall centre)\"}}",
         src = json_str(&file_name(path)),

@@ -176,7 +176,8 @@ fn a_failed_write_leaves_no_file() {
 }
 
 /// The LCT recording exported for y-tal: y-tal sees the same counts (scipy:
-/// rect_data.sum() = 53190216, rect_data[31, 40, :].sum() = 11882, i.e. H[:, 40, 31])
+/// rect_data.sum() = 53190216, rect_data[31, 40, :].sum() = 11882, i.e. H[:, 31, 23]
+/// with ix = i, iy = 63 - j)
 /// and the same geometry.
 #[test]
 fn d_ytal_reads_the_lct_recording_we_export() {
@@ -187,7 +188,7 @@ fn d_ytal_reads_the_lct_recording_we_export() {
     let dir = tempfile::tempdir().expect("tempdir");
     let p = dir.path().join("s_u.h5");
     write_capture(&p, &cap).expect("write");
-    let Some(out) = python("ytal_summary.py", &[p.to_str().expect("utf-8"), "40", "31"]) else {
+    let Some(out) = python("ytal_summary.py", &[p.to_str().expect("utf-8"), "31", "23"]) else {
         return;
     };
     let s = String::from_utf8_lossy(&out.stdout);
@@ -212,7 +213,7 @@ fn d_ytal_reads_the_lct_recording_we_export() {
     );
     assert_eq!(field("t_start").parse::<f64>().expect("num"), 0.0);
     assert_eq!(field("legs"), "False");
-    let k = 40 * 64 + 31;
+    let k = 31 * 64 + 23;
     assert_eq!(
         field("x").parse::<f64>().expect("num"),
         cap.sensors.points[k].x

@@ -28,20 +28,20 @@ fn lct_s_u_capture() {
         })
         .sum();
     assert_eq!(late, 4828035.0);
-    // scipy: rect_data[31, 40, :].sum() = 11882 → row i = 31 (y), column j = 40 (x),
-    // transient k = ix * 64 + iy = 40 * 64 + 31.
-    let k = 40 * 64 + 31;
+    // scipy: rect_data[31, 40, :].sum() = 11882 → i = 31, j = 40 → ix = 31, iy = 63 - 40,
+    // transient k = ix * 64 + iy.
+    let k = 31 * 64 + 23;
     assert_eq!(
         cap.transient(k).iter().map(|&v| v as f64).sum::<f64>(),
         11882.0
     );
-    // scipy: the maximum 2017 is at rect_data[0, 52, 0] → k = 52 * 64 + 0, bin 0.
-    assert_eq!(cap.transient(52 * 64)[0], 2017.0);
-    // Cell centres over [-0.35, 0.35]: x of column j = -0.35 + (j + 0.5) * 0.7 / 64.
+    // scipy: the maximum 2017 is at rect_data[0, 52, 0] → ix = 0, iy = 11, bin 0.
+    assert_eq!(cap.transient(11)[0], 2017.0);
+    // Cell centres over [-0.35, 0.35]: x of ix = -0.35 + (ix + 0.5) * 0.7 / 64.
     let w = 0.35;
     let pt = cap.sensors.points[k];
-    assert!((pt.x - (-w + 40.5 * 2.0 * w / 64.0)).abs() < 1e-12);
-    assert!((pt.y - (-w + 31.5 * 2.0 * w / 64.0)).abs() < 1e-12);
+    assert!((pt.x - (-w + 31.5 * 2.0 * w / 64.0)).abs() < 1e-12);
+    assert!((pt.y - (-w + 23.5 * 2.0 * w / 64.0)).abs() < 1e-12);
     assert_eq!(pt.z, 0.0);
     assert_eq!(cap.sensors.normals[k], DVec3::Z);
     let info = cap.scene_info.as_deref().expect("scene_info");
@@ -62,14 +62,14 @@ fn lct_resolution_chart_capture() {
     // rect_data[10, 20, 700] = 15, width 0.2.
     assert_eq!(cap.total(), 239775059.0);
     assert_eq!(
-        cap.transient(40 * 64 + 31)
+        cap.transient(31 * 64 + 23)
             .iter()
             .map(|&v| v as f64)
             .sum::<f64>(),
         56189.0
     );
-    assert_eq!(cap.transient(62 * 64 + 1)[0], 8594.0);
-    assert_eq!(cap.transient(20 * 64 + 10)[700], 15.0);
+    assert_eq!(cap.transient(64 + 1)[0], 8594.0);
+    assert_eq!(cap.transient(10 * 64 + 43)[700], 15.0);
     let xs: Vec<f64> = cap.sensors.points.iter().map(|p| p.x).collect();
     let max_x = xs.iter().cloned().fold(f64::MIN, f64::max);
     assert!((max_x - (0.2 - 0.2 / 64.0)).abs() < 1e-12);
