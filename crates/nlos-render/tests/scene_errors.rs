@@ -734,5 +734,8 @@ fn corrupted_mesh_files_are_errors_not_panics() {
             internal += 1;
         }
     }
-    assert_eq!(internal, 0, "a mesh library panicked (caught) on a corrupted file");
+    assert_eq!(
+        internal, 0,
+        "a mesh library panicked (caught) on a corrupted file"
+    );
 }
