@@ -1,1 +1,50 @@
-fn main() {}
+//! The `nlos` command-line tool: a thin layer over the nlos library crates.
+//! Each subcommand lives in its own module under `cmd/`; flags are turned into the
+//! library's validated configuration, and every error prints its whole chain.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+mod cmd;
+mod output;
+mod progress;
+
+#[derive(Parser)]
+#[command(
+    name = "nlos",
+    version,
+    about = "Non-line-of-sight transient rendering, reconstruction and calibration"
+)]
+struct Cli {
+    /// Suppress progress bars and informational output.
+    #[arg(long, short, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Render a scene's transient capture (Eq. S13) to HDF5 with PNG previews.
+    Render(cmd::render::Args),
+    /// Print what a capture file holds (y-tal HDF5, LCT .mat, Onsite .mat).
+    Info(cmd::info::Args),
+    /// Compare two captures of the same geometry: metrics per scan point and overall.
+    Compare(cmd::compare::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Render(a) => cmd::render::run(a, cli.quiet),
+        Command::Info(a) => cmd::info::run(a),
+        Command::Compare(a) => cmd::compare::run(a, cli.quiet),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}

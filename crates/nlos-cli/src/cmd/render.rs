@@ -1,0 +1,124 @@
+//! `nlos render SCENE -o OUT.h5`: the Eq. S13 renderer with the S18–S21 sensor.
+
+use crate::output::Staging;
+use crate::progress::Progress;
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Scene file (JSON; see docs/scene-format.md).
+    scene: PathBuf,
+    /// Output capture (.h5, y-tal layout). Previews (PNG, EXR) and a JSON record of the
+    /// run are written beside it with the same stem.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Worker threads (overrides the scene; 0 = all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Seed of path sampling and sensor noise (overrides the scene).
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
+    let ext = args
+        .output
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("");
+    if !matches!(ext, "h5" | "hdf5") {
+        bail!(
+            "output {}: expected a .h5 or .hdf5 file name",
+            args.output.display()
+        );
+    }
+    let stem = args
+        .output
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .context("output file name has no stem")?
+        .to_string();
+    let dest_dir = args
+        .output
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+
+    let t0 = Instant::now();
+    let mut job = nlos_render::scene::load_scene(&args.scene)?;
+    if let Some(t) = args.threads {
+        job.settings.threads = t;
+    }
+    if let Some(s) = args.seed {
+        job.settings.seed = s;
+        job.sensor.seed = s;
+    }
+    let load_s = t0.elapsed().as_secs_f64();
+
+    let bar = Progress::new("render", quiet);
+    let t1 = Instant::now();
+    let cb = bar.callback();
+    let out = nlos_render::render(&job, &cb)
+        .with_context(|| format!("rendering {}", args.scene.display()))?;
+    bar.finish();
+    let render_s = t1.elapsed().as_secs_f64();
+
+    let t2 = Instant::now();
+    let mut staging = Staging::new(&dest_dir)?;
+    let scene_text = std::fs::read_to_string(&args.scene).unwrap_or_default();
+    let mut main = out.expected.clone();
+    main.scene_info = Some(scene_text.clone());
+    nlos_io::hdf5::write_capture(&staging.path(&format!("{stem}.{ext}")), &main)?;
+    let extra = [
+        ("counts", &out.counts),
+        ("direct", &out.direct),
+        ("three_bounce", &out.three_bounce),
+        ("stderr", &out.std_error),
+    ];
+    for (name, cap) in extra {
+        if let Some(c) = cap {
+            nlos_io::hdf5::write_capture(&staging.path(&format!("{stem}.{name}.{ext}")), c)?;
+        }
+    }
+    nlos_io::image::write_previews(&main, staging.dir(), &stem)?;
+    let write_s = t2.elapsed().as_secs_f64();
+
+    let record = serde_json::json!({
+        "nlos_version": env!("CARGO_PKG_VERSION"),
+        "scene_file": args.scene.display().to_string(),
+        "scene": serde_json::from_str::<serde_json::Value>(&scene_text).unwrap_or(serde_json::Value::Null),
+        "seed": job.settings.seed,
+        "sensor_seed": job.sensor.seed,
+        "threads": job.settings.threads,
+        "method": format!("{:?}", job.settings.method),
+        "timings_s": { "load": load_s, "render": render_s, "write": write_s },
+        "stats": {
+            "shadow_rays": out.stats.shadow_rays,
+            "paths": out.stats.paths,
+            "energy_binned": out.stats.energy_binned,
+            "energy_out_of_window": out.stats.energy_out_of_window,
+        },
+    });
+    crate::output::write_text_atomic(
+        &staging.path(&format!("{stem}.json")),
+        &serde_json::to_string_pretty(&record)?,
+    )?;
+    let written = staging.commit()?;
+    if !quiet {
+        eprintln!(
+            "rendered {} transients x {} bins in {:.2} s ({} shadow rays)",
+            out.expected.n_transients(),
+            out.expected.time.bins,
+            render_s,
+            out.stats.shadow_rays
+        );
+        for p in written {
+            eprintln!("  wrote {}", p.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

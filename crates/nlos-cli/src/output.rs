@@ -1,0 +1,71 @@
+//! All-or-nothing output: files are written into a hidden staging folder beside their
+//! destination and moved into place only when every one of them succeeded, so a failed
+//! run leaves no partial output behind.
+
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+
+pub struct Staging {
+    dir: tempfile::TempDir,
+    dest_dir: PathBuf,
+    files: Vec<String>,
+}
+
+impl Staging {
+    pub fn new(dest_dir: &Path) -> Result<Self> {
+        std::fs::create_dir_all(dest_dir)
+            .with_context(|| format!("cannot create output folder {}", dest_dir.display()))?;
+        let dir = tempfile::Builder::new()
+            .prefix(".nlos-staging-")
+            .tempdir_in(dest_dir)
+            .with_context(|| format!("cannot create a staging folder in {}", dest_dir.display()))?;
+        Ok(Self {
+            dir,
+            dest_dir: dest_dir.to_path_buf(),
+            files: Vec::new(),
+        })
+    }
+
+    /// Path inside the staging folder for the final file name `name`.
+    pub fn path(&mut self, name: &str) -> PathBuf {
+        self.files.push(name.to_string());
+        self.dir.path().join(name)
+    }
+
+    pub fn dir(&self) -> &Path {
+        self.dir.path()
+    }
+
+    /// Moves every staged file into place; returns the final paths.
+    pub fn commit(self) -> Result<Vec<PathBuf>> {
+        let mut out = Vec::new();
+        let mut names: Vec<String> = std::fs::read_dir(self.dir.path())?
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        for name in names {
+            let to = self.dest_dir.join(&name);
+            std::fs::rename(self.dir.path().join(&name), &to)
+                .with_context(|| format!("cannot move output into place at {}", to.display()))?;
+            out.push(to);
+        }
+        let _ = &self.files;
+        Ok(out)
+    }
+}
+
+/// Writes `text` atomically to `path` (temporary file in the same folder, then rename).
+pub fn write_text_atomic(path: &Path, text: &str) -> Result<()> {
+    use std::io::Write;
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let mut tmp = tempfile::NamedTempFile::new_in(dir)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    tmp.write_all(text.as_bytes())?;
+    tmp.persist(path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}

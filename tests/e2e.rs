@@ -1,0 +1,213 @@
+//! End-to-end runs of the `nlos` binary on small scenes, with their outputs read back,
+//! and the bad-input corpus in tests/bad/.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn nlos() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_nlos"))
+}
+
+fn files_in(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// Eq. S13 for a Lambertian square patch of side `side` facing the wall at depth z, seen
+/// confocally from wall point (sx, sy): every surface element dA at lateral offset
+/// (u−sx, v−sy) has all four cosines equal to z/R with R² = z² + Δ², so the
+/// time-integrated signal is Γ·(ρ/π)·∫ z⁴/R⁸ dA (Γ = 1 here), evaluated by a 400×400
+/// midpoint rule (the point-patch form Γ(ρ/π)A z⁴/r⁸ is off by 2.6 % at the grid corner).
+fn patch_closed_form(side: f64, z: f64, sx: f64, sy: f64, rho: f64) -> f64 {
+    let n = 400;
+    let h = side / n as f64;
+    let mut acc = 0.0;
+    for i in 0..n {
+        for j in 0..n {
+            let u = -side / 2.0 + (i as f64 + 0.5) * h - sx;
+            let v = -side / 2.0 + (j as f64 + 0.5) * h - sy;
+            let r2 = z * z + u * u + v * v;
+            acc += z.powi(4) / (r2 * r2 * r2 * r2);
+        }
+    }
+    rho / std::f64::consts::PI * acc * h * h
+}
+
+#[test]
+fn render_patch_writes_a_capture_that_reads_back_with_the_closed_form() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("patch.h5");
+    let st = nlos()
+        .args(["--quiet", "render"])
+        .arg(root().join("scenes/patch.json"))
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "render failed: {}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let files = files_in(dir.path());
+    for f in [
+        "patch.h5",
+        "patch.json",
+        "patch_steady.png",
+        "patch_xt.png",
+        "patch_steady.exr",
+    ] {
+        assert!(files.contains(&f.to_string()), "{f} missing from {files:?}");
+    }
+    assert!(
+        !files.iter().any(|f| f.starts_with(".nlos-staging")),
+        "staging folder left behind: {files:?}"
+    );
+
+    let cap = nlos_io::hdf5::read_capture(&out).unwrap();
+    assert_eq!(cap.n_transients(), 256);
+    assert_eq!(cap.time.bins, 2048);
+    // The patch (10 cm, z = 0.5 m, ρ = 1) against the closed form at every scan point.
+    let mut worst: f64 = 0.0;
+    for k in 0..cap.n_transients() {
+        let s = cap.sensors.points[k];
+        let expect = patch_closed_form(0.1, 0.5, s.x, s.y, 1.0);
+        let got: f64 = cap.transient(k).iter().map(|&v| v as f64).sum();
+        worst = worst.max((got / expect - 1.0).abs());
+    }
+    assert!(
+        worst < 0.005,
+        "worst relative error against the closed form: {worst}"
+    );
+    // The peak of the centre-most transient sits at path 2R.
+    let k = (0..cap.n_transients())
+        .min_by(|&a, &b| {
+            cap.sensors.points[a]
+                .length()
+                .total_cmp(&cap.sensors.points[b].length())
+        })
+        .unwrap();
+    let s = cap.sensors.points[k];
+    let r = (0.25 + s.x * s.x + s.y * s.y).sqrt();
+    let tr = cap.transient(k);
+    let peak = tr
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .unwrap()
+        .0;
+    let expect_bin = cap.time.bin_coord(2.0 * r);
+    assert!(
+        (peak as f64 - expect_bin).abs() <= 2.0,
+        "peak bin {peak}, expected ~{expect_bin:.1}"
+    );
+
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("patch.json")).unwrap())
+            .unwrap();
+    assert!(record["timings_s"]["render"].as_f64().unwrap() >= 0.0);
+    assert_eq!(record["nlos_version"], env!("CARGO_PKG_VERSION"));
+
+    let info = nlos().arg("info").arg(&out).output().unwrap();
+    assert!(info.status.success());
+    let text = String::from_utf8_lossy(&info.stdout);
+    assert!(
+        text.contains("2048"),
+        "info output lacks the bin count: {text}"
+    );
+}
+
+#[test]
+fn bad_inputs_fail_clearly_and_leave_nothing_behind() {
+    let cases: &[(&str, &[&str])] = &[
+        ("missing_mesh.json", &["does-not-exist.obj"]),
+        ("malformed.json", &["malformed.json:6:", "malformed JSON"]),
+        ("unknown_field.json", &["albdeo", "hidden[0].material"]),
+        ("nan_vertex.json", &["nan_vertex.obj", "finite"]),
+        ("degenerate.json", &["degenerate"]),
+        ("empty_pattern.json", &["capture.scan"]),
+        ("huge_window.json", &["memory"]),
+    ];
+    for (file, needles) in cases {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("x.h5");
+        let st = nlos()
+            .args(["--quiet", "render"])
+            .arg(root().join("tests/bad").join(file))
+            .arg("-o")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&st.stderr).to_string();
+        assert!(
+            !st.status.success(),
+            "{file}: expected failure, got success"
+        );
+        assert_eq!(
+            st.status.code(),
+            Some(1),
+            "{file}: exit code {:?}, stderr {err}",
+            st.status.code()
+        );
+        for n in *needles {
+            assert!(
+                err.contains(n),
+                "{file}: error does not mention {n:?}: {err}"
+            );
+        }
+        assert!(!err.contains("panicked"), "{file}: panicked: {err}");
+        assert!(
+            files_in(dir.path()).is_empty(),
+            "{file}: left {:?} behind",
+            files_in(dir.path())
+        );
+    }
+}
+
+#[test]
+fn bad_output_name_and_missing_scene_are_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let st = nlos()
+        .args(["--quiet", "render"])
+        .arg(root().join("scenes/patch.json"))
+        .arg("-o")
+        .arg(dir.path().join("x.txt"))
+        .output()
+        .unwrap();
+    assert!(!st.status.success());
+    assert!(String::from_utf8_lossy(&st.stderr).contains(".h5"));
+    let st = nlos()
+        .args(["--quiet", "render", "no/such/scene.json", "-o"])
+        .arg(dir.path().join("x.h5"))
+        .output()
+        .unwrap();
+    assert!(!st.status.success());
+    assert!(String::from_utf8_lossy(&st.stderr).contains("no/such/scene.json"));
+    assert!(files_in(dir.path()).is_empty());
+}
+
+#[test]
+fn info_reads_the_real_lct_capture() {
+    let Some(p) = nlos_core::data::shared_data_file("lct/data_s_u.mat") else {
+        return;
+    };
+    let st = nlos().arg("info").arg(&p).output().unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let text = String::from_utf8_lossy(&st.stdout);
+    assert!(text.contains("4096") || text.contains("64"), "{text}");
+}
