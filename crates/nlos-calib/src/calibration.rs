@@ -99,6 +99,10 @@ pub struct Calibration {
     pub time_zero_m: f64,
     pub time_zero_sigma_m: f64,
     pub time_zero_ps: f64,
+    /// Γ(s) per scan point (Eq. S14: direct counts × `gamma_scale` = ρA_s/π), `None`
+    /// where the spot was missed; the same values as `points[k].gamma`.
+    pub gamma_scale: f64,
+    pub gamma_map: Vec<Option<f64>>,
     /// Eq. S17 with the area Jacobian, from the smallest inlier Γ and `bias_per_bin`.
     pub z_max_m: Option<f64>,
     pub points: Vec<PointCalibration>,
@@ -116,10 +120,6 @@ impl Calibration {
                 format!("line {} column {}: {e}", e.line(), e.column()),
             )
         })
-    }
-    /// Γ per scan point (`None` where missed).
-    pub fn gamma_map(&self) -> Vec<Option<f64>> {
-        self.points.iter().map(|p| p.gamma).collect()
     }
 }
 
@@ -298,6 +298,8 @@ pub fn calibrate_rays(
         time_zero_m: wall.time_zero_m,
         time_zero_sigma_m: wall.time_zero_sigma_m,
         time_zero_ps: wall.time_zero_m / M_PER_PS,
+        gamma_scale: opts.gamma_scale,
+        gamma_map: points.iter().map(|p| p.gamma).collect(),
         z_max_m,
         points,
     })

@@ -74,27 +74,38 @@ pub fn z_max(gamma_min: f64, bias: f64, form: ZMaxForm) -> Result<f64, CalibErro
 mod tests {
     use super::*;
 
-    /// Eq. S16 by brute-force quadrature over a triangulated-free (θ, φ) grid of the
-    /// hemisphere surface (area element z² sinθ dθ dφ), against the closed form.
+    /// Eq. S16 integrated over a triangulated hemisphere of radius z: the area of each
+    /// flat triangle comes from its vertices, so the check does not presuppose the z²
+    /// sinθ Jacobian it is testing.
     #[test]
     fn hemisphere_integral_matches_quadrature_and_z_max_solves_s16() {
+        use glam::DVec3;
         let z = 0.8;
-        let (nt, np) = (400, 64);
+        let (nt, np) = (200usize, 400usize);
+        let vert = |i: usize, j: usize| -> DVec3 {
+            let th = i as f64 / nt as f64 * std::f64::consts::FRAC_PI_2;
+            let ph = j as f64 / np as f64 * 2.0 * std::f64::consts::PI;
+            DVec3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()) * z
+        };
         let mut acc = 0.0;
         for i in 0..nt {
-            let th = (i as f64 + 0.5) / nt as f64 * std::f64::consts::FRAC_PI_2;
-            for _ in 0..np {
-                let da = z
-                    * z
-                    * th.sin()
-                    * (std::f64::consts::FRAC_PI_2 / nt as f64)
-                    * (2.0 * std::f64::consts::PI / np as f64);
-                // p = s + z·(sinθ cosφ, sinθ sinφ, cosθ); ω_s→p·n_s = cosθ; |p−s| = z.
-                acc += th.cos().powi(2) / (std::f64::consts::PI * z.powi(4)) * da;
+            for j in 0..np {
+                let (a, b, c, d) = (
+                    vert(i, j),
+                    vert(i + 1, j),
+                    vert(i + 1, j + 1),
+                    vert(i, j + 1),
+                );
+                for (p, q, r) in [(a, b, c), (a, c, d)] {
+                    let area = 0.5 * (q - p).cross(r - p).length();
+                    // s at the origin, n_s = +z: ω_s→p·n_s = cosθ, |p − s| = z.
+                    let m = ((p + q + r) / 3.0).normalize();
+                    acc += m.z * m.z / (std::f64::consts::PI * z.powi(4)) * area;
+                }
             }
         }
         assert!(
-            (acc - hemisphere_signal_per_gamma(z)).abs() < 1e-5 * acc,
+            (acc - hemisphere_signal_per_gamma(z)).abs() < 1e-3 * acc,
             "{acc}"
         );
         // z_max from the closed form makes Γ·I(z) = b, found numerically by bisection.

@@ -182,6 +182,7 @@ fn calibrates_with_a_fitted_template_and_classifies_points() {
         }
         // Γ is the direct count (scale 1) where hit.
         assert_eq!(p.gamma, p.direct_counts);
+        assert_eq!(cal.gamma_map[k], p.direct_counts);
     }
     assert!(cal.z_max_m.is_some_and(|z| z > 0.0));
     // The JSON round-trips.
