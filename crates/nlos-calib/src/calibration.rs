@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 /// Options of [`calibrate`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct CalibrateOptions {
     /// The timing response used as the peak template. `None`: fitted (Eq. S19–S21) to
     /// the brightest direct-return histogram.

@@ -83,7 +83,7 @@ impl TailModel {
 
 /// Options of [`fit_jitter`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct JitterFitOptions {
     /// Bins `[start, end)` to fit. `None`: 1024 bins around the peak (the Onsite
     /// authors' window: peak at offset 512), clipped to the histogram.

@@ -10,7 +10,7 @@ const SUB: usize = 8;
 
 /// Detection thresholds and search range of [`fit_peak`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct PeakOptions {
     /// A spot counts as hit only if its fitted signal has at least this many photons…
     pub min_signal: f64,

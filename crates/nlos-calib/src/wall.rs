@@ -104,7 +104,7 @@ pub enum TimeZero {
 
 /// Options of [`fit_wall`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct WallFitOptions {
     pub ransac_iterations: usize,
     /// A point is a RANSAC inlier if its distance to the plane is below
@@ -521,6 +521,42 @@ mod tests {
             }
         }
         assert!(range_on_ray(o, d, DVec3::Z, 0.05).is_none());
+    }
+
+    #[test]
+    fn bad_observations_are_errors_not_panics() {
+        let o = DVec3::ZERO;
+        let nan = RayObservation {
+            dir: DVec3::Z,
+            path_m: f64::NAN,
+            sigma_m: 1e-3,
+        };
+        let opts = WallFitOptions::default();
+        assert!(matches!(
+            fit_wall(&[nan; 10], o, o, &opts),
+            Err(CalibError::TooFewPoints { .. })
+        ));
+        // Ten identical rays: every RANSAC sample is degenerate.
+        let same = RayObservation {
+            dir: DVec3::Z,
+            path_m: 2.0,
+            sigma_m: 1e-3,
+        };
+        assert!(fit_wall(&[same; 10], o, o, &opts).is_err());
+        let zero = RayObservation {
+            dir: DVec3::ZERO,
+            path_m: 2.0,
+            sigma_m: 1e-3,
+        };
+        assert!(fit_wall(&[zero; 10], o, o, &opts).is_err());
+        assert!(fit_wall(&[same; 10], DVec3::splat(f64::NAN), o, &opts).is_err());
+    }
+
+    #[test]
+    fn options_parse_from_partial_json() {
+        let o: WallFitOptions = serde_json::from_str(r#"{"seed": 3}"#).expect("parse");
+        assert_eq!(o.seed, 3);
+        assert!(serde_json::from_str::<WallFitOptions>(r#"{"sede": 3}"#).is_err());
     }
 
     #[test]

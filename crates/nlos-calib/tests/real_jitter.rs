@@ -105,6 +105,33 @@ fn onsite_jitter_fit_beats_the_authors_on_their_own_histogram() {
         chi(&lam_c) / dof
     );
     let (jm, shift) = authors.to_jitter_model(4.0, 1.0);
+    // (d) Their shape (converted to S20) with shift, amplitude and b re-fitted by ML
+    // (their curve sits ~7 bins late): the most favourable reading of their shape.
+    let pk = nlos_calib::fit_peak(y, &jm, 4.0, &nlos_calib::PeakOptions::default())
+        .expect("peak")
+        .expect("hit");
+    let kk = |i: f64| -> f64 {
+        (0..8)
+            .map(|s| jm.eval((i + (s as f64 + 0.5) / 8.0 - pk.bin_coord) * 4.0 + jm.mu_ps))
+            .sum::<f64>()
+            / 8.0
+    };
+    let norm: f64 = (-3000..4000).map(|i| kk(i as f64)).sum();
+    let lam_d: Vec<f64> = (0..y.len())
+        .map(|i| pk.signal * kk(i as f64) / norm + pk.background)
+        .collect();
+    let dd = poisson_deviance(y, &lam_d);
+    eprintln!(
+        "authors (d) their shape, shift/A/b re-fitted: D={dd:.1} D/dof={:.2} chi2/dof={:.2} (peak at window bin {:.2})",
+        dd / dof,
+        chi(&lam_d) / dof,
+        pk.bin_coord
+    );
+    assert!(
+        fit.deviance < dd,
+        "ours {} vs their re-positioned shape {dd}",
+        fit.deviance
+    );
     eprintln!(
         "authors in our conventions: {jm:?}, shift {shift:.1} ps, peak {:.1} ps on the window axis",
         shift + jm.mu_ps
