@@ -76,7 +76,7 @@ fn unknown_field_names_its_path() {
 
     let mut v = base();
     set(&mut v, "/time/bin_width", json!({"fs": 4}));
-    assert_has(&err(&v), &["time.bin_width", "unknown variant `fs`"]);
+    assert_has(&err(&v), &["time.bin_width.fs: unknown field `fs`"]);
 }
 
 #[test]
@@ -738,4 +738,20 @@ fn corrupted_mesh_files_are_errors_not_panics() {
         internal, 0,
         "a mesh library panicked (caught) on a corrupted file"
     );
+}
+
+#[test]
+fn durations_take_exactly_one_unit() {
+    let mut v = base();
+    set(&mut v, "/time/bin_width", json!({"ps": 4, "m": 0.001}));
+    assert_has(&err(&v), &["time.bin_width: give exactly one of ps, ns, m"]);
+    let mut v = base();
+    set(&mut v, "/time/start", json!({}));
+    assert_has(&err(&v), &["time.start: give exactly one of ps, ns, m"]);
+    let mut v = base();
+    set(&mut v, "/time/start", json!({"ps": "0"}));
+    assert_has(&err(&v), &["time.start.ps: invalid type: string"]);
+    let mut v = base();
+    set(&mut v, "/time/path_timing", json!("include"));
+    assert_has(&err(&v), &["time.path_timing: unknown variant `include`"]);
 }

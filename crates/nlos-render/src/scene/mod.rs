@@ -377,19 +377,19 @@ fn compile_time(t: &TimeSpec, ctx: &Ctx) -> Result<TimeAxis, SceneError> {
     if t.bins == 0 {
         return Err(ctx.field("time.bins", "must be at least 1"));
     }
-    let w = t.bin_width.metres();
+    let (unit, value, w) = t
+        .bin_width
+        .resolve()
+        .map_err(|m| ctx.field("time.bin_width", m))?;
     if !(w.is_finite() && w > 0.0) {
         return Err(ctx.field(
-            format!("time.bin_width.{}", t.bin_width.unit()),
-            format!("expected a positive number, got {}", t.bin_width.value()),
+            format!("time.bin_width.{unit}"),
+            format!("expected a positive number, got {value}"),
         ));
     }
-    let s = t.start.metres();
+    let (unit, _, s) = t.start.resolve().map_err(|m| ctx.field("time.start", m))?;
     if !s.is_finite() {
-        return Err(ctx.field(
-            format!("time.start.{}", t.start.unit()),
-            "expected a finite number",
-        ));
+        return Err(ctx.field(format!("time.start.{unit}"), "expected a finite number"));
     }
     TimeAxis::new(t.bins, w, s, t.path_timing).map_err(|e| ctx.field("time", e.to_string()))
 }

@@ -141,34 +141,40 @@ pub struct PatternSpec {
     pub points: Option<Vec<[f64; 3]>>,
 }
 
-/// A duration given in picoseconds, nanoseconds or metres of optical path:
-/// `{"ps": 4}`, `{"ns": 0.004}` or `{"m": 0.0012}`.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(rename_all = "snake_case", deny_unknown_fields)]
-pub enum Duration {
-    Ps(f64),
-    Ns(f64),
-    M(f64),
+/// A duration given in picoseconds, nanoseconds or metres of optical path — exactly one
+/// of them: `{"ps": 4}`, `{"ns": 0.004}` or `{"m": 0.0012}`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Duration {
+    #[serde(default)]
+    pub ps: Option<f64>,
+    #[serde(default)]
+    pub ns: Option<f64>,
+    #[serde(default)]
+    pub m: Option<f64>,
 }
 
 impl Duration {
-    pub fn metres(self) -> f64 {
-        match self {
-            Duration::Ps(v) => v * nlos_core::M_PER_PS,
-            Duration::Ns(v) => v * 1e3 * nlos_core::M_PER_PS,
-            Duration::M(v) => v,
+    pub fn from_ps(v: f64) -> Self {
+        Self {
+            ps: Some(v),
+            ..Self::default()
         }
     }
-    pub fn value(self) -> f64 {
-        match self {
-            Duration::Ps(v) | Duration::Ns(v) | Duration::M(v) => v,
+    pub fn from_m(v: f64) -> Self {
+        Self {
+            m: Some(v),
+            ..Self::default()
         }
     }
-    pub fn unit(self) -> &'static str {
-        match self {
-            Duration::Ps(_) => "ps",
-            Duration::Ns(_) => "ns",
-            Duration::M(_) => "m",
+    /// `(unit, value, metres of optical path)`, or an error unless exactly one unit is
+    /// given.
+    pub fn resolve(&self) -> Result<(&'static str, f64, f64), String> {
+        match (self.ps, self.ns, self.m) {
+            (Some(v), None, None) => Ok(("ps", v, v * nlos_core::M_PER_PS)),
+            (None, Some(v), None) => Ok(("ns", v, v * 1e3 * nlos_core::M_PER_PS)),
+            (None, None, Some(v)) => Ok(("m", v, v)),
+            _ => Err("give exactly one of ps, ns, m (e.g. {\"ps\": 4})".into()),
         }
     }
 }
@@ -420,10 +426,10 @@ fn default_bins() -> usize {
     2048
 }
 fn default_bin_width() -> Duration {
-    Duration::Ps(4.0)
+    Duration::from_ps(4.0)
 }
 fn default_start() -> Duration {
-    Duration::Ps(0.0)
+    Duration::from_ps(0.0)
 }
 fn default_timing() -> PathTiming {
     PathTiming::ExcludeDeviceLegs
