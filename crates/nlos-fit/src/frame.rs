@@ -28,21 +28,34 @@ impl WallFrame {
             ));
         }
         let n = nsum.normalize();
-        let mut u = DVec3::ZERO;
-        if let Some([nx, ny]) = pts.grid {
-            if nx > 1 {
-                u = pts.points[ny] - pts.points[0];
-            } else if ny > 1 {
-                // A single column: take its direction as v below.
-                let v = pts.points[1] - pts.points[0];
-                u = v.cross(n);
-            }
+        // x follows world X projected on the wall (world Y if the wall faces X) ...
+        let mut u = DVec3::X - n * n.x;
+        if u.length() < 0.3 {
+            u = DVec3::Y - n * n.y;
         }
-        u -= n * u.dot(n);
-        if u.length() < 1e-12 {
-            u = DVec3::X - n * n.x;
-            if u.length() < 1e-6 {
-                u = DVec3::Y - n * n.y;
+        let u0 = u.normalize();
+        // ... snapped to the nearest grid direction (±axis 0 or ±axis 1), so that grid
+        // scans are axis-aligned in the frame.
+        if let Some([nx, ny]) = pts.grid {
+            let mut dirs = Vec::new();
+            if nx > 1 {
+                dirs.push(pts.points[ny] - pts.points[0]);
+            }
+            if ny > 1 {
+                dirs.push(pts.points[1] - pts.points[0]);
+            }
+            let mut best = 0.0;
+            for d in dirs {
+                let d = d - n * d.dot(n);
+                if d.length() < 1e-12 {
+                    continue;
+                }
+                let d = d.normalize();
+                let c = d.dot(u0);
+                if c.abs() > best {
+                    best = c.abs();
+                    u = d * c.signum();
+                }
             }
         }
         let u = u.normalize();
@@ -135,40 +148,50 @@ fn grid_order(
         });
     }
     let w: Vec<DVec3> = pts.points.iter().map(|&p| frame.to_wall(p)).collect();
-    let dx = w[ny] - w[0];
-    let dy = w[1] - w[0];
-    let pitch = dx.length();
-    let flip_y = dy.y < 0.0;
-    if (dy.length() - pitch).abs() > 1e-3 * pitch
-        || dx.y.abs() > 1e-3 * pitch
-        || dy.x.abs() > 1e-3 * pitch
+    // Steps along grid axis 0 (index ny) and axis 1 (index 1); one must lie along the
+    // frame's x, the other along y, with equal pitch.
+    let a0 = w[ny] - w[0];
+    let a1 = w[1] - w[0];
+    let pitch = a0.length();
+    let tol = 1e-3 * pitch;
+    let axis0_is_x = a0.x.abs() > a0.y.abs();
+    let (sx, sy) = if axis0_is_x { (a0, a1) } else { (a1, a0) };
+    if (a1.length() - pitch).abs() > tol
+        || sx.y.abs() > tol
+        || sy.x.abs() > tol
+        || sx.x.abs() < tol
+        || sy.y.abs() < tol
     {
         return Err(FitError::Unsupported {
             method,
-            need: "a square grid with equal pitch in x and y",
-            got: format!("has steps {dx:?} and {dy:?}"),
+            need: "a square grid with equal pitch along the wall's x and y",
+            got: format!("has steps {a0:?} and {a1:?} in the wall frame"),
         });
     }
-    let mut order = vec![0usize; nx * ny];
-    let x0 = w[0].x;
-    let y0 = if flip_y { w[ny - 1].y } else { w[0].y };
-    for ix in 0..nx {
-        for iy in 0..ny {
-            let k = ix * ny + iy;
-            let jy = if flip_y { ny - 1 - iy } else { iy };
-            let e = DVec3::new(x0 + ix as f64 * pitch, y0 + jy as f64 * pitch, 0.0);
-            if (w[k] - e).length() > 1e-2 * pitch {
-                return Err(FitError::Unsupported {
-                    method,
-                    need: "a planar regular grid",
-                    got: format!(
-                        "has point {k} off the grid by {:.3e} m",
-                        (w[k] - e).length()
-                    ),
-                });
-            }
-            order[ix * ny + jy] = k;
+    let x0 = w.iter().map(|p| p.x).fold(f64::INFINITY, f64::min);
+    let y0 = w.iter().map(|p| p.y).fold(f64::INFINITY, f64::min);
+    let mut order = vec![usize::MAX; nx * ny];
+    for (k, p) in w.iter().enumerate() {
+        let fx = (p.x - x0) / pitch;
+        let fy = (p.y - y0) / pitch;
+        let (ix, iy) = (fx.round(), fy.round());
+        let off = ((fx - ix).powi(2) + (fy - iy).powi(2)).sqrt() * pitch;
+        if off > 1e-2 * pitch || ix < 0.0 || iy < 0.0 || ix as usize >= nx || iy as usize >= ny {
+            return Err(FitError::Unsupported {
+                method,
+                need: "a planar regular grid",
+                got: format!("has point {k} off the grid by {off:.3e} m"),
+            });
         }
+        let cell = ix as usize * ny + iy as usize;
+        if order[cell] != usize::MAX {
+            return Err(FitError::Unsupported {
+                method,
+                need: "a regular grid with one point per cell",
+                got: format!("has points {} and {k} in the same cell", order[cell]),
+            });
+        }
+        order[cell] = k;
     }
     Ok((nx, x0, pitch, order))
 }

@@ -137,9 +137,11 @@ impl Volume {
         ([best / (ny * nz), (best / nz) % ny, best % nz], bv)
     }
 
-    /// Maximum-intensity projection. Front: rows = y (row 0 = largest y, as seen from the
-    /// wall's side with +y up), cols = x. Side: rows = y (top = max y), cols = z.
-    /// Top: rows = z (row 0 = nearest the wall), cols = x.
+    /// Maximum-intensity projection, in the camera convention of a viewer on the relay
+    /// wall looking into the hidden scene (+z): image x to the right, y downward (a
+    /// right-handed x-right, y-down, z-forward frame, so the picture is not mirrored).
+    /// Front: rows = y (row 0 = smallest y), cols = x. Side: rows = y, cols = z (left =
+    /// nearest the wall). Top: rows = z (row 0 = nearest the wall), cols = x.
     pub fn mip(&self, p: Projection) -> Image {
         let [nx, ny, nz] = self.dims;
         match p {
@@ -148,8 +150,7 @@ impl Volume {
                 for ix in 0..nx {
                     for iy in 0..ny {
                         let col = &self.data[self.index(ix, iy, 0)..self.index(ix, iy, 0) + nz];
-                        d[(ny - 1 - iy) * nx + ix] =
-                            col.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+                        d[iy * nx + ix] = col.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
                     }
                 }
                 Image {
@@ -163,7 +164,7 @@ impl Volume {
                 for ix in 0..nx {
                     for iy in 0..ny {
                         for iz in 0..nz {
-                            let r = &mut d[(ny - 1 - iy) * nz + iz];
+                            let r = &mut d[iy * nz + iz];
                             *r = r.max(self.get(ix, iy, iz));
                         }
                     }
@@ -211,7 +212,7 @@ impl Volume {
                     }
                 }
                 if bv > threshold * vmax && bv > 0.0 {
-                    d[(ny - 1 - iy) * nx + ix] = self.centre(2, bi) as f32;
+                    d[iy * nx + ix] = self.centre(2, bi) as f32;
                 }
             }
         }
@@ -329,4 +330,67 @@ pub fn correlation(a: &[f32], b: &[f32]) -> f64 {
         return 0.0;
     }
     sab / (saa * sbb).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn vol() -> Volume {
+        let bbox = VolumeBox {
+            min: [0.0, 0.0, 0.0],
+            max: [3.0, 2.0, 4.0],
+        };
+        let mut v = Volume::zeros([3, 2, 4], bbox).unwrap_or_else(|e| panic!("{e}"));
+        let i = v.index(2, 0, 3);
+        v.data[i] = 5.0;
+        let j = v.index(0, 1, 1);
+        v.data[j] = 2.0;
+        v
+    }
+
+    #[test]
+    fn projections_follow_the_camera_convention() {
+        let v = vol();
+        let f = v.mip(Projection::Front);
+        assert_eq!((f.rows, f.cols), (2, 3));
+        // Row = y (0 = smallest), col = x.
+        assert_eq!(f.data[2], 5.0);
+        assert_eq!(f.data[3], 2.0);
+        let t = v.mip(Projection::Top);
+        assert_eq!((t.rows, t.cols), (4, 3));
+        assert_eq!(t.data[3 * 3 + 2], 5.0);
+        let s = v.mip(Projection::Side);
+        assert_eq!((s.rows, s.cols), (2, 4));
+        assert_eq!(s.data[3], 5.0);
+        assert_eq!(s.data[4 + 1], 2.0);
+        let d = v.depth_map(0.1);
+        assert_eq!(d.data[2], 3.5);
+        assert_eq!(d.data[3], 1.5);
+        assert!(d.data[0].is_nan());
+        assert_eq!(v.argmax(), ([2, 0, 3], 5.0));
+    }
+
+    #[test]
+    fn resampling_onto_the_same_grid_is_the_identity_and_max_pooling_keeps_peaks() {
+        let v = vol();
+        let same = v.resample(v.dims, v.bbox).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(same.data, v.data);
+        // Halving z: the mean spreads a peak, the max keeps it.
+        let half = [3, 2, 2];
+        let mean = v.resample(half, v.bbox).unwrap_or_else(|e| panic!("{e}"));
+        let max = v
+            .resample_max_z(half, v.bbox)
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(
+            (mean.get(2, 0, 1) - 2.5).abs() < 1e-6,
+            "{}",
+            mean.get(2, 0, 1)
+        );
+        assert!(
+            (max.get(2, 0, 1) - 5.0).abs() < 1e-6,
+            "{}",
+            max.get(2, 0, 1)
+        );
+    }
 }
