@@ -293,9 +293,9 @@ fn s19_model(phi: &[f64]) -> JitterModel {
     }
 }
 
-/// Gaussian (σ) convolved with a unit-area exponential of mean τ, at delay d from the
-/// Gaussian centre, scaled so that the τ → 0 limit is exp(−d²/2σ²)/… of unit area ·
-/// √(2π)σ (the same peak scale as Eq. S20):
+/// The Gaussian of Eq. S20 (peak 1, area √(2π)σ) convolved with a unit-area
+/// exponential of mean τ, at delay d from the Gaussian centre; as τ → 0 it tends to
+/// exp(−d²/(2σ²)) itself:
 /// h(d) = √(π/2)·σ/τ · exp(σ²/(2τ²) − d/τ) · erfc((σ/τ − d/σ)/√2).
 pub(crate) fn emg(d: f64, sigma: f64, tau: f64) -> f64 {
     let a = sigma / tau;

@@ -16,7 +16,7 @@ pub const RANSAC_DOMAIN: u64 = 0xCA11_B000 + 1;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GalvoModel {
-    /// Row-major: θ_a = ε_a + Σ_b β[a][b]·V_b.
+    /// Row-major: θ_a = ε_a + Σ_b `beta[a][b]`·V_b.
     pub beta: [[f64; 2]; 2],
     pub epsilon: [f64; 2],
 }
