@@ -395,6 +395,19 @@ pub fn xt_image(cap: &Capture) -> (usize, usize, Vec<f64>, usize, usize) {
     (width, height, img, t0, per_row)
 }
 
+/// Nearest-neighbour enlargement of a row-major image by integer factors.
+pub fn upscale(w: usize, h: usize, img: &[f64], fx: usize, fy: usize) -> (usize, usize, Vec<f64>) {
+    let (nw, nh) = (w * fx, h * fy);
+    let mut out = Vec::with_capacity(nw * nh);
+    for y in 0..nh {
+        let row = &img[(y / fy) * w..(y / fy + 1) * w];
+        for x in 0..nw {
+            out.push(row[x / fx]);
+        }
+    }
+    (nw, nh, out)
+}
+
 /// Writes `<stem>_steady.png` (steady-state image over the wall, gamma 0.5),
 /// `<stem>_xt.png` (x–t slice through the middle row, log scale, time downwards) and
 /// `<stem>_steady.exr` (the raw steady-state values) into `dir` and returns their paths.
@@ -421,11 +434,15 @@ pub fn write_previews(
     }
     let (w, h, steady) = steady_image(cap);
     let p_steady = dir.join(format!("{stem}_steady.png"));
+    // PNGs are for looking at: blow small grids up to at least 256 px (nearest
+    // neighbour, so each scan point stays a visible block); the EXR keeps the raw grid.
+    let f = 256usize.div_ceil(w.max(h)).max(1);
+    let (uw, uh, up) = upscale(w, h, &steady, f, f);
     write_png(
         &p_steady,
-        w,
-        h,
-        &steady,
+        uw,
+        uh,
+        &up,
         &PngOptions {
             scale: Scale::Gamma(0.5),
             range: None,
@@ -436,6 +453,9 @@ pub fn write_previews(
     write_exr(&p_exr, w, h, &steady32)?;
     let (xw, xh, xt, _, _) = xt_image(cap);
     let p_xt = dir.join(format!("{stem}_xt.png"));
+    // Widen the columns so the slice is at least half as wide as it is tall.
+    let fx = (xh / 2).div_ceil(xw.max(1)).max(1);
+    let (xw, xh, xt) = upscale(xw, xh, &xt, fx, 1);
     write_png(
         &p_xt,
         xw,

@@ -105,6 +105,16 @@ fn xt_slice_holds_the_middle_row_cropped_to_the_signal() {
 }
 
 #[test]
+fn upscale_repeats_each_pixel_as_a_block() {
+    let img = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+    let (w, h, up) = nlos_io::image::upscale(3, 2, &img, 2, 3);
+    assert_eq!((w, h), (6, 6));
+    assert_eq!(&up[0..6], &[1.0, 1.0, 2.0, 2.0, 3.0, 3.0]);
+    assert_eq!(&up[12..18], &[1.0, 1.0, 2.0, 2.0, 3.0, 3.0]);
+    assert_eq!(&up[18..24], &[4.0, 4.0, 5.0, 5.0, 6.0, 6.0]);
+}
+
+#[test]
 fn previews_are_written_and_exr_holds_the_steady_values() {
     let c = grid_capture();
     let dir = tempfile::tempdir().expect("tempdir");
@@ -114,10 +124,11 @@ fn previews_are_written_and_exr_holds_the_steady_values() {
         .map(|p| p.file_name().expect("name").to_string_lossy().into_owned())
         .collect();
     assert_eq!(names, ["cap_steady.png", "cap_xt.png", "cap_steady.exr"]);
+    // PNG previews are enlarged by an integer factor to at least 256 px (5x4 grid x 52).
     let (w, h, _) = decode_png(&files[0]);
-    assert_eq!((w, h), (5, 4));
+    assert_eq!((w, h), (260, 208));
     let (w, _, _) = decode_png(&files[1]);
-    assert_eq!(w, 5);
+    assert_eq!(w % 5, 0);
     use exr::prelude::*;
     let img = read_first_flat_layer_from_file(&files[2]).expect("exr");
     let ch = &img.layer_data.channel_data.list[0];

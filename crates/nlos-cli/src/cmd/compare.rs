@@ -4,7 +4,7 @@ use crate::output::Staging;
 use anyhow::{bail, Context, Result};
 use nlos_core::compare::{compare, Comparison, CountsSide};
 use nlos_core::{Capture, TimeAxis};
-use nlos_io::image::{write_png, xt_image, PngOptions, Scale};
+use nlos_io::image::{upscale, write_png, xt_image, PngOptions, Scale};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -132,6 +132,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             }
         }
         let (xw, xh, xt, _, _) = xt_image(&diff);
+        let (xw, xh, xt) = upscale(xw, xh, &xt, (xh / 2).div_ceil(xw.max(1)).max(1), 1);
         let m = xt.iter().fold(0.0f64, |acc, v| acc.max(v.abs())).max(1e-30);
         write_png(
             st.path("residual_xt.png"),
