@@ -170,5 +170,63 @@ fn main() {
         };
         eprintln!("  volume {:?}, bins {:?}", params.volume.unwrap(), range);
         run(key, &cap, &params, &methods, &out);
+        if key == "s_u" && std::env::var("FIT_CIRCLES").is_ok() {
+            circles(&cap, &params, &out);
+        }
     }
+}
+
+/// Eq. S23 on a non-grid pattern cut from the s_u grid: the scan points within half a
+/// pitch of concentric circles (as in the supplement's Fig. S2 b), at 32³ voxels.
+fn circles(cap: &Capture, params: &ReconParams, out: &Path) {
+    use nlos_core::{CaptureMode, ScanPoints};
+    let pitch = (cap.sensors.points[1] - cap.sensors.points[0]).length();
+    let mut keep = Vec::new();
+    for (k, p) in cap.sensors.points.iter().enumerate() {
+        let r = (p.x * p.x + p.y * p.y).sqrt();
+        let ring = (r / 0.07).round();
+        if ring <= 4.0 && (r - ring * 0.07).abs() < pitch / 2.0 {
+            keep.push(k);
+        }
+    }
+    let pts: Vec<_> = keep.iter().map(|&k| cap.sensors.points[k]).collect();
+    let nrm: Vec<_> = keep.iter().map(|&k| cap.sensors.normals[k]).collect();
+    let wall = ScanPoints::new(pts, nrm, None).unwrap();
+    let mut data = Vec::with_capacity(keep.len() * cap.time.bins);
+    for &k in &keep {
+        data.extend_from_slice(cap.transient(k));
+    }
+    let sub = Capture::from_data(
+        CaptureMode::Confocal,
+        cap.laser_origin,
+        cap.sensor_origin,
+        wall.clone(),
+        wall,
+        cap.time,
+        data,
+    )
+    .unwrap();
+    eprintln!(
+        "s_u circles: {} of {} scan points on 4 rings + centre",
+        keep.len(),
+        cap.n_transients()
+    );
+    let lam: f64 = std::env::var("FIT_LAMBDA")
+        .ok()
+        .map(|v| v.parse().unwrap())
+        .unwrap_or(1.0);
+    let p = ReconParams {
+        resolution: [32, 32, 32],
+        iterations: 40,
+        tv_lambda: lam,
+        bias: 1e-3,
+        ..params.clone()
+    };
+    run(
+        "s_u_circles",
+        &sub,
+        &p,
+        &[Method::PoissonTv, Method::Fbp],
+        out,
+    );
 }

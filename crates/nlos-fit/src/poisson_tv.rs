@@ -16,7 +16,7 @@ pub struct PoissonTvSettings {
     /// logarithm is finite.
     pub bias: f64,
     pub max_iters: usize,
-    /// Stop when ‖x_k − x_{k−1}‖ / ‖x_k‖ falls below this on an accepted step.
+    /// Stop when an accepted step lowers the objective by less than this fraction.
     pub rel_tol: f64,
     /// Dual (FGP) iterations of the TV prox per outer step.
     pub tv_iters: usize,
@@ -320,6 +320,9 @@ pub fn solve(
     let mut iterations = 0;
     for k in 0..s.max_iters {
         iterations = k + 1;
+        // Let the step grow again (backtracking only ever shrinks it); MFISTA's acceptance
+        // test below keeps the objective monotone whatever L does.
+        l *= 0.7;
         let hy = deviance(&psi_y, tau, b, op);
         let gy = nll_grad(op, &psi_y, tau, b);
         let (z, psi_z, hz) = loop {
@@ -355,14 +358,9 @@ pub fn solve(
         }
         objective.push(fx);
         progress(k as u64 + 1, s.max_iters as u64);
-        let dnorm: f64 = x
-            .par_iter()
-            .zip(x_prev.par_iter())
-            .map(|(&a, &c)| ((a - c) as f64).powi(2))
-            .sum::<f64>()
-            .sqrt();
-        let xnorm = dot(&x, &x).sqrt();
-        if accepted && dnorm <= s.rel_tol * xnorm.max(1e-30) {
+        let f_before = objective[objective.len() - 2];
+        let rel_drop = (f_before - fx) / f_before.abs().max(1e-300);
+        if accepted && k > 0 && rel_drop <= s.rel_tol {
             converged = true;
             break;
         }

@@ -137,11 +137,12 @@ impl Volume {
         ([best / (ny * nz), (best / nz) % ny, best % nz], bv)
     }
 
-    /// Maximum-intensity projection, in the camera convention of a viewer on the relay
-    /// wall looking into the hidden scene (+z): image x to the right, y downward (a
-    /// right-handed x-right, y-down, z-forward frame, so the picture is not mirrored).
-    /// Front: rows = y (row 0 = smallest y), cols = x. Side: rows = y, cols = z (left =
-    /// nearest the wall). Top: rows = z (row 0 = nearest the wall), cols = x.
+    /// Maximum-intensity projection, drawn as seen from the relay wall looking into the
+    /// hidden scene (+z) with +y up: in the right-handed wall frame the viewer's right is
+    /// then −x, so the picture is not mirrored (nlos-io's LCT axes follow the same view, so
+    /// the "SU" capture reads "SU"). Front: rows = y (row 0 = largest y), cols = x (col 0
+    /// = largest x). Side: rows = y (row 0 = largest y), cols = z (col 0 = nearest the
+    /// wall). Top: rows = z (row 0 = nearest the wall), cols = x (col 0 = largest x).
     pub fn mip(&self, p: Projection) -> Image {
         let [nx, ny, nz] = self.dims;
         match p {
@@ -150,7 +151,8 @@ impl Volume {
                 for ix in 0..nx {
                     for iy in 0..ny {
                         let col = &self.data[self.index(ix, iy, 0)..self.index(ix, iy, 0) + nz];
-                        d[iy * nx + ix] = col.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+                        d[(ny - 1 - iy) * nx + (nx - 1 - ix)] =
+                            col.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
                     }
                 }
                 Image {
@@ -164,7 +166,7 @@ impl Volume {
                 for ix in 0..nx {
                     for iy in 0..ny {
                         for iz in 0..nz {
-                            let r = &mut d[iy * nz + iz];
+                            let r = &mut d[(ny - 1 - iy) * nz + iz];
                             *r = r.max(self.get(ix, iy, iz));
                         }
                     }
@@ -180,7 +182,7 @@ impl Volume {
                 for ix in 0..nx {
                     for iy in 0..ny {
                         for iz in 0..nz {
-                            let r = &mut d[iz * nx + ix];
+                            let r = &mut d[iz * nx + (nx - 1 - ix)];
                             *r = r.max(self.get(ix, iy, iz));
                         }
                     }
@@ -212,7 +214,7 @@ impl Volume {
                     }
                 }
                 if bv > threshold * vmax && bv > 0.0 {
-                    d[iy * nx + ix] = self.centre(2, bi) as f32;
+                    d[(ny - 1 - iy) * nx + (nx - 1 - ix)] = self.centre(2, bi) as f32;
                 }
             }
         }
@@ -354,19 +356,19 @@ mod tests {
         let v = vol();
         let f = v.mip(Projection::Front);
         assert_eq!((f.rows, f.cols), (2, 3));
-        // Row = y (0 = smallest), col = x.
-        assert_eq!(f.data[2], 5.0);
-        assert_eq!(f.data[3], 2.0);
+        // Row 0 = largest y, col 0 = largest x: (2, 0) -> (row 1, col 0); (0, 1) -> (0, 2).
+        assert_eq!(f.data[3], 5.0);
+        assert_eq!(f.data[2], 2.0);
         let t = v.mip(Projection::Top);
         assert_eq!((t.rows, t.cols), (4, 3));
-        assert_eq!(t.data[3 * 3 + 2], 5.0);
+        assert_eq!(t.data[3 * 3], 5.0);
         let s = v.mip(Projection::Side);
         assert_eq!((s.rows, s.cols), (2, 4));
-        assert_eq!(s.data[3], 5.0);
-        assert_eq!(s.data[4 + 1], 2.0);
+        assert_eq!(s.data[4 + 3], 5.0);
+        assert_eq!(s.data[1], 2.0);
         let d = v.depth_map(0.1);
-        assert_eq!(d.data[2], 3.5);
-        assert_eq!(d.data[3], 1.5);
+        assert_eq!(d.data[3], 3.5);
+        assert_eq!(d.data[2], 1.5);
         assert!(d.data[0].is_nan());
         assert_eq!(v.argmax(), ([2, 0, 3], 5.0));
     }
