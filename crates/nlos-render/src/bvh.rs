@@ -63,7 +63,7 @@ impl Occluders {
         let d = b - a;
         let len = d.length();
         let eps = SHADOW_EPS_M + SHADOW_EPS_REL * len;
-        if !(len > 2.0 * eps) {
+        if len.is_nan() || len <= 2.0 * eps {
             return None;
         }
         let dir = d / len;
@@ -85,7 +85,9 @@ impl Occluders {
         let Some(ray) = Self::segment(a, b) else {
             return true;
         };
-        self.input.iter().all(|t| !(t.intersect(&ray) < ray.tmax))
+        self.input
+            .iter()
+            .all(|t| t.intersect(&ray).partial_cmp(&ray.tmax) != Some(std::cmp::Ordering::Less))
     }
 
     /// Closest hit along a ray from `origin` in unit direction `dir`, beyond `tmin`:

@@ -114,7 +114,7 @@ impl Ctx<'_, '_> {
         self.pieces += 1;
         // τ += Γ(s) f g v dA at the centroid (Eq. S13, S15).
         let w = self.pair.gamma * self.prep.integrand(pair, c, n, &tri.material) * area;
-        if !(w > 0.0) {
+        if w.is_nan() || w <= 0.0 {
             return;
         }
         if self.prep.terms.visibility && !self.visible(c, n) {

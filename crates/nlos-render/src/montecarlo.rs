@@ -284,7 +284,7 @@ fn continue_path(
         n = nq;
         ti = hi as usize;
         w_in = w_back;
-        if !(beta > 0.0) {
+        if beta.is_nan() || beta <= 0.0 {
             break;
         }
     }

@@ -362,7 +362,7 @@ impl<'a> Prepared<'a> {
             let v = [t[0].as_dvec3(), t[1].as_dvec3(), t[2].as_dvec3()];
             let c = (v[1] - v[0]).cross(v[2] - v[0]);
             let len = c.length();
-            if !(len > 0.0) {
+            if len.is_nan() || len <= 0.0 {
                 // Degenerate: zero area, still an (empty) occluder.
                 hidden_of_input.push(u32::MAX);
                 continue;

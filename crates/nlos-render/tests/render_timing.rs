@@ -8,6 +8,14 @@ use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};
 use nlos_render::*;
 use std::path::PathBuf;
 
+/// CPU seconds used by this process so far (user + system), from /proc/self/stat.
+fn cpu_seconds() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let f: Vec<&str> = s.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (tick(11) + tick(12)) / 100.0
+}
+
 fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
     std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d)
 }
@@ -125,14 +133,24 @@ fn time_bunny_64x64() {
             continue;
         }
         let Some(job) = bunny_job(m, grid) else { return };
-        let out = render(&job, &|_, _| {}).expect("render");
+        let vis = match std::env::var("NLOS_VIS").as_deref() {
+            Ok("rays") => Visibility::ShadowRays,
+            _ => Visibility::DepthMap {
+                resolution: env_or("NLOS_MAP_RES", 512usize),
+            },
+        };
+        let cpu0 = cpu_seconds();
+        let out = render_with(&job, &RenderOptions { visibility: vis }, &|_, _| {}).expect("render");
+        let cpu = cpu_seconds() - cpu0;
         let st = &out.stats;
         eprintln!(
-            "{name} {grid}x{grid}: {:.2} s (BVH {:.2} s), {} shadow rays ({:.1} M rays/s), {} paths/pieces, total {:.6e}",
+            "{name} {grid}x{grid} ({vis:?}): {:.2} s wall, {cpu:.2} s CPU (BVH {:.2} s), {} shadow rays ({:.2} M rays/s wall), \
+             {} map decisions, {} paths/pieces, total {:.6e}",
             st.seconds,
             st.bvh_seconds,
             st.shadow_rays,
             st.shadow_rays as f64 / (st.seconds - st.bvh_seconds) / 1e6,
+            st.depth_map_decisions,
             st.paths,
             out.transient.total()
         );
