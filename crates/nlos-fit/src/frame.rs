@@ -19,6 +19,21 @@ impl WallFrame {
     /// single-sensor set-up are not needed: they are expressed in the same frame).
     pub fn from_capture(cap: &Capture) -> Result<Self, FitError> {
         let pts = &cap.sensors;
+        if pts.points.is_empty() || pts.points.len() != pts.normals.len() {
+            return Err(FitError::Capture(format!(
+                "{} sensor points but {} normals",
+                pts.points.len(),
+                pts.normals.len()
+            )));
+        }
+        if let Some([a, b]) = pts.grid {
+            if a * b != pts.len() {
+                return Err(FitError::Capture(format!(
+                    "grid {a}x{b} does not match {} sensor points",
+                    pts.len()
+                )));
+            }
+        }
         let m = pts.len() as f64;
         let origin = pts.points.iter().copied().sum::<DVec3>() / m;
         let nsum: DVec3 = pts.normals.iter().copied().sum();

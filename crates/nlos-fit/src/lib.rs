@@ -144,7 +144,7 @@ impl Default for ReconParams {
     }
 }
 
-fn check_capture(cap: &Capture) -> Result<(), FitError> {
+pub(crate) fn check_capture(cap: &Capture) -> Result<(), FitError> {
     let bad = |s: String| Err(FitError::Capture(s));
     for (name, p) in [("laser", &cap.lasers), ("sensor", &cap.sensors)] {
         if p.points.is_empty() || p.points.len() != p.normals.len() {

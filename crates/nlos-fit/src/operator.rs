@@ -69,6 +69,7 @@ impl Operator {
         jitter: Option<&JitterModel>,
         bin_range: [usize; 2],
     ) -> Result<Self, FitError> {
+        crate::check_capture(cap)?;
         let grid = Volume::zeros(dims, bbox)?;
         if bin_range[0] >= bin_range[1] || bin_range[1] > cap.time.bins {
             return Err(FitError::Param {

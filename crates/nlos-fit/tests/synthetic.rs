@@ -163,8 +163,8 @@ fn lct_and_fk_correlate_with_backprojection() {
         report.push((m, c));
     }
     for (m, c) in report {
-        // Measured (16×16 scan, 16×16×40 voxels): LCT 0.56 / 0.34, f-k 0.51 / 0.46 with
-        // BP / FBP of the same scene; |r| < 0.07 with the other scene.
+        // Measured (16×16 scan, 16×16×40 voxels): LCT 0.53 / 0.45, f-k 0.50 / 0.58 with
+        // BP / FBP of the same scene; |r| ≤ 0.07 with the other scene.
         assert!(
             c[2] > 0.4 && c[2] > c[3] + 0.3,
             "{}: with BP same {} vs other {}",
@@ -423,4 +423,37 @@ fn non_grid_scans_are_refused_by_lct_and_fk_with_a_clear_error() {
     let mut bad = params();
     bad.bin_range = Some([300, 10]);
     assert!(reconstruct(&cap, Method::Bp, &bad, &|_, _| {}).is_err());
+}
+
+#[test]
+fn bad_input_is_an_error_and_progress_is_reported() {
+    let good = confocal_points(grid(8), &[(voxel(8, 8, 20), 1.0)], 1.0);
+    let mut nan = good.clone();
+    nan.data[5] = f32::NAN;
+    let e = reconstruct(&nan, Method::Bp, &params(), &|_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not finite"), "{e}");
+    let mut short = good.clone();
+    short.data.truncate(10);
+    assert!(reconstruct(&short, Method::Lct, &params(), &|_, _| {}).is_err());
+    let mut p = params();
+    p.resolution = [4, 4, 0];
+    assert!(reconstruct(&good, Method::Fk, &p, &|_, _| {}).is_err());
+    let calls = std::sync::atomic::AtomicU64::new(0);
+    let p = ReconParams {
+        resolution: [4, 4, 8],
+        iterations: 5,
+        rel_tol: 0.0,
+        ..params()
+    };
+    let (_, rep) = reconstruct_with_report(&good, Method::PoissonTv, &p, &|_, _| {
+        calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    })
+    .unwrap();
+    let rep = rep.unwrap();
+    assert_eq!(rep.iterations, 5);
+    assert_eq!(rep.objective.len(), 6);
+    // 5 iterations plus the start and end marks of `reconstruct`.
+    assert_eq!(calls.load(std::sync::atomic::Ordering::Relaxed), 7);
 }
