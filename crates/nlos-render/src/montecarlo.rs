@@ -85,18 +85,26 @@ pub(crate) fn render_transient(prep: &Prepared, k: usize, spp: u64, max_bounces:
     let inv_bin = 1.0 / time.bin_width_m;
     let t0 = time.t_start_m;
 
+    let mut draws: Vec<(f64, f64, f64)> = Vec::with_capacity(BATCH as usize);
     if a_total > 0.0 {
         let mut remaining = spp;
         while remaining > 0 {
             let batch = remaining.min(BATCH);
             remaining -= batch;
+            // Draw the batch's triangle choices and points first, then visit them in
+            // triangle order (the triangles are spatially sorted): the same i.i.d. samples,
+            // coherent memory access and shadow rays.
+            draws.clear();
             for _ in 0..batch {
+                let x = uniform(&mut rng) * a_total;
+                draws.push((x, uniform(&mut rng), uniform(&mut rng)));
+            }
+            draws.sort_by(|a, b| a.0.total_cmp(&b.0));
+            for &(x, u1, u2) in &draws {
                 sb.list.clear();
                 let mut sample_total = 0.0;
                 // Triangle ∝ area, then a uniform point (√-parametrisation).
-                let x = uniform(&mut rng) * a_total;
                 let ti = cdf.partition_point(|&c| c <= x).min(cdf.len() - 1);
-                let (u1, u2) = (uniform(&mut rng), uniform(&mut rng));
                 let tri = &prep.hidden[ti];
                 let su = u1.sqrt();
                 let p = tri.v[0] * (1.0 - su) + tri.v[1] * (su * (1.0 - u2)) + tri.v[2] * (su * u2);

@@ -384,6 +384,7 @@ impl<'a> Prepared<'a> {
             bvh_tris.push(t);
             hidden_of_input.push(u32::MAX);
         }
+        sort_spatially(&mut hidden, &mut hidden_of_input);
         let occ = Occluders::build(&bvh_tris);
         let pairs = (0..empty.n_transients()).map(|k| empty.pair(k)).collect();
         let gamma = gamma_per_sensor(job)?;
@@ -463,6 +464,47 @@ impl<'a> Prepared<'a> {
     #[inline]
     pub fn path(&self, pair: &Pair, p: DVec3) -> f64 {
         (p - pair.l).length() + (pair.s - p).length() + pair.offset_m
+    }
+}
+
+/// Reorders the hidden triangles along a Morton (Z-order) curve of their centroids, so
+/// that consecutive triangles are near each other: coherent shadow rays and memory
+/// access in both integrators. Deterministic (ties keep input order).
+fn sort_spatially(hidden: &mut Vec<HiddenTri>, hidden_of_input: &mut [u32]) {
+    if hidden.len() < 2 {
+        return;
+    }
+    let c: Vec<DVec3> = hidden.iter().map(|t| (t.v[0] + t.v[1] + t.v[2]) / 3.0).collect();
+    let (lo, hi) = c
+        .iter()
+        .fold((DVec3::splat(f64::MAX), DVec3::splat(f64::MIN)), |(a, b), &p| {
+            (a.min(p), b.max(p))
+        });
+    let ext = (hi - lo).max(DVec3::splat(1e-12));
+    let spread = |mut x: u64| {
+        // 21 bits → every third bit.
+        x &= 0x1f_ffff;
+        x = (x | x << 32) & 0x1f00000000ffff;
+        x = (x | x << 16) & 0x1f0000ff0000ff;
+        x = (x | x << 8) & 0x100f00f00f00f00f;
+        x = (x | x << 4) & 0x10c30c30c30c30c3;
+        (x | x << 2) & 0x1249249249249249
+    };
+    let key = |p: DVec3| {
+        let q = ((p - lo) / ext * 2_097_151.0).clamp(DVec3::ZERO, DVec3::splat(2_097_151.0));
+        spread(q.x as u64) | spread(q.y as u64) << 1 | spread(q.z as u64) << 2
+    };
+    let mut order: Vec<usize> = (0..hidden.len()).collect();
+    order.sort_by_key(|&i| (key(c[i]), i));
+    let mut new_index = vec![0u32; hidden.len()];
+    for (new, &old) in order.iter().enumerate() {
+        new_index[old] = new as u32;
+    }
+    *hidden = order.iter().map(|&i| hidden[i]).collect();
+    for h in hidden_of_input.iter_mut() {
+        if *h != u32::MAX {
+            *h = new_index[*h as usize];
+        }
     }
 }
 

@@ -159,8 +159,14 @@ fn occluder_over_half_the_patch_removes_half_the_signal() {
         let mut nov = occ_job.clone();
         nov.settings.terms.visibility = false;
         let c = render(&nov, &quiet).expect("render");
-        let r2 = window_sum(&c.transient, 0, 2.0 * z, 0.1) / ta;
-        assert!((r2 - 1.0).abs() < 1e-2, "visibility off: {r2}");
+        let tc = window_sum(&c.transient, 0, 2.0 * z, 0.1);
+        let r2 = tc / ta;
+        // MC: both renders carry their own noise (most samples land on the black occluder).
+        let tol = match (c.total_std_error.as_ref(), a.total_std_error.as_ref()) {
+            (Some(sc), Some(sa)) => 4.0 * r2 * ((sc[0] / tc).powi(2) + (sa[0] / ta).powi(2)).sqrt() + 1e-3,
+            _ => 1e-3,
+        };
+        assert!((r2 - 1.0).abs() < tol, "visibility off: {r2} (tolerance {tol})");
     }
 }
 
