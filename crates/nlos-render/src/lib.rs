@@ -4,6 +4,7 @@
 pub mod world;
 pub use world::*;
 pub mod scene;
+pub mod simplified;
 
 pub mod bvh;
 mod deterministic;
