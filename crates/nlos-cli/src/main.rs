@@ -31,6 +31,10 @@ enum Command {
     Info(cmd::info::Args),
     /// Compare two captures of the same geometry: metrics per scan point and overall.
     Compare(cmd::compare::Args),
+    /// Reconstruct the hidden scene: Poisson+TV (S23), FBP, BP, LCT or f-k.
+    Reconstruct(cmd::reconstruct::Args),
+    /// Relay-wall pose, time zero, jitter and Γ(s) from direct returns.
+    Calibrate(cmd::calibrate::Args),
 }
 
 fn main() -> ExitCode {
@@ -39,6 +43,8 @@ fn main() -> ExitCode {
         Command::Render(a) => cmd::render::run(a, cli.quiet),
         Command::Info(a) => cmd::info::run(a),
         Command::Compare(a) => cmd::compare::run(a, cli.quiet),
+        Command::Reconstruct(a) => cmd::reconstruct::run(a, cli.quiet),
+        Command::Calibrate(a) => cmd::calibrate::run(a, cli.quiet),
     };
     match result {
         Ok(code) => code,

@@ -539,3 +539,85 @@ fn same_points(a: &ScanPoints, b: &ScanPoints) -> bool {
         .zip(&b.points)
         .all(|(p, q)| (*p - *q).abs().max_element() <= 1e-6 * (1.0 + p.abs().max_element()))
 }
+
+/// A reconstructed volume as written by `nlos reconstruct`: `volume` float32
+/// `(nx, ny, nz)` (depth fastest), `bbox_min`/`bbox_max` (3,) in metres of the wall frame
+/// (x, y over the wall, z = depth), and `method`/`info` strings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VolumeFile {
+    pub dims: [usize; 3],
+    pub bbox_min: [f64; 3],
+    pub bbox_max: [f64; 3],
+    pub data: Vec<f32>,
+    pub method: String,
+    pub info: String,
+}
+
+/// Writes a [`VolumeFile`] (atomically).
+pub fn write_volume(path: impl AsRef<Path>, v: &VolumeFile) -> Result<(), IoError> {
+    let path = path.as_ref();
+    let n = v.dims.iter().product::<usize>();
+    if v.data.len() != n {
+        return Err(h5err(
+            path,
+            "volume",
+            format!("{:?} voxels need {n} values, got {}", v.dims, v.data.len()),
+        ));
+    }
+    let mut b = FileBuilder::new();
+    b.create_dataset("volume")
+        .with_f32_data(&v.data)
+        .with_shape(&v.dims.map(|d| d as u64));
+    b.create_dataset("bbox_min")
+        .with_f64_data(&v.bbox_min)
+        .with_shape(&[3]);
+    b.create_dataset("bbox_max")
+        .with_f64_data(&v.bbox_max)
+        .with_shape(&[3]);
+    b.create_dataset("method")
+        .with_vlen_strings(&[v.method.as_str()])
+        .with_shape(&[]);
+    b.create_dataset("info")
+        .with_vlen_strings(&[v.info.as_str()])
+        .with_shape(&[]);
+    let bytes = b.finish().map_err(|e| h5err(path, "/", e))?;
+    crate::write_atomic(path, |w| w.write_all(&bytes))
+}
+
+/// Reads a [`VolumeFile`] written by [`write_volume`].
+pub fn read_volume(path: impl AsRef<Path>) -> Result<VolumeFile, IoError> {
+    let path = path.as_ref();
+    let file = hdf5_pure::File::open(path).map_err(|e| h5err(path, "/", e))?;
+    let ds = |name: &str| file.dataset(name).map_err(|e| h5err(path, name, e));
+    let shape = ds("volume")?
+        .shape()
+        .map_err(|e| h5err(path, "volume", e))?;
+    if shape.len() != 3 {
+        return Err(h5err(
+            path,
+            "volume",
+            format!("expected 3 axes, got {shape:?}"),
+        ));
+    }
+    let dims = [shape[0] as usize, shape[1] as usize, shape[2] as usize];
+    let data = ds("volume")?
+        .read_f32()
+        .map_err(|e| h5err(path, "volume", e))?;
+    let v3 = |name: &str| -> Result<[f64; 3], IoError> {
+        let v = ds(name)?.read_f64().map_err(|e| h5err(path, name, e))?;
+        v.try_into()
+            .map_err(|v: Vec<f64>| h5err(path, name, format!("expected 3 values, got {}", v.len())))
+    };
+    let string = |name: &str| -> Result<String, IoError> {
+        let v = ds(name)?.read_string().map_err(|e| h5err(path, name, e))?;
+        Ok(v.into_iter().next().unwrap_or_default())
+    };
+    Ok(VolumeFile {
+        dims,
+        bbox_min: v3("bbox_min")?,
+        bbox_max: v3("bbox_max")?,
+        data,
+        method: string("method")?,
+        info: string("info")?,
+    })
+}

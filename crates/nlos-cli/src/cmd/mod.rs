@@ -1,3 +1,5 @@
+pub mod calibrate;
 pub mod compare;
 pub mod info;
+pub mod reconstruct;
 pub mod render;

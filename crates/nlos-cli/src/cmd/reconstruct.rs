@@ -1,0 +1,223 @@
+//! `nlos reconstruct CAPTURE --method ... -o volume.h5`: hidden-scene volumes (nlos-fit)
+//! with maximum-intensity projections and a depth map as PNG.
+
+use crate::output::Staging;
+use crate::progress::Progress;
+use anyhow::{bail, Context, Result};
+use nlos_fit::{reconstruct_with_report, Method, Projection, ReconParams, VolumeBox};
+use nlos_io::hdf5::{write_volume, VolumeFile};
+use nlos_io::image::{upscale, write_png, PngOptions, Scale};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum MethodArg {
+    /// Eq. S23: Poisson likelihood + λ·TV, f ≥ 0 (any scan pattern).
+    PoissonTv,
+    /// Filtered backprojection (Laplacian along depth).
+    Fbp,
+    /// Backprojection.
+    Bp,
+    /// Light-cone transform (confocal square grids).
+    Lct,
+    /// f-k (Stolt) migration (confocal square grids).
+    Fk,
+}
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// A capture: y-tal HDF5, LCT .mat or Onsite .mat.
+    capture: PathBuf,
+    #[arg(long, value_enum)]
+    method: MethodArg,
+    /// Output volume (.h5); PNGs `<stem>_front/side/top/depth.png` go beside it.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Voxels along x,y,z (e.g. 64,64,64).
+    #[arg(long, value_delimiter = ',')]
+    resolution: Option<Vec<usize>>,
+    /// Volume box in the wall frame: xmin,ymin,zmin,xmax,ymax,zmax (m). Default: the
+    /// scanned area and the depths the time window sees.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    volume: Option<Vec<f64>>,
+    /// Use only bins FIRST..LAST (e.g. 600,2048 for the LCT captures, whose first 600
+    /// bins hold the direct return).
+    #[arg(long, value_delimiter = ',')]
+    bins: Option<Vec<usize>>,
+    /// LCT Wiener SNR.
+    #[arg(long)]
+    snr: Option<f64>,
+    /// λ of Eq. S23 (Poisson-TV).
+    #[arg(long)]
+    lambda: Option<f64>,
+    /// Poisson-TV iterations.
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// Background counts per bin b (Poisson-TV).
+    #[arg(long)]
+    bias: Option<f64>,
+}
+
+fn peak_memory_mb() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
+    if !matches!(
+        args.output.extension().and_then(|e| e.to_str()),
+        Some("h5" | "hdf5")
+    ) {
+        bail!(
+            "output {}: expected a .h5 or .hdf5 file name",
+            args.output.display()
+        );
+    }
+    let stem = args
+        .output
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .context("output has no file name")?
+        .to_string();
+    let dest = args
+        .output
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+    let method = match args.method {
+        MethodArg::PoissonTv => Method::PoissonTv,
+        MethodArg::Fbp => Method::Fbp,
+        MethodArg::Bp => Method::Bp,
+        MethodArg::Lct => Method::Lct,
+        MethodArg::Fk => Method::Fk,
+    };
+    for (name, v, n) in [
+        ("--resolution", args.resolution.as_ref().map(Vec::len), 3),
+        ("--volume", args.volume.as_ref().map(Vec::len), 6),
+        ("--bins", args.bins.as_ref().map(Vec::len), 2),
+    ] {
+        if let Some(got) = v {
+            if got != n {
+                bail!("{name} takes {n} comma-separated values, got {got}");
+            }
+        }
+    }
+    let mut p = ReconParams::default();
+    if let Some(r) = &args.resolution {
+        p.resolution = [r[0], r[1], r[2]];
+    }
+    if let Some(v) = &args.volume {
+        p.volume = Some(VolumeBox {
+            min: [v[0], v[1], v[2]],
+            max: [v[3], v[4], v[5]],
+        });
+    }
+    if let Some(b) = &args.bins {
+        p.bin_range = Some([b[0], b[1]]);
+    }
+    if let Some(s) = args.snr {
+        p.lct_snr = s;
+    }
+    if let Some(l) = args.lambda {
+        p.tv_lambda = l;
+    }
+    if let Some(i) = args.iterations {
+        p.iterations = i;
+    }
+    if let Some(b) = args.bias {
+        p.bias = b;
+    }
+
+    let t_load = Instant::now();
+    let cap = nlos_io::load_any(&args.capture)?;
+    let load_s = t_load.elapsed().as_secs_f64();
+    let bar = Progress::new(method.name(), quiet);
+    let t0 = Instant::now();
+    let cb = bar.callback();
+    let (vol, report) = reconstruct_with_report(&cap, method, &p, &cb).with_context(|| {
+        format!(
+            "reconstructing {} with {}",
+            args.capture.display(),
+            method.name()
+        )
+    })?;
+    bar.finish();
+    let secs = t0.elapsed().as_secs_f64();
+
+    let mut st = Staging::new(&dest)?;
+    let info = serde_json::json!({
+        "capture": args.capture.display().to_string(),
+        "method": method.name(),
+        "resolution": p.resolution,
+        "bin_range": p.bin_range,
+        "lct_snr": p.lct_snr,
+        "tv_lambda": p.tv_lambda,
+        "seconds": secs,
+        "objective": report.as_ref().map(|r| r.objective.clone()),
+    });
+    write_volume(
+        st.path(&format!("{stem}.h5")),
+        &VolumeFile {
+            dims: vol.dims,
+            bbox_min: vol.bbox.min,
+            bbox_max: vol.bbox.max,
+            data: vol.data.clone(),
+            method: method.name().to_string(),
+            info: info.to_string(),
+        },
+    )?;
+    for (name, proj) in [
+        ("front", Projection::Front),
+        ("side", Projection::Side),
+        ("top", Projection::Top),
+    ] {
+        let img = vol.mip(proj);
+        let vals: Vec<f64> = img.data.iter().map(|&v| v.max(0.0) as f64).collect();
+        let f = 256usize.div_ceil(img.cols.max(img.rows)).max(1);
+        let (w, h, up) = upscale(img.cols, img.rows, &vals, f, f);
+        write_png(
+            st.path(&format!("{stem}_{name}.png")),
+            w,
+            h,
+            &up,
+            &PngOptions::default(),
+        )?;
+    }
+    let depth = vol.depth_map(0.1);
+    let vals: Vec<f64> = depth.data.iter().map(|&v| v as f64).collect();
+    let f = 256usize.div_ceil(depth.cols.max(depth.rows)).max(1);
+    let (w, h, up) = upscale(depth.cols, depth.rows, &vals, f, f);
+    write_png(
+        st.path(&format!("{stem}_depth.png")),
+        w,
+        h,
+        &up,
+        &PngOptions {
+            scale: Scale::Linear,
+            range: Some((vol.bbox.min[2], vol.bbox.max[2])),
+        },
+    )?;
+    let written = st.commit()?;
+    if !quiet {
+        eprintln!(
+            "{}: {}x{}x{} voxels in {:.2} s (load {:.2} s), peak memory {} MB",
+            method.name(),
+            vol.dims[0],
+            vol.dims[1],
+            vol.dims[2],
+            secs,
+            load_s,
+            peak_memory_mb()
+                .map(|m| format!("{m:.0}"))
+                .unwrap_or_else(|| "?".into())
+        );
+        for f in written {
+            eprintln!("  wrote {}", f.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
