@@ -211,3 +211,114 @@ fn info_reads_the_real_lct_capture() {
     let text = String::from_utf8_lossy(&st.stdout);
     assert!(text.contains("4096") || text.contains("64"), "{text}");
 }
+
+#[test]
+fn reconstruct_finds_the_rendered_patch_at_its_depth() {
+    let dir = tempfile::tempdir().unwrap();
+    let cap = dir.path().join("patch.h5");
+    let st = nlos()
+        .args(["--quiet", "render"])
+        .arg(root().join("scenes/patch.json"))
+        .arg("-o")
+        .arg(&cap)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    for method in ["bp", "fbp", "lct", "fk"] {
+        let out = dir.path().join(format!("vol_{method}.h5"));
+        let st = nlos()
+            .args(["--quiet", "reconstruct"])
+            .arg(&cap)
+            .args([
+                "--method",
+                method,
+                "--resolution",
+                "16,16,64",
+                "--volume=-0.3,-0.3,0.2,0.3,0.3,1.0",
+                "-o",
+            ])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(
+            st.status.success(),
+            "{method}: {}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        let v = nlos_io::hdf5::read_volume(&out).unwrap();
+        assert_eq!(v.dims, [16, 16, 64]);
+        let (imax, _) = v
+            .data
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .unwrap();
+        let (ix, iy, iz) = (imax / (16 * 64), (imax / 64) % 16, imax % 64);
+        let z = 0.2 + (iz as f64 + 0.5) * 0.8 / 64.0;
+        // The patch is 10 cm wide at (0, 0, 0.5): the peak is on the central voxels
+        // (7 or 8 of 16 across 0.6 m) within two depth voxels (2.5 cm) of 0.5 m.
+        assert!(
+            (7..=8).contains(&ix) && (7..=8).contains(&iy),
+            "{method}: peak at ({ix}, {iy})"
+        );
+        assert!((z - 0.5).abs() < 0.026, "{method}: peak depth {z:.3} m");
+        for png in ["front", "side", "top", "depth"] {
+            assert!(
+                dir.path().join(format!("vol_{method}_{png}.png")).is_file(),
+                "{method}: {png}.png missing"
+            );
+        }
+    }
+}
+
+#[test]
+fn calibrate_recovers_the_wall_tilt_from_rendered_direct_returns() {
+    let dir = tempfile::tempdir().unwrap();
+    let cap = dir.path().join("tilt.h5");
+    let st = nlos()
+        .args(["--quiet", "render"])
+        .arg(root().join("scenes/calib_tilted.json"))
+        .arg("-o")
+        .arg(&cap)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let direct = dir.path().join("tilt.direct_counts.h5");
+    assert!(direct.is_file(), "{:?}", files_in(dir.path()));
+    let cal_path = dir.path().join("calibration.json");
+    let st = nlos()
+        .args(["--quiet", "calibrate"])
+        .arg(&direct)
+        .arg("-o")
+        .arg(&cal_path)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let cal: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cal_path).unwrap()).unwrap();
+    let n: Vec<f64> = cal["wall"]["normal"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let truth = [5f64.to_radians().sin(), 0.0, 5f64.to_radians().cos()];
+    let cos = n.iter().zip(truth).map(|(a, b)| a * b).sum::<f64>().abs();
+    let angle_deg = cos.min(1.0).acos().to_degrees();
+    // The wall plane passes through the origin: offset 0.
+    let offset = cal["wall"]["offset"].as_f64().unwrap();
+    assert!(angle_deg < 0.1, "normal off by {angle_deg:.4} deg: {n:?}");
+    assert!(offset.abs() < 1e-3, "offset {offset} m");
+}

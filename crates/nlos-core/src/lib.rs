@@ -25,7 +25,7 @@ pub mod rng;
 pub mod sensor;
 mod time;
 
-pub use capture::{Capture, CaptureMode, ScanPoints};
+pub use capture::{Capture, CaptureMode, ScanPoints, DEFAULT_CAPTURE_LIMIT_BYTES};
 pub use error::CoreError;
 pub use sensor::{JitterModel, SensorModel};
 pub use time::{PathTiming, TimeAxis};

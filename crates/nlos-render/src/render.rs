@@ -56,6 +56,9 @@ pub struct RenderOutput {
     /// The direct o → l → d return (when `settings.direct`), through the same sensor
     /// expectation (jitter and bias), as a capture of its own.
     pub direct: Option<Capture>,
+    /// Poisson counts of the direct return (when `settings.direct` and `sensor.poisson`),
+    /// drawn from streams independent of `counts`.
+    pub direct_counts: Option<Capture>,
     /// With inter-reflection on: the single-hidden-bounce (three-bounce) part of `transient`.
     pub three_bounce: Option<Capture>,
     /// Monte Carlo: the standard error of every bin of `transient`.
@@ -71,7 +74,10 @@ pub struct RenderOutput {
 /// `progress(done, total)` is called from worker threads in scan-point (transient) units.
 /// The same seed gives the same bits at any thread count: every transient is computed
 /// sequentially from its own random stream and reductions run in transient order.
-pub fn render(job: &RenderJob, progress: &(dyn Fn(u64, u64) + Sync)) -> Result<RenderOutput, RenderError> {
+pub fn render(
+    job: &RenderJob,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<RenderOutput, RenderError> {
     render_with(job, &RenderOptions::default(), progress)
 }
 
@@ -141,7 +147,12 @@ fn render_in_pool(
                 Method::Deterministic {
                     max_solid_angle_sr,
                     max_footprint_bins,
-                } => crate::deterministic::render_transient(&prep, k, max_solid_angle_sr, max_footprint_bins),
+                } => crate::deterministic::render_transient(
+                    &prep,
+                    k,
+                    max_solid_angle_sr,
+                    max_footprint_bins,
+                ),
                 Method::MonteCarlo {
                     samples_per_point,
                     max_bounces,
@@ -170,12 +181,20 @@ fn render_in_pool(
     };
     for (k, r) in results.iter().enumerate() {
         let row = &mut transient.data[k * bins..(k + 1) * bins];
-        row.iter_mut().zip(&r.acc.bins).for_each(|(o, &v)| *o = v as f32);
+        row.iter_mut()
+            .zip(&r.acc.bins)
+            .for_each(|(o, &v)| *o = v as f32);
         if let (Some(c), Some(t)) = (three.as_mut(), r.three_bounce.as_ref()) {
-            c.transient_mut(k).iter_mut().zip(t).for_each(|(o, &v)| *o = v as f32);
+            c.transient_mut(k)
+                .iter_mut()
+                .zip(t)
+                .for_each(|(o, &v)| *o = v as f32);
         }
         if let (Some(c), Some(e)) = (se.as_mut(), r.std_error.as_ref()) {
-            c.transient_mut(k).iter_mut().zip(e).for_each(|(o, &v)| *o = v as f32);
+            c.transient_mut(k)
+                .iter_mut()
+                .zip(e)
+                .for_each(|(o, &v)| *o = v as f32);
         }
         if let Some(t) = total_se.as_mut() {
             t[k] = r.total_std_error;
@@ -192,7 +211,10 @@ fn render_in_pool(
 
     let mut expected = transient.clone();
     job.sensor.apply_expected(&mut expected);
-    let counts = job.sensor.poisson.then(|| job.sensor.sample_counts(&expected));
+    let counts = job
+        .sensor
+        .poisson
+        .then(|| job.sensor.sample_counts(&expected));
     let direct = if job.settings.direct {
         let mut d = crate::direct::render_direct(job, &empty)?;
         job.sensor.apply_expected(&mut d);
@@ -200,12 +222,19 @@ fn render_in_pool(
     } else {
         None
     };
+    // The direct return's noise is independent of the hidden-scene counts' noise.
+    let direct_counts = direct.as_ref().filter(|_| job.sensor.poisson).map(|d| {
+        let mut s = job.sensor.clone();
+        s.seed = nlos_core::rng::mix64(s.seed ^ 0xD1EC_7000);
+        s.sample_counts(d)
+    });
     stats.seconds = start.elapsed().as_secs_f64();
     Ok(RenderOutput {
         transient,
         expected,
         counts,
         direct,
+        direct_counts,
         three_bounce: three,
         std_error: se,
         total_std_error: total_se,
@@ -225,7 +254,9 @@ fn validate(job: &RenderJob) -> Result<(), RenderError> {
     }
     for (i, (t, &m)) in g.triangles.iter().zip(&g.material).enumerate() {
         if !t.iter().all(|v| v.is_finite()) {
-            return Err(RenderError::Geometry(format!("triangle {i} has a non-finite vertex")));
+            return Err(RenderError::Geometry(format!(
+                "triangle {i} has a non-finite vertex"
+            )));
         }
         if m as usize >= g.materials.len() {
             return Err(RenderError::Geometry(format!(
@@ -347,7 +378,11 @@ pub(crate) struct Prepared<'a> {
 }
 
 impl<'a> Prepared<'a> {
-    pub fn new(job: &'a RenderJob, empty: &Capture, visibility: Visibility) -> Result<Self, RenderError> {
+    pub fn new(
+        job: &'a RenderJob,
+        empty: &Capture,
+        visibility: Visibility,
+    ) -> Result<Self, RenderError> {
         let terms = job.settings.terms;
         let g = &job.geometry;
         let mut hidden = Vec::new();
@@ -390,7 +425,11 @@ impl<'a> Prepared<'a> {
         let gamma = gamma_per_sensor(job)?;
         let occluder_tris = match visibility {
             Visibility::ShadowRays => Vec::new(),
-            Visibility::DepthMap { .. } => g.triangles.iter().map(|t| t.map(|v| v.as_dvec3())).collect(),
+            Visibility::DepthMap { .. } => g
+                .triangles
+                .iter()
+                .map(|t| t.map(|v| v.as_dvec3()))
+                .collect(),
         };
         Ok(Self {
             visibility,
@@ -474,12 +513,14 @@ fn sort_spatially(hidden: &mut Vec<HiddenTri>, hidden_of_input: &mut [u32]) {
     if hidden.len() < 2 {
         return;
     }
-    let c: Vec<DVec3> = hidden.iter().map(|t| (t.v[0] + t.v[1] + t.v[2]) / 3.0).collect();
-    let (lo, hi) = c
+    let c: Vec<DVec3> = hidden
         .iter()
-        .fold((DVec3::splat(f64::MAX), DVec3::splat(f64::MIN)), |(a, b), &p| {
-            (a.min(p), b.max(p))
-        });
+        .map(|t| (t.v[0] + t.v[1] + t.v[2]) / 3.0)
+        .collect();
+    let (lo, hi) = c.iter().fold(
+        (DVec3::splat(f64::MAX), DVec3::splat(f64::MIN)),
+        |(a, b), &p| (a.min(p), b.max(p)),
+    );
     let ext = (hi - lo).max(DVec3::splat(1e-12));
     let spread = |mut x: u64| {
         // 21 bits → every third bit.
@@ -684,7 +725,12 @@ mod tests {
     fn tent_preserves_mean() {
         let mut a = Accumulator::new(10);
         a.deposit_tent(3.8, 1.0, &mut |_, _| {});
-        let mean: f64 = a.bins.iter().enumerate().map(|(i, v)| (i as f64 + 0.5) * v).sum();
+        let mean: f64 = a
+            .bins
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (i as f64 + 0.5) * v)
+            .sum();
         assert!((mean - 3.8).abs() < 1e-12);
     }
 }

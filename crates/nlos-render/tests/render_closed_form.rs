@@ -182,7 +182,11 @@ fn confocal_patch_on_axis_matches_eq_s13_closed_form() {
         );
         let out = render(&j, &quiet).expect("render");
         let total = out.transient.total();
-        assert_eq!(argmax(out.transient.transient(0)), 500, "peak bin of t = 2z/c");
+        assert_eq!(
+            argmax(out.transient.transient(0)),
+            500,
+            "peak bin of t = 2z/c"
+        );
         match method {
             Method::Deterministic { .. } => {
                 assert!(
@@ -191,12 +195,18 @@ fn confocal_patch_on_axis_matches_eq_s13_closed_form() {
                 );
                 // Tighter, against the exact finite-patch integral.
                 let r = reference(DVec3::new(0.0, 0.0, z), DVec3::Z, a, s, s, 400);
-                assert!(rel(total, r) < 2e-4, "deterministic {total} vs quadrature {r}");
+                assert!(
+                    rel(total, r) < 2e-4,
+                    "deterministic {total} vs quadrature {r}"
+                );
             }
             Method::MonteCarlo { .. } => {
                 let se = out.total_std_error.as_ref().expect("se")[0];
                 let r = reference(DVec3::new(0.0, 0.0, z), DVec3::Z, a, s, s, 400);
-                assert!((total - r).abs() < 3.0 * se + 1e-6 * r, "MC {total} ± {se} vs {r}");
+                assert!(
+                    (total - r).abs() < 3.0 * se + 1e-6 * r,
+                    "MC {total} ± {se} vs {r}"
+                );
                 assert!(rel(total, expect) < 5e-3);
             }
         }
@@ -366,7 +376,10 @@ fn large_patch_monte_carlo_is_within_three_sigma_of_the_exact_integral() {
                 .iter()
                 .filter(|&&v| v > 0.0)
                 .count();
-            assert!(bins > 50, "per-bin standard errors over the footprint ({bins})");
+            assert!(
+                bins > 50,
+                "per-bin standard errors over the footprint ({bins})"
+            );
             eprintln!(
                 "large patch MC: {total:.6e} ± {se:.3e} vs {q:.6e} ({:.2} σ)",
                 (total - q) / se
@@ -476,8 +489,19 @@ fn direct_return_confocal() {
     let dir = out.direct.expect("direct");
     let ld = d - s;
     let expect = 1e12 * 0.7 / PI * ld.normalize().dot(DVec3::Z) * 1e-4 / ld.length_squared();
-    assert!(rel(dir.total(), expect) < 1e-6, "{} vs {expect}", dir.total());
-    assert_eq!(argmax(dir.transient(0)), 500);
+    assert!(
+        rel(dir.total(), expect) < 1e-6,
+        "{} vs {expect}",
+        dir.total()
+    );
+    // Its own axis counts the device legs and holds the return whatever the scene's
+    // window (here the scene's window would have put it at bin 500).
+    assert_eq!(dir.time.timing, nlos_core::PathTiming::IncludeDeviceLegs);
+    assert_eq!(
+        argmax(dir.transient(0)),
+        dir.time.bin_coord(path).floor() as usize
+    );
+    assert!(dir.time.bin_coord(path) > 200.0);
 }
 
 #[test]

@@ -3,3 +3,4 @@ pub mod compare;
 pub mod info;
 pub mod reconstruct;
 pub mod render;
+pub mod validate;

@@ -76,6 +76,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let extra = [
         ("counts", &out.counts),
         ("direct", &out.direct),
+        ("direct_counts", &out.direct_counts),
         ("three_bounce", &out.three_bounce),
         ("stderr", &out.std_error),
     ];
