@@ -15,7 +15,9 @@ use std::path::PathBuf;
 fn bunny() -> Option<Vec<[Vec3; 3]>> {
     let dir = std::env::var_os("NLOS_MESHES")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/meshes"));
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/meshes")
+        });
     let p = dir.join("stanford-bunny.obj");
     let (models, _) = tobj::load_obj(
         &p,
@@ -58,7 +60,11 @@ fn bunny() -> Option<Vec<[Vec3; 3]>> {
 
 fn job(tris: &[[Vec3; 3]], method: Method, grid: usize) -> RenderJob {
     let mut g = Geometry::default();
-    g.push_mesh(tris.iter().copied(), Material::Lambertian { albedo: 1.0 }, Role::Hidden);
+    g.push_mesh(
+        tris.iter().copied(),
+        Material::Lambertian { albedo: 1.0 },
+        Role::Hidden,
+    );
     let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.8, 0.8], [grid, grid]);
     RenderJob {
         geometry: g,
@@ -128,7 +134,10 @@ fn benches(c: &mut Criterion) {
         max_footprint_bins: 8.0,
     };
     for (name, vis) in [
-        ("deterministic_depth_map", Visibility::DepthMap { resolution: 512 }),
+        (
+            "deterministic_depth_map",
+            Visibility::DepthMap { resolution: 512 },
+        ),
         ("deterministic_shadow_rays", Visibility::ShadowRays),
     ] {
         let j = job(&tris, det, 4);
@@ -138,7 +147,12 @@ fn benches(c: &mut Criterion) {
             probe.stats.shadow_rays + probe.stats.depth_map_decisions,
         ));
         g.bench_function(name, |b| {
-            b.iter(|| render_with(&j, &opts, &|_, _| {}).expect("render").stats.paths)
+            b.iter(|| {
+                render_with(&j, &opts, &|_, _| {})
+                    .expect("render")
+                    .stats
+                    .paths
+            })
         });
     }
     let spp = 4096;

@@ -6,7 +6,10 @@
 //! appear more than once, which is harmless for occlusion queries).
 
 use glam::{DVec3, Vec3, Vec3A};
-use obvhs::{cwbvh::builder::build_cwbvh_from_tris, cwbvh::CwBvh, ray::Ray, triangle::Triangle, BvhBuildParams};
+use obvhs::{
+    cwbvh::builder::build_cwbvh_from_tris, cwbvh::CwBvh, ray::Ray, triangle::Triangle,
+    BvhBuildParams,
+};
 use std::time::Duration;
 
 /// Absolute part of the shadow-ray offset, metres: rays start and stop this far from
@@ -43,8 +46,16 @@ impl Occluders {
                 input,
             };
         }
-        let bvh = build_cwbvh_from_tris(&input, BvhBuildParams::very_slow_build(), &mut Duration::default());
-        let tris = bvh.primitive_indices.iter().map(|&i| input[i as usize]).collect();
+        let bvh = build_cwbvh_from_tris(
+            &input,
+            BvhBuildParams::very_slow_build(),
+            &mut Duration::default(),
+        );
+        let tris = bvh
+            .primitive_indices
+            .iter()
+            .map(|&i| input[i as usize])
+            .collect();
         Self {
             bvh: Some(bvh),
             tris,
@@ -67,7 +78,12 @@ impl Occluders {
             return None;
         }
         let dir = d / len;
-        Some(Ray::new(a.as_vec3a(), dir.as_vec3a(), eps as f32, (len - eps) as f32))
+        Some(Ray::new(
+            a.as_vec3a(),
+            dir.as_vec3a(),
+            eps as f32,
+            (len - eps) as f32,
+        ))
     }
 
     /// True when nothing blocks the open segment between `a` and `b` (early-out query).
@@ -94,7 +110,12 @@ impl Occluders {
     /// `(input triangle index, distance)`.
     pub fn closest_hit(&self, origin: DVec3, dir: DVec3, tmin: f64) -> Option<(usize, f64)> {
         let bvh = self.bvh.as_ref()?;
-        let ray = Ray::new(origin.as_vec3a(), dir.as_vec3a(), tmin as f32, f32::INFINITY);
+        let ray = Ray::new(
+            origin.as_vec3a(),
+            dir.as_vec3a(),
+            tmin as f32,
+            f32::INFINITY,
+        );
         let mut hit = obvhs::ray::RayHit::none();
         let tris = &self.tris;
         if bvh.ray_traverse(ray, &mut hit, |r, id| tris[id].intersect(r)) {
@@ -204,7 +225,8 @@ impl DepthMap {
         let (u0, v0, sc) = (self.u0, self.v0, self.scale);
         for q in self.scratch.chunks_exact(3) {
             let p = [0, 1, 2].map(|k| ((q[k][0] - u0) * sc, (q[k][1] - v0) * sc, q[k][2]));
-            let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[2].0 - p[0].0) * (p[1].1 - p[0].1);
+            let area =
+                (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[2].0 - p[0].0) * (p[1].1 - p[0].1);
             if area.abs() < 1e-12 {
                 continue;
             }
@@ -222,8 +244,10 @@ impl DepthMap {
                 for i in i0..=i1 {
                     let px = i as f64 + 0.5;
                     // Barycentric weights from edge functions.
-                    let w0 = ((p[1].0 - px) * (p[2].1 - py) - (p[2].0 - px) * (p[1].1 - py)) * inv_area;
-                    let w1 = ((p[2].0 - px) * (p[0].1 - py) - (p[0].0 - px) * (p[2].1 - py)) * inv_area;
+                    let w0 =
+                        ((p[1].0 - px) * (p[2].1 - py) - (p[2].0 - px) * (p[1].1 - py)) * inv_area;
+                    let w1 =
+                        ((p[2].0 - px) * (p[0].1 - py) - (p[0].0 - px) * (p[2].1 - py)) * inv_area;
                     let w2 = 1.0 - w0 - w1;
                     if w0 < -1e-9 || w1 < -1e-9 || w2 < -1e-9 {
                         continue;

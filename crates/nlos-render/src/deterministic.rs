@@ -32,7 +32,12 @@ struct Ctx<'p, 'a> {
 }
 
 /// Eq. S13 for transient `k` by adaptive subdivision.
-pub(crate) fn render_transient(prep: &Prepared, k: usize, max_sa: f64, max_fp_bins: f64) -> TransientResult {
+pub(crate) fn render_transient(
+    prep: &Prepared,
+    k: usize,
+    max_sa: f64,
+    max_fp_bins: f64,
+) -> TransientResult {
     let pair = prep.pair(k);
     let time = prep.time;
     let mut ctx = Ctx {
@@ -94,7 +99,15 @@ pub(crate) fn facing_normal(tri: &HiddenTri, pair: &Pair) -> Option<DVec3> {
 }
 
 impl Ctx<'_, '_> {
-    fn piece(&mut self, tri: &HiddenTri, n: DVec3, v: [DVec3; 3], pl: [f64; 3], area: f64, depth: u32) {
+    fn piece(
+        &mut self,
+        tri: &HiddenTri,
+        n: DVec3,
+        v: [DVec3; 3],
+        pl: [f64; 3],
+        area: f64,
+        depth: u32,
+    ) {
         let c = (v[0] + v[1] + v[2]) / 3.0;
         let pair = &self.pair;
         let (lo, hi) = (pl[0].min(pl[1]).min(pl[2]), pl[0].max(pl[1]).max(pl[2]));
@@ -102,13 +115,45 @@ impl Ctx<'_, '_> {
             || (area / (c - pair.s).length_squared() > self.max_sa)
             || (hi - lo > self.max_fp_m);
         if too_big && depth < MAX_DEPTH {
-            let m = [(v[0] + v[1]) * 0.5, (v[1] + v[2]) * 0.5, (v[2] + v[0]) * 0.5];
+            let m = [
+                (v[0] + v[1]) * 0.5,
+                (v[1] + v[2]) * 0.5,
+                (v[2] + v[0]) * 0.5,
+            ];
             let pm = m.map(|x| self.prep.path(pair, x));
             let a4 = area * 0.25;
-            self.piece(tri, n, [v[0], m[0], m[2]], [pl[0], pm[0], pm[2]], a4, depth + 1);
-            self.piece(tri, n, [m[0], v[1], m[1]], [pm[0], pl[1], pm[1]], a4, depth + 1);
-            self.piece(tri, n, [m[2], m[1], v[2]], [pm[2], pm[1], pl[2]], a4, depth + 1);
-            self.piece(tri, n, [m[0], m[1], m[2]], [pm[0], pm[1], pm[2]], a4, depth + 1);
+            self.piece(
+                tri,
+                n,
+                [v[0], m[0], m[2]],
+                [pl[0], pm[0], pm[2]],
+                a4,
+                depth + 1,
+            );
+            self.piece(
+                tri,
+                n,
+                [m[0], v[1], m[1]],
+                [pm[0], pl[1], pm[1]],
+                a4,
+                depth + 1,
+            );
+            self.piece(
+                tri,
+                n,
+                [m[2], m[1], v[2]],
+                [pm[2], pm[1], pl[2]],
+                a4,
+                depth + 1,
+            );
+            self.piece(
+                tri,
+                n,
+                [m[0], m[1], m[2]],
+                [pm[0], pm[1], pm[2]],
+                a4,
+                depth + 1,
+            );
             return;
         }
         self.pieces += 1;

@@ -60,7 +60,12 @@ fn basis(n: DVec3) -> (DVec3, DVec3) {
 }
 
 /// Eq. S13 for transient `k` by Monte Carlo.
-pub(crate) fn render_transient(prep: &Prepared, k: usize, spp: u64, max_bounces: u32) -> TransientResult {
+pub(crate) fn render_transient(
+    prep: &Prepared,
+    k: usize,
+    spp: u64,
+    max_bounces: u32,
+) -> TransientResult {
     let pair = prep.pair(k);
     let time = prep.time;
     let bins = time.bins;
@@ -109,7 +114,11 @@ pub(crate) fn render_transient(prep: &Prepared, k: usize, spp: u64, max_bounces:
                 let su = u1.sqrt();
                 let p = tri.v[0] * (1.0 - su) + tri.v[1] * (su * (1.0 - u2)) + tri.v[2] * (su * u2);
                 // Two-sided: the normal facing l.
-                let n = if tri.n.dot(pair.l - p) >= 0.0 { tri.n } else { -tri.n };
+                let n = if tri.n.dot(pair.l - p) >= 0.0 {
+                    tri.n
+                } else {
+                    -tri.n
+                };
                 let vis_on = prep.terms.visibility;
                 // Single bounce: Γ f g v A_total.
                 let w = pair.gamma * prep.integrand(&pair, p, n, &tri.material) * a_total;
@@ -194,7 +203,12 @@ pub(crate) fn render_transient(prep: &Prepared, k: usize, spp: u64, max_bounces:
             ((s2 / nf - mean * mean).max(0.0) / (nf - 1.0)).sqrt()
         }
     };
-    let std_error = acc.bins.iter().zip(&sum2).map(|(&m, &s2)| se_of(m, s2)).collect();
+    let std_error = acc
+        .bins
+        .iter()
+        .zip(&sum2)
+        .map(|(&m, &s2)| se_of(m, s2))
+        .collect();
     let total_std_error = se_of(tot1 / nf, tot2);
     TransientResult {
         acc,
@@ -248,7 +262,8 @@ fn continue_path(
         let r = u1.sqrt();
         let phi = 2.0 * PI * u2;
         let (bt, bb) = basis(n);
-        let dir = (bt * (r * phi.cos()) + bb * (r * phi.sin()) + n * (1.0 - u1).max(0.0).sqrt()).normalize();
+        let dir = (bt * (r * phi.cos()) + bb * (r * phi.sin()) + n * (1.0 - u1).max(0.0).sqrt())
+            .normalize();
         let mat = prep.hidden[ti].material;
         // β ← β f(p; ω_in, ω_out) π
         beta *= mat.eval(n, w_in, dir) * PI;
@@ -263,7 +278,11 @@ fn continue_path(
         let q = p + n * 1e-5 + dir * dist;
         let tri = &prep.hidden[hi as usize];
         let w_back = -dir; // ω_q→p
-        let nq = if tri.n.dot(w_back) >= 0.0 { tri.n } else { -tri.n };
+        let nq = if tri.n.dot(w_back) >= 0.0 {
+            tri.n
+        } else {
+            -tri.n
+        };
         path += dist;
         // Next-event connection q → s.
         {

@@ -47,7 +47,9 @@ impl Material {
     pub fn diffuse_only(&self) -> Material {
         match *self {
             Material::Lambertian { albedo } => Material::Lambertian { albedo },
-            Material::Phong { kd, .. } | Material::Retroreflective { kd, .. } => Material::Lambertian { albedo: kd },
+            Material::Phong { kd, .. } | Material::Retroreflective { kd, .. } => {
+                Material::Lambertian { albedo: kd }
+            }
         }
     }
 }
@@ -71,7 +73,12 @@ pub struct Geometry {
 }
 
 impl Geometry {
-    pub fn push_mesh(&mut self, tris: impl IntoIterator<Item = [Vec3; 3]>, material: Material, role: Role) {
+    pub fn push_mesh(
+        &mut self,
+        tris: impl IntoIterator<Item = [Vec3; 3]>,
+        material: Material,
+        role: Role,
+    ) {
         let id = self.materials.len() as u32;
         self.materials.push(material);
         for t in tris {
@@ -114,7 +121,11 @@ impl Wall {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Gamma {
     /// Γ(s) = N_o (ρ/π)² (ω_s→d·n_s) A_d A_s / |s−d|², computed from the geometry.
-    FromGeometry { photons_per_pulse: f64, detector_area_m2: f64, spot_area_m2: f64 },
+    FromGeometry {
+        photons_per_pulse: f64,
+        detector_area_m2: f64,
+        spot_area_m2: f64,
+    },
     /// One value per sensor point.
     Map(Vec<f64>),
 }
@@ -171,9 +182,15 @@ impl Default for Terms {
 pub enum Method {
     /// Per triangle, adaptive subdivision until each piece's solid angle (sr, seen from l
     /// and s) and time footprint (in bins) are small; visibility per piece. Noise-free.
-    Deterministic { max_solid_angle_sr: f64, max_footprint_bins: f64 },
+    Deterministic {
+        max_solid_angle_sr: f64,
+        max_footprint_bins: f64,
+    },
     /// Area sampling of hidden surfaces with next-event connections to l and s.
-    MonteCarlo { samples_per_point: u64, max_bounces: u32 },
+    MonteCarlo {
+        samples_per_point: u64,
+        max_bounces: u32,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -76,7 +76,9 @@ fn uniform(r: &mut impl Rng) -> f64 {
 
 #[test]
 fn bvh_visibility_matches_brute_force_on_random_segments() {
-    let Some(p) = mesh_file("spot.obj") else { return };
+    let Some(p) = mesh_file("spot.obj") else {
+        return;
+    };
     let tris = load(&p, 0.6, DVec3::new(0.0, 0.0, 0.8));
     let occ = Occluders::build(&tris);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
@@ -86,7 +88,11 @@ fn bvh_visibility_matches_brute_force_on_random_segments() {
         let a = if i % 2 == 0 {
             let t = tris[(rng.next_u64() % tris.len() as u64) as usize];
             let (u, v) = (uniform(&mut rng), uniform(&mut rng));
-            let (u, v) = if u + v > 1.0 { (1.0 - u, 1.0 - v) } else { (u, v) };
+            let (u, v) = if u + v > 1.0 {
+                (1.0 - u, 1.0 - v)
+            } else {
+                (u, v)
+            };
             t[0].as_dvec3() * (1.0 - u - v) + t[1].as_dvec3() * u + t[2].as_dvec3() * v
         } else {
             DVec3::new(
@@ -116,7 +122,9 @@ fn bvh_visibility_matches_brute_force_on_random_segments() {
 #[test]
 fn deterministic_and_monte_carlo_agree_on_the_spot_mesh() {
     // Eq. S13 with visibility (spot self-occludes): per-point totals within the MC error.
-    let Some(p) = mesh_file("spot.obj") else { return };
+    let Some(p) = mesh_file("spot.obj") else {
+        return;
+    };
     let mut g = Geometry::default();
     g.push_mesh(
         load(&p, 0.6, DVec3::new(0.0, 0.0, 0.7)),
@@ -198,14 +206,19 @@ fn deterministic_and_monte_carlo_agree_on_the_spot_mesh() {
         let den: f64 = a.iter().map(|&x| (x as f64).powi(2)).sum();
         let e = m.std_error.as_ref().expect("se").transient(k);
         let noise: f64 = e.iter().map(|&x| (x as f64).powi(2)).sum();
-        assert!(num < 3.0 * noise + 1e-4 * den, "point {k}: L2² {num} vs noise {noise}");
+        assert!(
+            num < 3.0 * noise + 1e-4 * den,
+            "point {k}: L2² {num} vs noise {noise}"
+        );
     }
 }
 
 #[test]
 fn depth_map_visibility_matches_exact_shadow_rays() {
     // The fast v(p; l, s) path against the reference, confocal and non-confocal.
-    let Some(p) = mesh_file("spot.obj") else { return };
+    let Some(p) = mesh_file("spot.obj") else {
+        return;
+    };
     let mut g = Geometry::default();
     g.push_mesh(
         load(&p, 0.6, DVec3::new(0.0, 0.0, 0.6)),
@@ -221,11 +234,16 @@ fn depth_map_visibility_matches_exact_shadow_rays() {
         albedo: 0.7,
     };
     // The loader also puts the wall into the geometry: it must not disturb the maps.
-    g.push_mesh(wall.triangles(), Material::Lambertian { albedo: 0.7 }, Role::Wall);
+    g.push_mesh(
+        wall.triangles(),
+        Material::Lambertian { albedo: 0.7 },
+        Role::Wall,
+    );
     for mode in [CaptureMode::Confocal, CaptureMode::Exhaustive] {
         let lasers = match mode {
             CaptureMode::Confocal => pts.clone(),
-            _ => ScanPoints::new(vec![DVec3::new(0.3, -0.2, 0.0)], vec![DVec3::Z], None).expect("laser"),
+            _ => ScanPoints::new(vec![DVec3::new(0.3, -0.2, 0.0)], vec![DVec3::Z], None)
+                .expect("laser"),
         };
         let job = RenderJob {
             geometry: g.clone(),
@@ -260,13 +278,16 @@ fn depth_map_visibility_matches_exact_shadow_rays() {
         )
         .expect("exact");
         let fast = render(&job, &|_, _| {}).expect("fast");
-        let (a, b) = (exact.transient.steady_state(), fast.transient.steady_state());
+        let (a, b) = (
+            exact.transient.steady_state(),
+            fast.transient.steady_state(),
+        );
         let mut worst = 0.0f64;
         for k in 0..a.len() {
             worst = worst.max((b[k] / a[k] - 1.0).abs());
         }
-        let frac =
-            fast.stats.depth_map_decisions as f64 / (fast.stats.depth_map_decisions + fast.stats.shadow_rays) as f64;
+        let frac = fast.stats.depth_map_decisions as f64
+            / (fast.stats.depth_map_decisions + fast.stats.shadow_rays) as f64;
         eprintln!(
             "{mode:?}: depth map vs shadow rays worst per-point total {:.4} %, {:.1} % of tests decided by the map \
              ({} rays instead of {}); {:.2} s vs {:.2} s",
@@ -286,7 +307,16 @@ fn depth_map_visibility_matches_exact_shadow_rays() {
             .zip(&fast.transient.data)
             .map(|(x, y)| ((x - y) as f64).powi(2))
             .sum();
-        let den: f64 = exact.transient.data.iter().map(|&x| (x as f64).powi(2)).sum();
-        assert!((num / den).sqrt() < 1e-2, "relative L2 {}", (num / den).sqrt());
+        let den: f64 = exact
+            .transient
+            .data
+            .iter()
+            .map(|&x| (x as f64).powi(2))
+            .sum();
+        assert!(
+            (num / den).sqrt() < 1e-2,
+            "relative L2 {}",
+            (num / den).sqrt()
+        );
     }
 }

@@ -122,7 +122,14 @@ fn occluder_over_half_the_patch_removes_half_the_signal() {
     let z = 0.5f64;
     let s = DVec3::ZERO;
     let mut g = lambert(square(DVec3::new(0.0, 0.0, z), DVec3::Z, 0.1));
-    let bare_job = job(g.clone(), CaptureMode::Confocal, &[s], &[s], axis_at(2.0 * z), det());
+    let bare_job = job(
+        g.clone(),
+        CaptureMode::Confocal,
+        &[s],
+        &[s],
+        axis_at(2.0 * z),
+        det(),
+    );
     // The occluder: x ∈ [−0.3, 0], y ∈ [−0.3, 0.3] at z/2, black (it only blocks).
     let h = 0.5 * z;
     let o = |x: f32, y: f32| Vec3::new(x, y, h as f32);
@@ -136,7 +143,8 @@ fn occluder_over_half_the_patch_removes_half_the_signal() {
     );
     let mut occ_job = bare_job.clone();
     occ_job.geometry = g;
-    occ_job.setup.time = TimeAxis::new(1000, 0.002, 0.8, PathTiming::ExcludeDeviceLegs).expect("axis");
+    occ_job.setup.time =
+        TimeAxis::new(1000, 0.002, 0.8, PathTiming::ExcludeDeviceLegs).expect("axis");
     let mut bare = bare_job.clone();
     bare.setup.time = occ_job.setup.time;
     for method in [det(), mc(200_000)] {
@@ -144,14 +152,20 @@ fn occluder_over_half_the_patch_removes_half_the_signal() {
         occ_job.settings.method = method;
         let a = render(&bare, &quiet).expect("render");
         let b = render(&occ_job, &quiet).expect("render");
-        let (ta, tb) = (a.transient.total(), window_sum(&b.transient, 0, 2.0 * z, 0.1));
+        let (ta, tb) = (
+            a.transient.total(),
+            window_sum(&b.transient, 0, 2.0 * z, 0.1),
+        );
         let ratio = tb / ta;
         eprintln!("half occluder {method:?}: ratio {ratio:.5}");
         if let Some(se) = b.total_std_error.as_ref() {
             // The occluder's own return is outside the window; the patch part has its own noise.
             let sa = a.total_std_error.as_ref().expect("se")[0];
             let sigma = ratio * ((se[0] / tb).powi(2) + (sa / ta).powi(2)).sqrt();
-            assert!((ratio - 0.5).abs() < 4.0 * sigma + 2e-3, "MC ratio {ratio} ± {sigma}");
+            assert!(
+                (ratio - 0.5).abs() < 4.0 * sigma + 2e-3,
+                "MC ratio {ratio} ± {sigma}"
+            );
         } else {
             assert!((ratio - 0.5).abs() < 5e-3, "deterministic ratio {ratio}");
         }
@@ -163,19 +177,32 @@ fn occluder_over_half_the_patch_removes_half_the_signal() {
         let r2 = tc / ta;
         // MC: both renders carry their own noise (most samples land on the black occluder).
         let tol = match (c.total_std_error.as_ref(), a.total_std_error.as_ref()) {
-            (Some(sc), Some(sa)) => 4.0 * r2 * ((sc[0] / tc).powi(2) + (sa[0] / ta).powi(2)).sqrt() + 1e-3,
+            (Some(sc), Some(sa)) => {
+                4.0 * r2 * ((sc[0] / tc).powi(2) + (sa[0] / ta).powi(2)).sqrt() + 1e-3
+            }
             _ => 1e-3,
         };
-        assert!((r2 - 1.0).abs() < tol, "visibility off: {r2} (tolerance {tol})");
+        assert!(
+            (r2 - 1.0).abs() < tol,
+            "visibility off: {r2} (tolerance {tol})"
+        );
     }
 }
 
 #[test]
 fn reciprocity_swapping_laser_and_sensor_leaves_s13_unchanged() {
     // Eq. S13 with Γ fixed: f and g are symmetric in (l, s) for reciprocal BRDFs.
-    let mut g = lambert(square(DVec3::new(0.05, 0.0, 0.6), DVec3::new(0.2, -0.1, 1.0), 0.3));
+    let mut g = lambert(square(
+        DVec3::new(0.05, 0.0, 0.6),
+        DVec3::new(0.2, -0.1, 1.0),
+        0.3,
+    ));
     g.push_mesh(
-        square(DVec3::new(-0.1, 0.1, 0.35), DVec3::new(-0.3, 0.2, 1.0), 0.12),
+        square(
+            DVec3::new(-0.1, 0.1, 0.35),
+            DVec3::new(-0.3, 0.2, 1.0),
+            0.12,
+        ),
         Material::Phong {
             kd: 0.4,
             ks: 0.5,
@@ -196,7 +223,14 @@ fn reciprocity_swapping_laser_and_sensor_leaves_s13_unchanged() {
     let b = DVec3::new(0.35, -0.15, 0.0);
     let time = TimeAxis::new(800, 0.003, 0.4, PathTiming::ExcludeDeviceLegs).expect("axis");
     for method in [det(), mc(20_000)] {
-        let mut ab = job(g.clone(), CaptureMode::SingleLaser, &[a], &[b], time, method);
+        let mut ab = job(
+            g.clone(),
+            CaptureMode::SingleLaser,
+            &[a],
+            &[b],
+            time,
+            method,
+        );
         ab.gamma = Gamma::Map(vec![2.5]);
         let mut ba = ab.clone();
         ba.setup.lasers = points(&[b]);
@@ -210,13 +244,27 @@ fn reciprocity_swapping_laser_and_sensor_leaves_s13_unchanged() {
                 for (i, (p, q)) in x.data.iter().zip(&y.data).enumerate() {
                     assert!((p - q).abs() <= 1e-5 * max, "bin {i}: {p} vs {q}");
                 }
-                eprintln!("reciprocity det: totals {:.8e} {:.8e}", x.total(), y.total());
+                eprintln!(
+                    "reciprocity det: totals {:.8e} {:.8e}",
+                    x.total(),
+                    y.total()
+                );
             }
             Method::MonteCarlo { .. } => {
-                let ra = render(&ab, &quiet).expect("render").total_std_error.expect("se")[0];
-                let rb = render(&ba, &quiet).expect("render").total_std_error.expect("se")[0];
+                let ra = render(&ab, &quiet)
+                    .expect("render")
+                    .total_std_error
+                    .expect("se")[0];
+                let rb = render(&ba, &quiet)
+                    .expect("render")
+                    .total_std_error
+                    .expect("se")[0];
                 let z = (x.total() - y.total()) / (ra * ra + rb * rb).sqrt();
-                eprintln!("reciprocity MC: {:.6e} vs {:.6e} ({z:.2} σ)", x.total(), y.total());
+                eprintln!(
+                    "reciprocity MC: {:.6e} vs {:.6e} ({z:.2} σ)",
+                    x.total(),
+                    y.total()
+                );
                 assert!(z.abs() < 4.0);
             }
         }
@@ -225,7 +273,11 @@ fn reciprocity_swapping_laser_and_sensor_leaves_s13_unchanged() {
 
 #[test]
 fn energy_bookkeeping_binned_plus_out_of_window_is_total() {
-    let g = lambert(square(DVec3::new(0.1, 0.0, 0.5), DVec3::new(0.3, 0.0, 1.0), 0.4));
+    let g = lambert(square(
+        DVec3::new(0.1, 0.0, 0.5),
+        DVec3::new(0.3, 0.0, 1.0),
+        0.4,
+    ));
     let s = [DVec3::new(-0.2, 0.0, 0.0), DVec3::new(0.2, 0.1, 0.0)];
     let wide = TimeAxis::new(2000, 0.002, 0.0, PathTiming::ExcludeDeviceLegs).expect("axis");
     for method in [det(), mc(5_000)] {
@@ -244,8 +296,13 @@ fn energy_bookkeeping_binned_plus_out_of_window_is_total() {
             .max_by(|a, b| a.1.total_cmp(b.1))
             .map(|(i, _)| i)
             .unwrap_or(0);
-        cut.setup.time =
-            TimeAxis::new(40, 0.002, wide.bin_centre_m(mid) - 0.03, PathTiming::ExcludeDeviceLegs).expect("axis");
+        cut.setup.time = TimeAxis::new(
+            40,
+            0.002,
+            wide.bin_centre_m(mid) - 0.03,
+            PathTiming::ExcludeDeviceLegs,
+        )
+        .expect("axis");
         let part = render(&cut, &quiet).expect("render");
         let st = &part.stats;
         assert!(
@@ -282,7 +339,12 @@ fn flat_tilted_plane_gives_a_smooth_transient_not_a_comb() {
     for method in [coarse, mc(400_000)] {
         let j = job(g.clone(), CaptureMode::Confocal, &[s], &[s], time, method);
         let out = render(&j, &quiet).expect("render");
-        let x: Vec<f64> = out.transient.transient(0).iter().map(|&v| v as f64).collect();
+        let x: Vec<f64> = out
+            .transient
+            .transient(0)
+            .iter()
+            .map(|&v| v as f64)
+            .collect();
         let nz: Vec<usize> = (0..x.len()).filter(|&i| x[i] > 0.0).collect();
         let (lo, hi) = (nz[0] + 8, nz[nz.len() - 1] - 8);
         assert!(hi > lo + 200, "support {lo}..{hi}");
@@ -298,7 +360,8 @@ fn flat_tilted_plane_gives_a_smooth_transient_not_a_comb() {
                 let local = (x[i - 1] + x[i + 1]) * 0.5;
                 match &se {
                     Some(e) => {
-                        (x[i] - local).abs() / (e[i].powi(2) + 0.25 * (e[i - 1].powi(2) + e[i + 1].powi(2))).sqrt()
+                        (x[i] - local).abs()
+                            / (e[i].powi(2) + 0.25 * (e[i - 1].powi(2) + e[i + 1].powi(2))).sqrt()
                     }
                     None => (x[i] - local).abs() / local,
                 }
@@ -320,8 +383,17 @@ fn flat_tilted_plane_gives_a_smooth_transient_not_a_comb() {
         max_solid_angle_sr: 1e-4,
         max_footprint_bins: 0.5,
     };
-    let out = render(&job(g, CaptureMode::Confocal, &[s], &[s], time, fine), &quiet).expect("render");
-    let x: Vec<f64> = out.transient.transient(0).iter().map(|&v| v as f64).collect();
+    let out = render(
+        &job(g, CaptureMode::Confocal, &[s], &[s], time, fine),
+        &quiet,
+    )
+    .expect("render");
+    let x: Vec<f64> = out
+        .transient
+        .transient(0)
+        .iter()
+        .map(|&v| v as f64)
+        .collect();
     let nz: Vec<usize> = (0..x.len()).filter(|&i| x[i] > 0.0).collect();
     let mut dev: Vec<f64> = (nz[0] + 8..nz[nz.len() - 1] - 8)
         .map(|i| (x[i] - 0.5 * (x[i - 1] + x[i + 1])).abs() / x[i])
@@ -334,7 +406,11 @@ fn flat_tilted_plane_gives_a_smooth_transient_not_a_comb() {
 
 #[test]
 fn same_seed_same_bits_at_any_thread_count() {
-    let mut g = lambert(square(DVec3::new(0.0, 0.0, 0.5), DVec3::new(0.2, 0.1, 1.0), 0.3));
+    let mut g = lambert(square(
+        DVec3::new(0.0, 0.0, 0.5),
+        DVec3::new(0.2, 0.1, 1.0),
+        0.3,
+    ));
     g.push_mesh(
         square(DVec3::new(0.05, 0.0, 0.3), DVec3::Z, 0.1),
         Material::Phong {
@@ -344,7 +420,9 @@ fn same_seed_same_bits_at_any_thread_count() {
         },
         Role::Hidden,
     );
-    let s: Vec<DVec3> = (0..6).map(|i| DVec3::new(-0.3 + 0.1 * i as f64, 0.05, 0.0)).collect();
+    let s: Vec<DVec3> = (0..6)
+        .map(|i| DVec3::new(-0.3 + 0.1 * i as f64, 0.05, 0.0))
+        .collect();
     let time = TimeAxis::new(600, 0.003, 0.3, PathTiming::ExcludeDeviceLegs).expect("axis");
     for method in [
         det(),
@@ -361,7 +439,10 @@ fn same_seed_same_bits_at_any_thread_count() {
         let b = render(&j, &quiet).expect("render");
         assert!(a.transient.total() > 0.0);
         assert_eq!(a.transient.data, b.transient.data);
-        assert_eq!(a.stats.energy_binned.to_bits(), b.stats.energy_binned.to_bits());
+        assert_eq!(
+            a.stats.energy_binned.to_bits(),
+            b.stats.energy_binned.to_bits()
+        );
         if let (Some(x), Some(y)) = (&a.std_error, &b.std_error) {
             assert_eq!(x.data, y.data);
             assert_eq!(
@@ -381,7 +462,9 @@ fn same_seed_same_bits_at_any_thread_count() {
 #[test]
 fn progress_reports_every_scan_point() {
     use std::sync::atomic::{AtomicU64, Ordering};
-    let s: Vec<DVec3> = (0..5).map(|i| DVec3::new(0.1 * i as f64, 0.0, 0.0)).collect();
+    let s: Vec<DVec3> = (0..5)
+        .map(|i| DVec3::new(0.1 * i as f64, 0.0, 0.0))
+        .collect();
     let j = job(
         lambert(square(DVec3::new(0.0, 0.0, 0.5), DVec3::Z, 0.1)),
         CaptureMode::Confocal,
@@ -405,9 +488,17 @@ fn progress_reports_every_scan_point() {
 #[test]
 fn interreflection_adds_light_and_keeps_the_single_bounce_part() {
     // Two facing plates: light reaches s via p1 → p2 only with interreflection (MC).
-    let mut g = lambert(square(DVec3::new(-0.15, 0.0, 0.5), DVec3::new(1.0, 0.0, -1.0), 0.25));
+    let mut g = lambert(square(
+        DVec3::new(-0.15, 0.0, 0.5),
+        DVec3::new(1.0, 0.0, -1.0),
+        0.25,
+    ));
     g.push_mesh(
-        square(DVec3::new(0.15, 0.0, 0.5), DVec3::new(-1.0, 0.0, -1.0), 0.25),
+        square(
+            DVec3::new(0.15, 0.0, 0.5),
+            DVec3::new(-1.0, 0.0, -1.0),
+            0.25,
+        ),
         Material::Lambertian { albedo: 0.9 },
         Role::Hidden,
     );
@@ -449,7 +540,11 @@ fn interreflection_adds_light_and_keeps_the_single_bounce_part() {
     assert!(extra > 5.0 * se, "higher-order light {extra} ± {se}");
     // Higher-order paths are longer: their mean arrival is later.
     let mean = |c: &[f32]| -> f64 {
-        c.iter().enumerate().map(|(i, &v)| i as f64 * v as f64).sum::<f64>() / c.iter().map(|&v| v as f64).sum::<f64>()
+        c.iter()
+            .enumerate()
+            .map(|(i, &v)| i as f64 * v as f64)
+            .sum::<f64>()
+            / c.iter().map(|&v| v as f64).sum::<f64>()
     };
     let diff: Vec<f32> = multi
         .transient

@@ -11,19 +11,29 @@ use std::path::PathBuf;
 /// CPU seconds used by this process so far (user + system), from /proc/self/stat.
 fn cpu_seconds() -> f64 {
     let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    let f: Vec<&str> = s.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+    let f: Vec<&str> = s
+        .rsplit(')')
+        .next()
+        .unwrap_or("")
+        .split_whitespace()
+        .collect();
     let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
     (tick(11) + tick(12)) / 100.0
 }
 
 fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
-    std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d)
+    std::env::var(k)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(d)
 }
 
 fn bunny() -> Option<Vec<[Vec3; 3]>> {
     let dir = std::env::var_os("NLOS_MESHES")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/meshes"));
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/meshes")
+        });
     let p = dir.join("stanford-bunny.obj");
     if !p.is_file() {
         eprintln!("SKIPPED: {} not found", p.display());
@@ -132,7 +142,9 @@ fn time_bunny_64x64() {
         if !only.is_empty() && only != name {
             continue;
         }
-        let Some(job) = bunny_job(m, grid) else { return };
+        let Some(job) = bunny_job(m, grid) else {
+            return;
+        };
         let vis = match std::env::var("NLOS_VIS").as_deref() {
             Ok("rays") => Visibility::ShadowRays,
             _ => Visibility::DepthMap {
@@ -140,7 +152,8 @@ fn time_bunny_64x64() {
             },
         };
         let cpu0 = cpu_seconds();
-        let out = render_with(&job, &RenderOptions { visibility: vis }, &|_, _| {}).expect("render");
+        let out =
+            render_with(&job, &RenderOptions { visibility: vis }, &|_, _| {}).expect("render");
         let cpu = cpu_seconds() - cpu0;
         let st = &out.stats;
         eprintln!(
@@ -207,7 +220,9 @@ fn time_shadow_rays() {
 #[test]
 #[ignore]
 fn time_obvhs_params() {
-    use obvhs::{cwbvh::builder::build_cwbvh_from_tris, ray::Ray, triangle::Triangle, BvhBuildParams};
+    use obvhs::{
+        cwbvh::builder::build_cwbvh_from_tris, ray::Ray, triangle::Triangle, BvhBuildParams,
+    };
     let Some(tris) = bunny() else { return };
     let input: Vec<Triangle> = tris
         .iter()
@@ -225,7 +240,11 @@ fn time_obvhs_params() {
         let t0 = std::time::Instant::now();
         let bvh = build_cwbvh_from_tris(&input, params, &mut std::time::Duration::default());
         let build = t0.elapsed().as_secs_f64();
-        let ordered: Vec<Triangle> = bvh.primitive_indices.iter().map(|&i| input[i as usize]).collect();
+        let ordered: Vec<Triangle> = bvh
+            .primitive_indices
+            .iter()
+            .map(|&i| input[i as usize])
+            .collect();
         let n = 1_000_000;
         let t0 = std::time::Instant::now();
         let (mut vis, mut calls) = (0, 0u64);
@@ -239,7 +258,12 @@ fn time_obvhs_params() {
             );
             let d = s - p;
             let len = d.length();
-            let ray = Ray::new(p.as_vec3a(), (d / len).as_vec3a(), 1e-4, (len - 1e-4) as f32);
+            let ray = Ray::new(
+                p.as_vec3a(),
+                (d / len).as_vec3a(),
+                1e-4,
+                (len - 1e-4) as f32,
+            );
             vis += usize::from(bvh.ray_traverse_miss(ray, |r, id| {
                 calls += 1;
                 ordered[id].intersect(r)
