@@ -127,6 +127,8 @@ struct Where {
     /// The same in metres of optical path.
     peak_path_m: f64,
     half_max_path_m: [f64; 2],
+    /// Whether any bin differs at all.
+    changed: bool,
 }
 
 struct Row {
@@ -154,6 +156,7 @@ impl Row {
             "delta_half_max_bins": w.half_max_bins,
             "delta_peak_path_m": w.peak_path_m,
             "delta_half_max_path_m": w.half_max_path_m,
+            "changed": w.changed,
             "per_transient": self.comparison.per_transient,
         })
     }
@@ -209,6 +212,7 @@ fn locate(a: &Capture, full: &Capture, cmp: &Comparison, worst: usize) -> Where 
         half_max_bins: [first, last],
         peak_path_m: t.bin_centre_m(peak_bin),
         half_max_path_m: [t.bin_centre_m(first), t.bin_centre_m(last)],
+        changed: peak > 0.0,
     }
 }
 
@@ -361,11 +365,19 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             o.peak_shift_bins,
             o.ncc,
             r.seconds,
-            format!(
-                "{:.3} [{:.3}, {:.3}] m",
-                r.at.peak_path_m, r.at.half_max_path_m[0], r.at.half_max_path_m[1]
-            ),
-            pts.join(" ")
+            if r.at.changed {
+                format!(
+                    "{:.3} [{:.3}, {:.3}] m",
+                    r.at.peak_path_m, r.at.half_max_path_m[0], r.at.half_max_path_m[1]
+                )
+            } else {
+                "no change".into()
+            },
+            if r.at.changed {
+                pts.join(" ")
+            } else {
+                String::new()
+            }
         );
     }
     for n in &notes {
@@ -404,6 +416,56 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                 &PngOptions {
                     scale: Scale::Linear,
                     range: Some((-m, m)),
+                },
+            )?;
+        }
+        if confocal && want("algorithm1") {
+            // Algorithm 1's D(u,v) and L(u,v) at the scan point nearest the wall centre.
+            let c = job.wall.centre;
+            let k = (0..full.n_transients())
+                .min_by(|&a, &b| {
+                    let (pa, pb) = (full.pair_points(a).1 .0, full.pair_points(b).1 .0);
+                    (pa - c)
+                        .length_squared()
+                        .total_cmp(&(pb - c).length_squared())
+                })
+                .unwrap_or(0);
+            let res = args.a1_resolution.min(512);
+            let m = simplified::pixel_maps(
+                &job,
+                k,
+                &Algorithm1Options {
+                    resolution: res,
+                    bin_rule: BinRule::NearestCentre,
+                },
+            )?;
+            // Row 0 at the top: flip v so that +v is up.
+            let flip_rows = |v: &[f64]| -> Vec<f64> {
+                (0..res)
+                    .rev()
+                    .flat_map(|j| v[j * res..(j + 1) * res].to_vec())
+                    .collect()
+            };
+            write_png(
+                st.path("algorithm1_depth_map.png"),
+                res,
+                res,
+                &flip_rows(&m.depth_m),
+                &PngOptions::default(),
+            )?;
+            write_png(
+                st.path("algorithm1_intensity_map.png"),
+                res,
+                res,
+                &flip_rows(
+                    &m.intensity
+                        .iter()
+                        .map(|&v| if v > 0.0 { v } else { f64::NAN })
+                        .collect::<Vec<_>>(),
+                ),
+                &PngOptions {
+                    scale: Scale::Gamma(0.5),
+                    range: None,
                 },
             )?;
         }
