@@ -117,7 +117,7 @@ pub fn bunny_job(method: Method, grid: usize) -> Option<RenderJob> {
 }
 
 #[test]
-#[ignore]
+#[ignore = "a timing run of minutes, not a test: run it as BENCHMARKS.md says (cargo test --release ... -- --ignored)"]
 fn time_bunny_64x64() {
     let grid = env_or("NLOS_GRID", 64usize);
     let spp = env_or("NLOS_SPP", 4096u64);
@@ -179,7 +179,7 @@ fn time_bunny_64x64() {
 }
 
 #[test]
-#[ignore]
+#[ignore = "a timing run of minutes, not a test: run it as BENCHMARKS.md says (cargo test --release ... -- --ignored)"]
 fn time_shadow_rays() {
     use nlos_render::bvh::Occluders;
     let Some(tris) = bunny() else { return };
@@ -218,7 +218,7 @@ fn time_shadow_rays() {
 }
 
 #[test]
-#[ignore]
+#[ignore = "a timing run of minutes, not a test: run it as BENCHMARKS.md says (cargo test --release ... -- --ignored)"]
 fn time_obvhs_params() {
     use obvhs::{
         cwbvh::builder::build_cwbvh_from_tris, ray::Ray, triangle::Triangle, BvhBuildParams,
