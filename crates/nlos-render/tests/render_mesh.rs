@@ -122,12 +122,23 @@ fn bvh_visibility_matches_brute_force_on_random_segments() {
 #[test]
 fn deterministic_and_monte_carlo_agree_on_the_spot_mesh() {
     // Eq. S13 with visibility (spot self-occludes): per-point totals within the MC error.
-    let Some(p) = mesh_file("spot.obj") else {
+    det_vs_mc("spot.obj", DVec3::new(0.0, 0.0, 0.7));
+}
+
+#[test]
+fn deterministic_and_monte_carlo_agree_on_the_bunny() {
+    // The supplement's bunny (69 451 triangles, 0.6 m, 0.5 m from the wall as in
+    // scenes/bunny.json), with visibility on both legs.
+    det_vs_mc("stanford-bunny.obj", DVec3::new(0.0, 0.0, 0.5));
+}
+
+fn det_vs_mc(mesh: &str, centre: DVec3) {
+    let Some(p) = mesh_file(mesh) else {
         return;
     };
     let mut g = Geometry::default();
     g.push_mesh(
-        load(&p, 0.6, DVec3::new(0.0, 0.0, 0.7)),
+        load(&p, 0.6, centre),
         Material::Lambertian { albedo: 0.8 },
         Role::Hidden,
     );
