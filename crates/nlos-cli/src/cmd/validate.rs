@@ -129,6 +129,9 @@ struct Where {
     half_max_path_m: [f64; 2],
     /// Whether any bin differs at all.
     changed: bool,
+    /// Mean-arrival (centroid) shift in bins, weighted by each transient's reference
+    /// energy: robust where the argmax-based peak shift jumps between near-equal peaks.
+    mean_shift_bins: f64,
 }
 
 struct Row {
@@ -157,6 +160,7 @@ impl Row {
             "delta_peak_path_m": w.peak_path_m,
             "delta_half_max_path_m": w.half_max_path_m,
             "changed": w.changed,
+            "mean_shift_bins": w.mean_shift_bins,
             "per_transient": self.comparison.per_transient,
         })
     }
@@ -176,6 +180,24 @@ fn locate(a: &Capture, full: &Capture, cmp: &Comparison, worst: usize) -> Where 
         }
         per_point[k] = s2.sqrt();
     }
+    let centroid = |x: &[f32]| {
+        let (mut m0, mut m1) = (0.0f64, 0.0f64);
+        for (i, &v) in x.iter().enumerate() {
+            m0 += v as f64;
+            m1 += (i as f64 + 0.5) * v as f64;
+        }
+        (m0 > 0.0).then(|| (m1 / m0, m0))
+    };
+    let (mut wsum, mut shift) = (0.0, 0.0);
+    for k in 0..n {
+        if let (Some((ca, _)), Some((cb, w))) =
+            (centroid(a.transient(k)), centroid(full.transient(k)))
+        {
+            shift += w * (ca - cb);
+            wsum += w;
+        }
+    }
+    let mean_shift_bins = if wsum > 0.0 { shift / wsum } else { 0.0 };
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&i, &j| per_point[j].total_cmp(&per_point[i]));
     let points = order
@@ -213,6 +235,7 @@ fn locate(a: &Capture, full: &Capture, cmp: &Comparison, worst: usize) -> Where 
         peak_path_m: t.bin_centre_m(peak_bin),
         half_max_path_m: [t.bin_centre_m(first), t.bin_centre_m(last)],
         changed: peak > 0.0,
+        mean_shift_bins,
     }
 }
 
@@ -340,11 +363,12 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         full_s
     );
     println!(
-        "{:<26} {:>8} {:>8} {:>9} {:>8} {:>7}  {:<19} {}",
+        "{:<26} {:>8} {:>8} {:>9} {:>9} {:>8} {:>7}  {:<27} {}",
         "row",
         "rel L2",
         "energy",
-        "shift/bin",
+        "peak/bin",
+        "mean/bin",
         "NCC",
         "time s",
         "|Δ| peaks at path",
@@ -358,11 +382,12 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                 .map(|(_, s, _, _)| format!("({:+.2},{:+.2})", s[0], s[1]))
                 .collect();
         println!(
-            "{:<26} {:>8.4} {:>8.4} {:>+9.2} {:>8.4} {:>7.2}  {:<19} {}",
+            "{:<26} {:>8.4} {:>8.4} {:>+9.2} {:>+9.2} {:>8.4} {:>7.2}  {:<27} {}",
             r.name,
             o.rel_l2,
             o.energy_ratio,
             o.peak_shift_bins,
+            r.at.mean_shift_bins,
             o.ncc,
             r.seconds,
             if r.at.changed {
