@@ -321,4 +321,48 @@ fn calibrate_recovers_the_wall_tilt_from_rendered_direct_returns() {
     let offset = cal["wall"]["offset"].as_f64().unwrap();
     assert!(angle_deg < 0.1, "normal off by {angle_deg:.4} deg: {n:?}");
     assert!(offset.abs() < 1e-3, "offset {offset} m");
+
+    // render reads the calibration: the nominal (untilted) patch scene is laid out on the
+    // calibrated wall, with the fitted jitter.
+    let re = dir.path().join("recal.h5");
+    let st = nlos()
+        .args(["--quiet", "render"])
+        .arg(root().join("scenes/patch.json"))
+        .arg("--calibration")
+        .arg(&cal_path)
+        .arg("-o")
+        .arg(&re)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let recal = nlos_io::hdf5::read_capture(&re).unwrap();
+    for p in &recal.sensors.points {
+        let d = n[0] * p.x + n[1] * p.y + n[2] * p.z + offset;
+        assert!(
+            d.abs() < 1e-6,
+            "scan point {p:?} is {d} m off the calibrated wall"
+        );
+    }
+    // reconstruct reads it too (scan points moved onto the calibrated wall).
+    let vol = dir.path().join("vol.h5");
+    let st = nlos()
+        .args(["--quiet", "reconstruct"])
+        .arg(&cap)
+        .args(["--method", "bp", "--resolution", "8,8,32", "--calibration"])
+        .arg(&cal_path)
+        .arg("-o")
+        .arg(&vol)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let info = nlos_io::hdf5::read_volume(&vol).unwrap().info;
+    assert!(info.contains("calibration.json"), "{info}");
 }

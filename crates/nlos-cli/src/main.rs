@@ -5,6 +5,7 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod calibration;
 mod cmd;
 mod output;
 mod progress;

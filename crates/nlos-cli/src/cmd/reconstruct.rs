@@ -57,6 +57,10 @@ pub struct Args {
     /// Background counts per bin b (Poisson-TV).
     #[arg(long)]
     bias: Option<f64>,
+    /// A calibration (from `nlos calibrate` on the same scan): scan points move onto the
+    /// calibrated wall, and Poisson-TV folds in the fitted jitter and background.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
 }
 
 fn peak_memory_mb() -> Option<f64> {
@@ -133,7 +137,16 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     }
 
     let t_load = Instant::now();
-    let cap = nlos_io::load_any(&args.capture)?;
+    let mut cap = nlos_io::load_any(&args.capture)?;
+    if let Some(cp) = &args.calibration {
+        let cal = crate::calibration::load(cp)?;
+        crate::calibration::apply_to_capture(&cal, &mut cap)
+            .with_context(|| format!("applying {} to {}", cp.display(), args.capture.display()))?;
+        p.jitter = Some(cal.jitter);
+        if args.bias.is_none() {
+            p.bias = cal.bias_per_bin;
+        }
+    }
     let load_s = t_load.elapsed().as_secs_f64();
     let bar = Progress::new(method.name(), quiet);
     let t0 = Instant::now();
@@ -151,6 +164,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let mut st = Staging::new(&dest)?;
     let info = serde_json::json!({
         "capture": args.capture.display().to_string(),
+        "calibration": args.calibration.as_ref().map(|p| p.display().to_string()),
         "method": method.name(),
         "resolution": p.resolution,
         "bin_range": p.bin_range,

@@ -21,6 +21,11 @@ pub struct Args {
     /// Seed of path sampling and sensor noise (overrides the scene).
     #[arg(long)]
     seed: Option<u64>,
+    /// A calibration (from `nlos calibrate`): the wall takes the calibrated pose, the
+    /// sensor the fitted jitter and background, the time axis the time zero, and Γ the
+    /// calibrated map when it covers every sensor point.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
@@ -49,7 +54,29 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         .to_path_buf();
 
     let t0 = Instant::now();
-    let mut job = nlos_render::scene::load_scene(&args.scene)?;
+    let mut job = match &args.calibration {
+        None => nlos_render::scene::load_scene(&args.scene)?,
+        Some(cal_path) => {
+            let cal = crate::calibration::load(cal_path)?;
+            let file = args.scene.display().to_string();
+            let text = std::fs::read_to_string(&args.scene)
+                .with_context(|| format!("cannot read {file}"))?;
+            let mut scene = nlos_render::scene::parse_scene_file(&text, &file)?;
+            crate::calibration::apply_to_scene(&cal, &mut scene);
+            let base = args
+                .scene
+                .parent()
+                .map(Path::to_path_buf)
+                .unwrap_or_default();
+            let mut job = nlos_render::scene::compile_scene(&scene, &file, &base)?;
+            for note in crate::calibration::apply_to_job(&cal, &mut job) {
+                if !quiet {
+                    eprintln!("note: {note}");
+                }
+            }
+            job
+        }
+    };
     if let Some(t) = args.threads {
         job.settings.threads = t;
     }
@@ -92,6 +119,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         "nlos_version": env!("CARGO_PKG_VERSION"),
         "scene_file": args.scene.display().to_string(),
         "scene": serde_json::from_str::<serde_json::Value>(&scene_text).unwrap_or(serde_json::Value::Null),
+        "calibration": args.calibration.as_ref().map(|p| p.display().to_string()),
         "seed": job.settings.seed,
         "sensor_seed": job.sensor.seed,
         "threads": job.settings.threads,

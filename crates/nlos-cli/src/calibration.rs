@@ -1,0 +1,74 @@
+//! Applying a `nlos calibrate` result (calibration.json) to a render or a reconstruction.
+
+use anyhow::{bail, Context, Result};
+use nlos_calib::{Calibration, PointStatus};
+use nlos_core::{Capture, ScanPoints};
+use nlos_render::scene::SceneFile;
+use std::path::Path;
+
+pub fn load(path: &Path) -> Result<Calibration> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read calibration {}", path.display()))?;
+    Calibration::from_json(&text).with_context(|| format!("calibration {}", path.display()))
+}
+
+/// The scene's wall takes the calibrated pose (centre, normal, in-plane axes); its size
+/// and albedo stay. Scan patterns are laid out on the calibrated wall.
+pub fn apply_to_scene(cal: &Calibration, scene: &mut SceneFile) {
+    let w = &cal.wall;
+    scene.wall.center = w.centre.to_array();
+    scene.wall.normal = w.normal.to_array();
+    scene.wall.u_axis = Some(w.u_axis.to_array());
+}
+
+/// A render job takes the calibrated sensor (jitter, background) and time zero; and the
+/// calibrated Γ map when it has one value per sensor point of the job.
+pub fn apply_to_job(cal: &Calibration, job: &mut nlos_render::RenderJob) -> Vec<String> {
+    let mut notes = Vec::new();
+    job.sensor.jitter = Some(cal.jitter);
+    job.sensor.bias = cal.bias_per_bin;
+    // measured path = true path + time zero: shift the window so bins hold measured time.
+    job.setup.time.t_start_m -= cal.time_zero_m;
+    let n = job.setup.sensors.len();
+    if cal.gamma_map.len() == n && cal.gamma_map.iter().all(Option::is_some) {
+        job.gamma =
+            nlos_render::Gamma::Map(cal.gamma_map.iter().map(|g| g.unwrap_or(0.0)).collect());
+    } else {
+        notes.push(format!(
+            "calibration Γ map has {} points ({} missed) for {n} sensor points: keeping the scene's Γ",
+            cal.gamma_map.len(),
+            cal.gamma_map.iter().filter(|g| g.is_none()).count()
+        ));
+    }
+    notes
+}
+
+/// A capture's scan points move to where the calibration puts them: each point's ray
+/// meets the calibrated wall (missed and outlier points are projected onto the plane).
+pub fn apply_to_capture(cal: &Calibration, cap: &mut Capture) -> Result<()> {
+    if cal.points.len() != cap.sensors.len() {
+        bail!(
+            "calibration has {} scan points, the capture {}: they must come from the same scan",
+            cal.points.len(),
+            cap.sensors.len()
+        );
+    }
+    let n = cal.wall.normal;
+    let project = |p: nlos_core::DVec3| p - n * (n.dot(p) + cal.wall.offset);
+    let points: Vec<_> = cal
+        .points
+        .iter()
+        .zip(&cap.sensors.points)
+        .map(|(c, &p)| match (c.status, c.wall_point) {
+            (PointStatus::Inlier, Some(w)) => w,
+            _ => project(p),
+        })
+        .collect();
+    let same_lasers = cap.lasers == cap.sensors;
+    let sensors = ScanPoints::new(points, vec![n; cap.sensors.len()], cap.sensors.grid)?;
+    if same_lasers {
+        cap.lasers = sensors.clone();
+    }
+    cap.sensors = sensors;
+    Ok(())
+}
