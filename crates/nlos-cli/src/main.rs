@@ -34,6 +34,8 @@ enum Command {
     Compare(cmd::compare::Args),
     /// Reconstruct the hidden scene: Poisson+TV (S23), FBP, BP, LCT or f-k.
     Reconstruct(cmd::reconstruct::Args),
+    /// Full model vs Algorithm 1, the S22 linear model and every single-term ablation.
+    Validate(cmd::validate::Args),
     /// Relay-wall pose, time zero, jitter and Γ(s) from direct returns.
     Calibrate(cmd::calibrate::Args),
 }
@@ -45,6 +47,7 @@ fn main() -> ExitCode {
         Command::Info(a) => cmd::info::run(a),
         Command::Compare(a) => cmd::compare::run(a, cli.quiet),
         Command::Reconstruct(a) => cmd::reconstruct::run(a, cli.quiet),
+        Command::Validate(a) => cmd::validate::run(a, cli.quiet),
         Command::Calibrate(a) => cmd::calibrate::run(a, cli.quiet),
     };
     match result {

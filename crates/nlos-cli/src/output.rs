@@ -69,3 +69,25 @@ pub fn write_text_atomic(path: &Path, text: &str) -> Result<()> {
         .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }
+
+/// An HDF5 output path split into (folder, stem, extension), refusing other extensions.
+pub fn h5_output(path: &Path) -> Result<(PathBuf, String, String)> {
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if !matches!(ext, "h5" | "hdf5") {
+        anyhow::bail!(
+            "output {}: expected a .h5 or .hdf5 file name",
+            path.display()
+        );
+    }
+    let stem = path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .context("output file name has no stem")?
+        .to_string();
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+    Ok((dir, stem, ext.to_string()))
+}

@@ -8,98 +8,13 @@
 //! Γ(s) (ρ/π) A z⁴ / (|l−p|⁴ |p−s|⁴) at path |l−p| + |p−s|. A patch tilted by α about an
 //! axis through its centre, seen from s straight ahead: Γ (ρ/π) A cos²α / z⁴.
 
-use glam::{DVec3, Vec3};
-use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};
+use glam::DVec3;
+use nlos_core::{CaptureMode, PathTiming, SensorModel, TimeAxis};
 use nlos_render::*;
 use std::f64::consts::PI;
 
-const RHO: f64 = 0.8;
-
-fn gamma_geo() -> Gamma {
-    Gamma::FromGeometry {
-        photons_per_pulse: 1e12,
-        detector_area_m2: 1e-4,
-        spot_area_m2: 1e-4,
-    }
-}
-
-fn det() -> Method {
-    Method::Deterministic {
-        max_solid_angle_sr: 1e-5,
-        max_footprint_bins: 0.5,
-    }
-}
-
-fn mc(spp: u64) -> Method {
-    Method::MonteCarlo {
-        samples_per_point: spp,
-        max_bounces: 1,
-    }
-}
-
-fn wall() -> Wall {
-    Wall {
-        centre: DVec3::ZERO,
-        normal: DVec3::Z,
-        u_axis: DVec3::X,
-        size: [2.0, 2.0],
-        albedo: 0.7,
-    }
-}
-
-/// A square of side `a` centred at `c` with unit normal `n` (as two triangles).
-fn square(c: DVec3, n: DVec3, a: f64) -> Vec<[Vec3; 3]> {
-    let n = n.normalize();
-    let u = if n.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
-    let u = (u - n * u.dot(n)).normalize();
-    let v = n.cross(u);
-    let h = 0.5 * a;
-    let p = |x: f64, y: f64| (c + u * x + v * y).as_vec3();
-    let (p0, p1, p2, p3) = (p(-h, -h), p(h, -h), p(h, h), p(-h, h));
-    vec![[p0, p1, p2], [p0, p2, p3]]
-}
-
-fn points(ps: &[DVec3]) -> ScanPoints {
-    ScanPoints::new(ps.to_vec(), vec![DVec3::Z; ps.len()], None).expect("scan points")
-}
-
-/// A job with the given hidden geometry, laser and sensor points.
-fn job(
-    geometry: Geometry,
-    mode: CaptureMode,
-    lasers: &[DVec3],
-    sensors: &[DVec3],
-    time: TimeAxis,
-    method: Method,
-) -> RenderJob {
-    RenderJob {
-        geometry,
-        wall: wall(),
-        setup: CaptureSetup {
-            mode,
-            laser_origin: DVec3::new(-0.3, 0.1, 1.2),
-            sensor_origin: DVec3::new(0.3, 0.0, 1.0),
-            lasers: points(lasers),
-            sensors: points(sensors),
-            time,
-        },
-        gamma: gamma_geo(),
-        sensor: SensorModel::default(),
-        settings: RenderSettings {
-            method,
-            seed: 7,
-            threads: 2,
-            terms: Terms::default(),
-            direct: false,
-        },
-    }
-}
-
-fn lambert(tris: Vec<[Vec3; 3]>) -> Geometry {
-    let mut g = Geometry::default();
-    g.push_mesh(tris, Material::Lambertian { albedo: RHO }, Role::Hidden);
-    g
-}
+mod common;
+use common::*;
 
 /// Eq. S14 evaluated independently.
 fn gamma_at(s: DVec3) -> f64 {

@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use nlos_fit::{reconstruct_with_report, Method, Projection, ReconParams, VolumeBox};
 use nlos_io::hdf5::{write_volume, VolumeFile};
 use nlos_io::image::{upscale, write_png, PngOptions, Scale};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -71,27 +71,7 @@ fn peak_memory_mb() -> Option<f64> {
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
-    if !matches!(
-        args.output.extension().and_then(|e| e.to_str()),
-        Some("h5" | "hdf5")
-    ) {
-        bail!(
-            "output {}: expected a .h5 or .hdf5 file name",
-            args.output.display()
-        );
-    }
-    let stem = args
-        .output
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .context("output has no file name")?
-        .to_string();
-    let dest = args
-        .output
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."))
-        .to_path_buf();
+    let (dest, stem, _) = crate::output::h5_output(&args.output)?;
     let method = match args.method {
         MethodArg::PoissonTv => Method::PoissonTv,
         MethodArg::Fbp => Method::Fbp,

@@ -2,7 +2,7 @@
 
 use crate::output::Staging;
 use crate::progress::Progress;
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -29,29 +29,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
-    let ext = args
-        .output
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("");
-    if !matches!(ext, "h5" | "hdf5") {
-        bail!(
-            "output {}: expected a .h5 or .hdf5 file name",
-            args.output.display()
-        );
-    }
-    let stem = args
-        .output
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .context("output file name has no stem")?
-        .to_string();
-    let dest_dir = args
-        .output
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."))
-        .to_path_buf();
+    let (dest_dir, stem, ext) = crate::output::h5_output(&args.output)?;
 
     let t0 = Instant::now();
     let mut job = match &args.calibration {
