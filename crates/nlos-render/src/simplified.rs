@@ -200,7 +200,7 @@ fn walk_pixels(
                         -tri.n
                     };
                     let cos_p = nf.dot(-dir);
-                    if !(cos_p > 1e-12) {
+                    if cos_p.is_nan() || cos_p <= 1e-12 {
                         return None;
                     }
                     // ΔA = D² ΔΩ / (ω_p→s·n_p); L = Γ(s) f g ΔA (Eq. S13, S15 with v = 1).
@@ -356,7 +356,7 @@ pub struct S22Operator {
 impl S22Operator {
     pub fn new(job: &RenderJob, max_edge_m: f64) -> Result<Self, RenderError> {
         check_confocal(job, "the S22 operator")?;
-        if !(max_edge_m > 0.0) {
+        if max_edge_m.is_nan() || max_edge_m <= 0.0 {
             return Err(RenderError::Settings(format!(
                 "max_edge_m must be > 0, got {max_edge_m}"
             )));

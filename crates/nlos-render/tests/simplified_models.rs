@@ -279,7 +279,9 @@ fn algorithm1_refuses_non_confocal_captures() {
         &[DVec3::new(0.1, 0.0, 0.0)],
         axis_at(1.0),
     );
-    let e = simplified::algorithm1(&j, &Algorithm1Options::default()).unwrap_err();
+    let Err(e) = simplified::algorithm1(&j, &Algorithm1Options::default()) else {
+        panic!("Algorithm 1 accepted a single-laser capture");
+    };
     assert!(e.to_string().contains("confocal"), "{e}");
     assert!(simplified::linear_confocal(&j).is_err());
 }

@@ -41,6 +41,19 @@ pub struct Args {
     only: Vec<String>,
 }
 
+/// The table's column titles.
+const HEADER: [&str; 9] = [
+    "row",
+    "rel L2",
+    "energy",
+    "peak/bin",
+    "mean/bin",
+    "NCC",
+    "time s",
+    "|Δ| peaks at path",
+    "most changed points (x, y)",
+];
+
 /// Every S13/S15 toggle by name, with a setter that flips it away from the full model.
 const TOGGLES: [&str; 11] = [
     "wall_cos_laser",
@@ -170,16 +183,17 @@ fn locate(a: &Capture, full: &Capture, cmp: &Comparison, worst: usize) -> Where 
     let n = full.n_transients();
     let bins = full.time.bins;
     let mut per_bin = vec![0.0f64; bins];
-    let mut per_point = vec![0.0f64; n];
-    for k in 0..n {
-        let mut s2 = 0.0;
-        for (t, (x, y)) in a.transient(k).iter().zip(full.transient(k)).enumerate() {
-            let d = (*x as f64 - *y as f64).abs();
-            per_bin[t] += d;
-            s2 += d * d;
-        }
-        per_point[k] = s2.sqrt();
-    }
+    let per_point: Vec<f64> = (0..n)
+        .map(|k| {
+            let mut s2 = 0.0;
+            for (t, (x, y)) in a.transient(k).iter().zip(full.transient(k)).enumerate() {
+                let d = (*x as f64 - *y as f64).abs();
+                per_bin[t] += d;
+                s2 += d * d;
+            }
+            s2.sqrt()
+        })
+        .collect();
     let centroid = |x: &[f32]| {
         let (mut m0, mut m1) = (0.0f64, 0.0f64);
         for (i, &v) in x.iter().enumerate() {
@@ -364,15 +378,15 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     );
     println!(
         "{:<26} {:>8} {:>8} {:>9} {:>9} {:>8} {:>7}  {:<27} {}",
-        "row",
-        "rel L2",
-        "energy",
-        "peak/bin",
-        "mean/bin",
-        "NCC",
-        "time s",
-        "|Δ| peaks at path",
-        "most changed points (x, y)"
+        HEADER[0],
+        HEADER[1],
+        HEADER[2],
+        HEADER[3],
+        HEADER[4],
+        HEADER[5],
+        HEADER[6],
+        HEADER[7],
+        HEADER[8]
     );
     for r in &rows {
         let o = &r.overall;
