@@ -366,3 +366,58 @@ fn calibrate_recovers_the_wall_tilt_from_rendered_direct_returns() {
     let info = nlos_io::hdf5::read_volume(&vol).unwrap().info;
     assert!(info.contains("calibration.json"), "{info}");
 }
+
+#[test]
+fn validate_ablates_each_term_with_the_expected_symmetries() {
+    let dir = tempfile::tempdir().unwrap();
+    let st = nlos()
+        .args(["--quiet", "validate"])
+        .arg(root().join("scenes/patch.json"))
+        .args(["--grid", "4", "-o"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("validate.json")).unwrap())
+            .unwrap();
+    let ratio = |name: &str| -> f64 {
+        v["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["name"] == name)
+            .unwrap_or_else(|| panic!("no row {name}"))["overall"]["energy_ratio"]
+            .as_f64()
+            .unwrap()
+    };
+    // A patch facing the wall, seen confocally: the four cosines of Eq. S15 are all z/R,
+    // so switching off any one of them scales the signal by the same R/z > 1; the two
+    // falloffs are both 1/R² (switching one off multiplies by R² < 1 here).
+    let c = ratio("wall_cos_laser");
+    assert!(c > 1.0);
+    for name in ["wall_cos_sensor", "object_cos_laser", "object_cos_sensor"] {
+        assert!(
+            (ratio(name) - c).abs() < 1e-9,
+            "{name}: {} vs {c}",
+            ratio(name)
+        );
+    }
+    let f = ratio("falloff_laser");
+    assert!(f < 1.0 && (ratio("falloff_sensor") - f).abs() < 1e-9);
+    // Nothing occludes, the patch is Lambertian and Γ = 1: these toggles change nothing.
+    for name in ["visibility", "brdf_view_dependence", "gamma_variation"] {
+        assert_eq!(ratio(name), 1.0, "{name}");
+    }
+    // Algorithm 1 keeps the energy (within its map resolution) and S22 drops all cosines.
+    assert!(
+        (ratio("algorithm1") - 1.0).abs() < 0.01,
+        "{}",
+        ratio("algorithm1")
+    );
+    assert!(ratio("s22") > c);
+}
