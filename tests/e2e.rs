@@ -421,3 +421,65 @@ fn validate_ablates_each_term_with_the_expected_symmetries() {
     );
     assert!(ratio("s22") > c);
 }
+
+#[test]
+fn compare_reports_metrics_and_refuses_other_geometry() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("tilt.h5");
+    let st = nlos()
+        .args(["--quiet", "render"])
+        .arg(root().join("scenes/calib_tilted.json"))
+        .arg("-o")
+        .arg(&a)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    // A Poisson draw against its own expectation: energy ratio ≈ 1, deviance reported.
+    let report = dir.path().join("cmp");
+    let st = nlos()
+        .arg("compare")
+        .arg(dir.path().join("tilt.direct_counts.h5"))
+        .arg(dir.path().join("tilt.direct.h5"))
+        .arg("-o")
+        .arg(&report)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let text = String::from_utf8_lossy(&st.stdout);
+    assert!(text.contains("Poisson deviance"), "{text}");
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("compare.json")).unwrap())
+            .unwrap();
+    let e = j["comparison"]["overall"]["energy_ratio"].as_f64().unwrap();
+    // ~1e4 photons per point x 64 points: the total is within 1 % of its expectation.
+    assert!((e - 1.0).abs() < 0.01, "energy ratio {e}");
+    assert_eq!(
+        j["comparison"]["per_transient"].as_array().unwrap().len(),
+        64
+    );
+    for f in ["residual_map.png", "residual_xt.png"] {
+        assert!(report.join(f).is_file(), "{f} missing");
+    }
+    // A capture of another scan cannot be compared.
+    let b = dir.path().join("patch.h5");
+    let st = nlos()
+        .args(["--quiet", "render"])
+        .arg(root().join("scenes/patch.json"))
+        .arg("-o")
+        .arg(&b)
+        .output()
+        .unwrap();
+    assert!(st.status.success());
+    let st = nlos().arg("compare").arg(&a).arg(&b).output().unwrap();
+    assert!(!st.status.success());
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(err.contains("point counts differ"), "{err}");
+}
