@@ -12,6 +12,20 @@ fn nlos() -> Command {
     Command::new(env!("CARGO_BIN_EXE_nlos"))
 }
 
+/// `nlos --quiet render SCENE -o OUT`.
+fn render_scene(
+    scene: impl AsRef<std::ffi::OsStr>,
+    out: impl AsRef<std::ffi::OsStr>,
+) -> std::process::Output {
+    nlos()
+        .args(["--quiet", "render"])
+        .arg(scene)
+        .arg("-o")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
 fn files_in(dir: &Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(dir)
         .map(|rd| {
@@ -48,13 +62,7 @@ fn patch_closed_form(side: f64, z: f64, sx: f64, sy: f64, rho: f64) -> f64 {
 fn render_patch_writes_a_capture_that_reads_back_with_the_closed_form() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("patch.h5");
-    let st = nlos()
-        .args(["--quiet", "render"])
-        .arg(root().join("scenes/patch.json"))
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let st = render_scene(root().join("scenes/patch.json"), &out);
     assert!(
         st.status.success(),
         "render failed: {}",
@@ -142,13 +150,7 @@ fn bad_inputs_fail_clearly_and_leave_nothing_behind() {
     for (file, needles) in cases {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("x.h5");
-        let st = nlos()
-            .args(["--quiet", "render"])
-            .arg(root().join("tests/bad").join(file))
-            .arg("-o")
-            .arg(&out)
-            .output()
-            .unwrap();
+        let st = render_scene(root().join("tests/bad").join(file), &out);
         let err = String::from_utf8_lossy(&st.stderr).to_string();
         assert!(
             !st.status.success(),
@@ -178,13 +180,7 @@ fn bad_inputs_fail_clearly_and_leave_nothing_behind() {
 #[test]
 fn bad_output_name_and_missing_scene_are_errors() {
     let dir = tempfile::tempdir().unwrap();
-    let st = nlos()
-        .args(["--quiet", "render"])
-        .arg(root().join("scenes/patch.json"))
-        .arg("-o")
-        .arg(dir.path().join("x.txt"))
-        .output()
-        .unwrap();
+    let st = render_scene(root().join("scenes/patch.json"), dir.path().join("x.txt"));
     assert!(!st.status.success());
     assert!(String::from_utf8_lossy(&st.stderr).contains(".h5"));
     let st = nlos()
@@ -216,13 +212,7 @@ fn info_reads_the_real_lct_capture() {
 fn reconstruct_finds_the_rendered_patch_at_its_depth() {
     let dir = tempfile::tempdir().unwrap();
     let cap = dir.path().join("patch.h5");
-    let st = nlos()
-        .args(["--quiet", "render"])
-        .arg(root().join("scenes/patch.json"))
-        .arg("-o")
-        .arg(&cap)
-        .output()
-        .unwrap();
+    let st = render_scene(root().join("scenes/patch.json"), &cap);
     assert!(
         st.status.success(),
         "{}",
@@ -279,13 +269,7 @@ fn reconstruct_finds_the_rendered_patch_at_its_depth() {
 fn calibrate_recovers_the_wall_tilt_from_rendered_direct_returns() {
     let dir = tempfile::tempdir().unwrap();
     let cap = dir.path().join("tilt.h5");
-    let st = nlos()
-        .args(["--quiet", "render"])
-        .arg(root().join("scenes/calib_tilted.json"))
-        .arg("-o")
-        .arg(&cap)
-        .output()
-        .unwrap();
+    let st = render_scene(root().join("scenes/calib_tilted.json"), &cap);
     assert!(
         st.status.success(),
         "{}",
@@ -426,13 +410,7 @@ fn validate_ablates_each_term_with_the_expected_symmetries() {
 fn compare_reports_metrics_and_refuses_other_geometry() {
     let dir = tempfile::tempdir().unwrap();
     let a = dir.path().join("tilt.h5");
-    let st = nlos()
-        .args(["--quiet", "render"])
-        .arg(root().join("scenes/calib_tilted.json"))
-        .arg("-o")
-        .arg(&a)
-        .output()
-        .unwrap();
+    let st = render_scene(root().join("scenes/calib_tilted.json"), &a);
     assert!(
         st.status.success(),
         "{}",
@@ -470,13 +448,7 @@ fn compare_reports_metrics_and_refuses_other_geometry() {
     }
     // A capture of another scan cannot be compared.
     let b = dir.path().join("patch.h5");
-    let st = nlos()
-        .args(["--quiet", "render"])
-        .arg(root().join("scenes/patch.json"))
-        .arg("-o")
-        .arg(&b)
-        .output()
-        .unwrap();
+    let st = render_scene(root().join("scenes/patch.json"), &b);
     assert!(st.status.success());
     let st = nlos().arg("compare").arg(&a).arg(&b).output().unwrap();
     assert!(!st.status.success());
