@@ -23,14 +23,6 @@ fn gamma_at(s: DVec3) -> f64 {
     1e12 * (0.7 / PI).powi(2) * (sd.normalize().dot(DVec3::Z)) * 1e-4 * 1e-4 / sd.length_squared()
 }
 
-/// A time axis of 4 ps bins placing `path` at bin coordinate 500.3.
-fn axis_at(path: f64) -> TimeAxis {
-    let bw = 4.0 * nlos_core::M_PER_PS;
-    TimeAxis::new(1000, bw, path - 500.3 * bw, PathTiming::ExcludeDeviceLegs).expect("axis")
-}
-
-fn quiet(_: u64, _: u64) {}
-
 /// Independent reference: Eq. S13 integrated over a (parallel or tilted) Lambertian square
 /// by a fine midpoint rule, no occlusion.
 fn reference(c: DVec3, n: DVec3, a: f64, l: DVec3, s: DVec3, m: usize) -> f64 {
@@ -57,10 +49,6 @@ fn reference(c: DVec3, n: DVec3, a: f64, l: DVec3, s: DVec3, m: usize) -> f64 {
         }
     }
     gamma_at(s) * sum
-}
-
-fn rel(a: f64, b: f64) -> f64 {
-    (a - b).abs() / b.abs()
 }
 
 fn mean_bin(x: &[f32]) -> f64 {

@@ -8,17 +8,6 @@ use nlos_render::*;
 mod common;
 use common::*;
 
-/// A time axis of 4 ps bins placing `path` at bin coordinate 500.3.
-fn axis_at(path: f64) -> TimeAxis {
-    let bw = 4.0 * nlos_core::M_PER_PS;
-    TimeAxis::new(1000, bw, path - 500.3 * bw, PathTiming::ExcludeDeviceLegs).expect("axis")
-}
-
-fn quiet(_: u64, _: u64) {}
-fn rel(a: f64, b: f64) -> f64 {
-    (a - b).abs() / b.abs()
-}
-
 /// Sum of bins whose centres lie within ±`half` metres of path `t`.
 fn window_sum(cap: &nlos_core::Capture, k: usize, t: f64, half: f64) -> f64 {
     let ax = cap.time;

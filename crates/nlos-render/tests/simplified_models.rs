@@ -8,29 +8,13 @@
 //! cosines: Γ ρ/π A / r⁴ for any offset and tilt.
 
 use glam::{DVec3, Vec3};
-use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};
+use nlos_core::{CaptureMode, PathTiming, TimeAxis};
 use nlos_render::simplified::{self, Algorithm1Options, BinRule, S22Operator};
 use nlos_render::*;
 use std::f64::consts::PI;
 
-const RHO: f64 = 0.8;
-
-fn det() -> Method {
-    Method::Deterministic {
-        max_solid_angle_sr: 1e-5,
-        max_footprint_bins: 0.5,
-    }
-}
-
-fn wall() -> Wall {
-    Wall {
-        centre: DVec3::ZERO,
-        normal: DVec3::Z,
-        u_axis: DVec3::X,
-        size: [2.0, 2.0],
-        albedo: 0.7,
-    }
-}
+mod common;
+use common::{axis_at, det, rel, RHO};
 
 /// A square of side `a` centred at `c` with unit normal `n` (as two triangles).
 fn square(c: DVec3, n: DVec3, a: f64) -> Vec<[Vec3; 3]> {
@@ -54,10 +38,6 @@ fn square_rot(c: DVec3, n: DVec3, a: f64, phi: f64) -> Vec<[Vec3; 3]> {
     vec![[p0, p1, p2], [p0, p2, p3]]
 }
 
-fn points(ps: &[DVec3]) -> ScanPoints {
-    ScanPoints::new(ps.to_vec(), vec![DVec3::Z; ps.len()], None).expect("scan points")
-}
-
 fn geometry(parts: &[(Vec<[Vec3; 3]>, Material, Role)]) -> Geometry {
     let mut g = Geometry::default();
     for (t, m, r) in parts {
@@ -70,12 +50,7 @@ fn lambert(tris: Vec<[Vec3; 3]>) -> Geometry {
     geometry(&[(tris, Material::Lambertian { albedo: RHO }, Role::Hidden)])
 }
 
-/// A time axis of 4 ps bins placing `path` at bin coordinate 500.3.
-fn axis_at(path: f64) -> TimeAxis {
-    let bw = 4.0 * nlos_core::M_PER_PS;
-    TimeAxis::new(1000, bw, path - 500.3 * bw, PathTiming::ExcludeDeviceLegs).expect("axis")
-}
-
+/// The shared fixture job with Γ = 1 at every sensor point.
 fn job(
     geometry: Geometry,
     mode: CaptureMode,
@@ -83,27 +58,9 @@ fn job(
     sensors: &[DVec3],
     time: TimeAxis,
 ) -> RenderJob {
-    RenderJob {
-        geometry,
-        wall: wall(),
-        setup: CaptureSetup {
-            mode,
-            laser_origin: DVec3::new(-0.3, 0.1, 1.2),
-            sensor_origin: DVec3::new(0.3, 0.0, 1.0),
-            lasers: points(lasers),
-            sensors: points(sensors),
-            time,
-        },
-        gamma: Gamma::Map(vec![1.0; sensors.len()]),
-        sensor: SensorModel::default(),
-        settings: RenderSettings {
-            method: det(),
-            seed: 7,
-            threads: 2,
-            terms: Terms::default(),
-            direct: false,
-        },
-    }
+    let mut j = common::job(geometry, mode, lasers, sensors, time, det());
+    j.gamma = Gamma::Map(vec![1.0; sensors.len()]);
+    j
 }
 
 fn confocal(geometry: Geometry, s: DVec3, path: f64) -> RenderJob {
@@ -123,10 +80,6 @@ fn a1(job: &RenderJob, res: usize) -> nlos_core::Capture {
         },
     )
     .expect("algorithm 1")
-}
-
-fn rel(a: f64, b: f64) -> f64 {
-    (a - b).abs() / b.abs()
 }
 
 fn mean_bin(x: &[f32]) -> f64 {

@@ -3,7 +3,7 @@
 #![allow(dead_code)]
 
 use glam::{DVec3, Vec3};
-use nlos_core::{CaptureMode, ScanPoints, SensorModel, TimeAxis};
+use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};
 use nlos_render::*;
 
 pub const RHO: f64 = 0.8;
@@ -92,4 +92,16 @@ pub fn lambert(tris: Vec<[Vec3; 3]>) -> Geometry {
     let mut g = Geometry::default();
     g.push_mesh(tris, Material::Lambertian { albedo: RHO }, Role::Hidden);
     g
+}
+
+/// A time axis of 4 ps bins placing `path` at bin coordinate 500.3.
+pub fn axis_at(path: f64) -> TimeAxis {
+    let bw = 4.0 * nlos_core::M_PER_PS;
+    TimeAxis::new(1000, bw, path - 500.3 * bw, PathTiming::ExcludeDeviceLegs).expect("axis")
+}
+
+pub fn quiet(_: u64, _: u64) {}
+
+pub fn rel(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs()
 }
