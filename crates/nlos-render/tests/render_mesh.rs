@@ -5,70 +5,14 @@
 //! Meshes come from `$NLOS_MESHES` or `../shared/meshes` beside the workspace; a missing
 //! folder skips the test with a message, except under `CI` where it fails.
 
-use glam::{DVec3, Vec3};
+use glam::DVec3;
 use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};
 use nlos_render::bvh::Occluders;
 use nlos_render::*;
+
+mod common;
+use common::{load, mesh_file};
 use rand::{Rng, SeedableRng};
-use std::path::PathBuf;
-
-fn mesh_file(name: &str) -> Option<PathBuf> {
-    let dir = match std::env::var_os("NLOS_MESHES") {
-        Some(d) => PathBuf::from(d),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/meshes"),
-    };
-    let p = dir.join(name);
-    if p.is_file() {
-        Some(p)
-    } else {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "CI must have the mesh {}",
-            p.display()
-        );
-        eprintln!("SKIPPED: mesh {} not found (set NLOS_MESHES)", p.display());
-        None
-    }
-}
-
-/// An OBJ as triangles, scaled so its largest extent is `size` m and centred at `centre`.
-fn load(path: &PathBuf, size: f64, centre: DVec3) -> Vec<[Vec3; 3]> {
-    let (models, _) = tobj::load_obj(
-        path,
-        &tobj::LoadOptions {
-            triangulate: true,
-            single_index: true,
-            ..Default::default()
-        },
-    )
-    .expect("obj");
-    let mut tris = Vec::new();
-    for m in &models {
-        let p = &m.mesh.positions;
-        let v = |i: u32| {
-            DVec3::new(
-                p[3 * i as usize] as f64,
-                p[3 * i as usize + 1] as f64,
-                p[3 * i as usize + 2] as f64,
-            )
-        };
-        for f in m.mesh.indices.chunks_exact(3) {
-            tris.push([v(f[0]), v(f[1]), v(f[2])]);
-        }
-    }
-    let (mut lo, mut hi) = (DVec3::splat(f64::MAX), DVec3::splat(f64::MIN));
-    for t in &tris {
-        for &v in t {
-            lo = lo.min(v);
-            hi = hi.max(v);
-        }
-    }
-    let s = size / (hi - lo).max_element();
-    let mid = (lo + hi) * 0.5;
-    tris.iter()
-        .map(|t| t.map(|v| ((v - mid) * s + centre).as_vec3()))
-        .collect()
-}
 
 fn uniform(r: &mut impl Rng) -> f64 {
     (r.next_u64() >> 11) as f64 / (1u64 << 53) as f64

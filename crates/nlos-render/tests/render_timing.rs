@@ -6,7 +6,8 @@
 use glam::{DVec3, Vec3};
 use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};
 use nlos_render::*;
-use std::path::PathBuf;
+
+mod common;
 
 /// CPU seconds used by this process so far (user + system), from /proc/self/stat.
 fn cpu_seconds() -> f64 {
@@ -28,55 +29,10 @@ fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
         .unwrap_or(d)
 }
 
+/// The bunny as in scenes/bunny.json: largest extent 0.6 m, bbox centre at (0, 0, 0.5).
 fn bunny() -> Option<Vec<[Vec3; 3]>> {
-    let dir = std::env::var_os("NLOS_MESHES")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/meshes")
-        });
-    let p = dir.join("stanford-bunny.obj");
-    if !p.is_file() {
-        eprintln!("SKIPPED: {} not found", p.display());
-        return None;
-    }
-    let (models, _) = tobj::load_obj(
-        &p,
-        &tobj::LoadOptions {
-            triangulate: true,
-            single_index: true,
-            ..Default::default()
-        },
-    )
-    .ok()?;
-    let mut tris = Vec::new();
-    for m in &models {
-        let q = &m.mesh.positions;
-        let v = |i: u32| {
-            DVec3::new(
-                q[3 * i as usize] as f64,
-                q[3 * i as usize + 1] as f64,
-                q[3 * i as usize + 2] as f64,
-            )
-        };
-        for f in m.mesh.indices.chunks_exact(3) {
-            tris.push([v(f[0]), v(f[1]), v(f[2])]);
-        }
-    }
-    let (mut lo, mut hi) = (DVec3::splat(f64::MAX), DVec3::splat(f64::MIN));
-    for t in &tris {
-        for &v in t {
-            lo = lo.min(v);
-            hi = hi.max(v);
-        }
-    }
-    // Largest extent 0.6 m, bbox centre at (0, 0, 0.5).
-    let s = 0.6 / (hi - lo).max_element();
-    let mid = (lo + hi) * 0.5;
-    Some(
-        tris.iter()
-            .map(|t| t.map(|v| ((v - mid) * s + DVec3::new(0.0, 0.0, 0.5)).as_vec3()))
-            .collect(),
-    )
+    common::mesh_file("stanford-bunny.obj")
+        .map(|p| common::load(&p, 0.6, DVec3::new(0.0, 0.0, 0.5)))
 }
 
 pub fn bunny_job(method: Method, grid: usize) -> Option<RenderJob> {

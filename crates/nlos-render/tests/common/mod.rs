@@ -105,3 +105,42 @@ pub fn quiet(_: u64, _: u64) {}
 pub fn rel(a: f64, b: f64) -> f64 {
     (a - b).abs() / b.abs()
 }
+
+/// A mesh from `$NLOS_MESHES` or `../shared/meshes`; `None` (with the reason) when the
+/// folder is absent, which is an error under CI.
+pub fn mesh_file(name: &str) -> Option<std::path::PathBuf> {
+    let dir = match std::env::var_os("NLOS_MESHES") {
+        Some(d) => std::path::PathBuf::from(d),
+        None => std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/meshes"),
+    };
+    let p = dir.join(name);
+    if p.is_file() {
+        Some(p)
+    } else {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI must have the mesh {}",
+            p.display()
+        );
+        eprintln!("SKIPPED: mesh {} not found (set NLOS_MESHES)", p.display());
+        None
+    }
+}
+
+/// A mesh through the scene loader's own reader, scaled so its largest extent is `size`
+/// m and its bounding-box centre is `centre`.
+pub fn load(path: &std::path::Path, size: f64, centre: DVec3) -> Vec<[Vec3; 3]> {
+    let tris = nlos_render::scene::load_mesh(path).expect("mesh");
+    let (mut lo, mut hi) = (DVec3::splat(f64::MAX), DVec3::splat(f64::MIN));
+    for t in &tris {
+        for &v in t {
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+    }
+    let s = size / (hi - lo).max_element();
+    let mid = (lo + hi) * 0.5;
+    tris.iter()
+        .map(|t| t.map(|v| ((v - mid) * s + centre).as_vec3()))
+        .collect()
+}
