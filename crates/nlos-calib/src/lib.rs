@@ -14,6 +14,8 @@
 //!   time zero) against the path lengths, covariance from the Jacobian.
 //! * **Γ map and z_max** ([`gamma_from_direct`], [`z_max`]): Eq. S14 from the
 //!   direct-return counts, Eq. S17 with the area Jacobian S16 leaves out.
+//! * **Wall mis-calibration** ([`miscal`]): the wall rotated about the scanner (the
+//!   supplement's Fig. S3 ablation), and the scan-point displacement it causes.
 //! * **[`calibrate`]** ties these together into a serialisable [`Calibration`]
 //!   (`calibration.json`).
 //!
@@ -54,6 +56,7 @@ mod calibration;
 mod error;
 pub mod gamma;
 pub mod jitter;
+pub mod miscal;
 pub mod optim;
 pub mod peak;
 pub mod synth;
