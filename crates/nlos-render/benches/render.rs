@@ -107,26 +107,52 @@ fn benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("bunny");
     g.sample_size(10);
 
-    // Raw shadow rays: surface points to wall points, single-threaded.
-    let occ = Occluders::build(&tris);
+    // Raw shadow rays: surface points to wall points, single-threaded, through the
+    // bunny-only BVH (obvhs's raw throughput on this workload), through one BVH holding
+    // the wall too (the renderer before the wall plane), through the renderer's structure
+    // (wall behind its plane, out of the way), and the same traced wall → surface.
+    let wall = job(
+        &tris,
+        Method::MonteCarlo {
+            samples_per_point: 1,
+            max_bounces: 1,
+        },
+        1,
+    )
+    .wall;
+    let mut with_wall = tris.clone();
+    with_wall.extend(wall.triangles());
     let n_rays = 200_000u64;
     g.throughput(Throughput::Elements(n_rays));
-    g.bench_function("shadow_rays", |b| {
-        b.iter(|| {
-            let mut vis = 0u32;
-            for i in 0..n_rays as usize {
-                let t = tris[(i * 7919) % tris.len()];
-                let p = (t[0].as_dvec3() + t[1].as_dvec3() + t[2].as_dvec3()) / 3.0;
-                let s = DVec3::new(
-                    ((i % 64) as f64 / 63.0 - 0.5) * 0.8,
-                    ((i / 64 % 64) as f64 / 63.0 - 0.5) * 0.8,
-                    0.0,
-                );
-                vis += u32::from(occ.visible(p, s));
-            }
-            vis
-        })
-    });
+    let shadow = |occ: &Occluders, reversed: bool| {
+        let mut vis = 0u32;
+        for i in 0..n_rays as usize {
+            let t = tris[(i * 7919) % tris.len()];
+            let p = (t[0].as_dvec3() + t[1].as_dvec3() + t[2].as_dvec3()) / 3.0;
+            let s = DVec3::new(
+                ((i % 64) as f64 / 63.0 - 0.5) * 0.8,
+                ((i / 64 % 64) as f64 / 63.0 - 0.5) * 0.8,
+                0.0,
+            );
+            vis += u32::from(if reversed {
+                occ.visible(s, p)
+            } else {
+                occ.visible(p, s)
+            });
+        }
+        vis
+    };
+    let bunny_only = Occluders::build(&tris);
+    let one_bvh = Occluders::build(&with_wall);
+    let planar = Occluders::build_with_plane(&with_wall, wall.centre, wall.normal);
+    for (name, occ, rev) in [
+        ("shadow_rays", &bunny_only, false),
+        ("shadow_rays_wall_in_bvh", &one_bvh, false),
+        ("shadow_rays_wall_plane", &planar, false),
+        ("shadow_rays_wall_plane_reversed", &planar, true),
+    ] {
+        g.bench_function(name, |b| b.iter(|| shadow(occ, rev)));
+    }
 
     // Whole renders, 4 × 4 points; throughput in shadow rays (deterministic) or paths (MC).
     let det = Method::Deterministic {
@@ -141,7 +167,10 @@ fn benches(c: &mut Criterion) {
         ("deterministic_shadow_rays", Visibility::ShadowRays),
     ] {
         let j = job(&tris, det, 4);
-        let opts = RenderOptions { visibility: vis };
+        let opts = RenderOptions {
+            visibility: vis,
+            ..Default::default()
+        };
         let probe = render_with(&j, &opts, &|_, _| {}).expect("render");
         g.throughput(Throughput::Elements(
             probe.stats.shadow_rays + probe.stats.depth_map_decisions,

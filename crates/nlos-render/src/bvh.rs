@@ -1,9 +1,16 @@
 //! Shadow-ray visibility v(p; l, s) of Eq. S13/S15 over all geometry, wall included.
 //!
-//! An obvhs compressed-wide BVH (CWBVH, `very_slow_build`) over every triangle of the
-//! scene. The triangles are stored in the BVH's `primitive_indices` order, so the ids the
-//! traversal hands out index them directly (with spatial pre-splits an input triangle can
-//! appear more than once, which is harmless for occlusion queries).
+//! Obvhs compressed-wide BVHs (CWBVH, `very_slow_build`). The triangles are stored in each
+//! BVH's `primitive_indices` order, so the ids the traversal hands out index them directly
+//! (with spatial pre-splits an input triangle can appear more than once, which is harmless
+//! for occlusion queries).
+//!
+//! With a relay-wall plane ([`Occluders::build_with_plane`]) the triangles lying wholly on
+//! or behind the plane (the wall's own two triangles, 1e-5 m behind it) go into a second
+//! BVH that a segment is tested against only when it can reach behind the plane. Every
+//! visibility query of the integrators joins a hidden point in front of the wall to a wall
+//! point, so it never can: the wall's huge triangles, whose bounding box every such
+//! segment enters, are out of the shadow rays' way (BENCHMARKS.md has the speed-up).
 
 use glam::{DVec3, Vec3, Vec3A};
 use obvhs::{
@@ -18,11 +25,63 @@ pub const SHADOW_EPS_M: f64 = 1e-4;
 /// Relative part of the shadow-ray offset (f32 vertices carry ~1e-7 relative error).
 pub const SHADOW_EPS_REL: f64 = 1e-5;
 
-/// The occlusion structure.
-pub struct Occluders {
-    bvh: Option<CwBvh>,
+/// One BVH over a subset of the input triangles.
+struct Part {
+    bvh: CwBvh,
     /// Triangles in `bvh.primitive_indices` order.
     tris: Vec<Triangle>,
+    /// Input index of every BVH primitive, in `bvh.primitive_indices` order.
+    ids: Vec<u32>,
+}
+
+impl Part {
+    fn build(input: &[Triangle], ids: Vec<u32>) -> Option<Self> {
+        if ids.is_empty() {
+            return None;
+        }
+        let sub: Vec<Triangle> = ids.iter().map(|&i| input[i as usize]).collect();
+        let bvh = build_cwbvh_from_tris(
+            &sub,
+            BvhBuildParams::very_slow_build(),
+            &mut Duration::default(),
+        );
+        let tris = bvh
+            .primitive_indices
+            .iter()
+            .map(|&i| sub[i as usize])
+            .collect();
+        let ids = bvh
+            .primitive_indices
+            .iter()
+            .map(|&i| ids[i as usize])
+            .collect();
+        Some(Self { bvh, tris, ids })
+    }
+
+    #[inline]
+    fn miss(&self, ray: Ray) -> bool {
+        let tris = &self.tris;
+        self.bvh
+            .ray_traverse_miss(ray, |r, id| tris[id].intersect(r))
+    }
+
+    fn closest(&self, ray: Ray) -> Option<(usize, f32)> {
+        let mut hit = obvhs::ray::RayHit::none();
+        let tris = &self.tris;
+        self.bvh
+            .ray_traverse(ray, &mut hit, |r, id| tris[id].intersect(r))
+            .then(|| (self.ids[hit.primitive_id as usize] as usize, hit.t))
+    }
+}
+
+/// The occlusion structure.
+pub struct Occluders {
+    /// Triangles with a vertex in front of the plane (all of them without a plane).
+    front: Option<Part>,
+    /// Triangles wholly on or behind the plane.
+    back: Option<Part>,
+    /// A point of the plane and its unit normal (toward the scene).
+    plane: Option<(DVec3, DVec3)>,
     /// The input triangles in input order, for brute-force reference queries.
     input: Vec<Triangle>,
 }
@@ -36,29 +95,36 @@ fn to_tri(t: &[Vec3; 3]) -> Triangle {
 }
 
 impl Occluders {
-    /// Builds the BVH over `triangles` (any winding, any role).
+    /// One BVH over `triangles` (any winding, any role).
     pub fn build(triangles: &[[Vec3; 3]]) -> Self {
         let input: Vec<Triangle> = triangles.iter().map(to_tri).collect();
-        if input.is_empty() {
-            return Self {
-                bvh: None,
-                tris: Vec::new(),
-                input,
-            };
-        }
-        let bvh = build_cwbvh_from_tris(
-            &input,
-            BvhBuildParams::very_slow_build(),
-            &mut Duration::default(),
-        );
-        let tris = bvh
-            .primitive_indices
-            .iter()
-            .map(|&i| input[i as usize])
-            .collect();
+        let front = Part::build(&input, (0..input.len() as u32).collect());
         Self {
-            bvh: Some(bvh),
-            tris,
+            front,
+            back: None,
+            plane: None,
+            input,
+        }
+    }
+
+    /// As [`Occluders::build`], with the triangles wholly on or behind the plane through
+    /// `point` with normal `normal` (the relay wall's) in a BVH of their own, traversed
+    /// only by segments that reach behind the plane. Same answers as [`Occluders::build`].
+    pub fn build_with_plane(triangles: &[[Vec3; 3]], point: DVec3, normal: DVec3) -> Self {
+        let input: Vec<Triangle> = triangles.iter().map(to_tri).collect();
+        let n = normal.normalize();
+        let (mut front, mut back) = (Vec::new(), Vec::new());
+        for (i, t) in triangles.iter().enumerate() {
+            if t.iter().all(|v| n.dot(v.as_dvec3() - point) <= 0.0) {
+                back.push(i as u32);
+            } else {
+                front.push(i as u32);
+            }
+        }
+        Self {
+            front: Part::build(&input, front),
+            back: Part::build(&input, back),
+            plane: Some((point, n)),
             input,
         }
     }
@@ -86,14 +152,34 @@ impl Occluders {
         ))
     }
 
+    /// Whether the open segment a–b can meet a triangle wholly on or behind the plane:
+    /// not when both ends are on the front side and one of them strictly.
+    #[inline]
+    fn reaches_back(&self, a: DVec3, b: DVec3) -> bool {
+        match self.plane {
+            None => true,
+            Some((o, n)) => {
+                let (da, db) = (n.dot(a - o), n.dot(b - o));
+                !(da >= 0.0 && db >= 0.0 && da.max(db) > 0.0)
+            }
+        }
+    }
+
     /// True when nothing blocks the open segment between `a` and `b` (early-out query).
     #[inline]
     pub fn visible(&self, a: DVec3, b: DVec3) -> bool {
-        let (Some(bvh), Some(ray)) = (&self.bvh, Self::segment(a, b)) else {
+        let Some(ray) = Self::segment(a, b) else {
             return true;
         };
-        let tris = &self.tris;
-        bvh.ray_traverse_miss(ray, |r, id| tris[id].intersect(r))
+        if let Some(f) = &self.front {
+            if !f.miss(ray) {
+                return false;
+            }
+        }
+        match &self.back {
+            Some(k) if self.reaches_back(a, b) => k.miss(ray),
+            _ => true,
+        }
     }
 
     /// Reference: the same query by testing every triangle.
@@ -109,21 +195,49 @@ impl Occluders {
     /// Closest hit along a ray from `origin` in unit direction `dir`, beyond `tmin`:
     /// `(input triangle index, distance)`.
     pub fn closest_hit(&self, origin: DVec3, dir: DVec3, tmin: f64) -> Option<(usize, f64)> {
-        let bvh = self.bvh.as_ref()?;
         let ray = Ray::new(
             origin.as_vec3a(),
             dir.as_vec3a(),
             tmin as f32,
             f32::INFINITY,
         );
-        let mut hit = obvhs::ray::RayHit::none();
-        let tris = &self.tris;
-        if bvh.ray_traverse(ray, &mut hit, |r, id| tris[id].intersect(r)) {
-            let id = bvh.primitive_indices[hit.primitive_id as usize] as usize;
-            Some((id, hit.t as f64))
-        } else {
-            None
+        let f = self.front.as_ref().and_then(|p| p.closest(ray));
+        // Leaving the front side away from the plane, the ray cannot reach behind it.
+        let away = self
+            .plane
+            .is_some_and(|(o, n)| n.dot(origin - o) > 0.0 && n.dot(dir) >= 0.0);
+        let b = match &self.back {
+            Some(p) if !away => p.closest(ray),
+            _ => None,
+        };
+        let best = match (f, b) {
+            (Some(x), Some(y)) => Some(if y.1 < x.1 { y } else { x }),
+            (x, y) => x.or(y),
+        };
+        best.map(|(id, t)| (id, t as f64))
+    }
+
+    /// Reference: [`Occluders::closest_hit`] by testing every triangle.
+    pub fn closest_hit_brute_force(
+        &self,
+        origin: DVec3,
+        dir: DVec3,
+        tmin: f64,
+    ) -> Option<(usize, f64)> {
+        let ray = Ray::new(
+            origin.as_vec3a(),
+            dir.as_vec3a(),
+            tmin as f32,
+            f32::INFINITY,
+        );
+        let mut best: Option<(usize, f32)> = None;
+        for (i, t) in self.input.iter().enumerate() {
+            let d = t.intersect(&ray);
+            if d.is_finite() && best.is_none_or(|b| d < b.1) {
+                best = Some((i, d));
+            }
         }
+        best.map(|(id, t)| (id, t as f64))
     }
 }
 

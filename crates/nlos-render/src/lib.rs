@@ -14,4 +14,6 @@ mod montecarlo;
 mod render;
 
 pub use error::RenderError;
-pub use render::{render, render_with, RenderOptions, RenderOutput, RenderStats, Visibility};
+pub use render::{
+    render, render_with, RenderOptions, RenderOutput, RenderStats, Sampling, Visibility,
+};

@@ -18,7 +18,7 @@
 //!   connection to s adds f(p_k) (ω_p→s·n_p)(ω_s→p·n_s) v / |p_k−s|² at path
 //!   |p1−l| + Σ|p_i−p_i+1| + |s−p_k|. The single-bounce part is also kept separately.
 
-use crate::render::{Accumulator, Pair, Prepared, TransientResult};
+use crate::render::{Accumulator, Pair, Prepared, Sampling, TransientResult};
 use glam::DVec3;
 use nlos_core::rng;
 use rand::Rng;
@@ -59,19 +59,126 @@ fn basis(n: DVec3) -> (DVec3, DVec3) {
     )
 }
 
+/// Stratified replicates per transient (fewer when there are fewer samples).
+pub const REPLICATES: u64 = 16;
+
+/// The per-transient sampling state shared by both sampling plans.
+struct Sampler<'p, 'a, R: Rng> {
+    prep: &'p Prepared<'a>,
+    pair: Pair,
+    cdf: Vec<f64>,
+    a_total: f64,
+    multi: bool,
+    max_bounces: u32,
+    rng: R,
+    acc: Accumulator,
+    single: Option<Accumulator>,
+    sb: SampleBins,
+    rays: u64,
+    cont_rays: u64,
+}
+
+impl<R: Rng> Sampler<'_, '_, R> {
+    /// One area sample: the triangle holding CDF position `x` ∈ [0, A_total) (∝ area),
+    /// then the uniform point (u1, u2) on it (√-parametrisation). Deposits the sample's
+    /// estimate, leaves its per-bin parts in `sb` and returns its total.
+    fn sample(&mut self, x: f64, u1: f64, u2: f64) -> f64 {
+        let prep = self.prep;
+        let pair = self.pair;
+        let (t0, inv_bin) = (prep.time.t_start_m, 1.0 / prep.time.bin_width_m);
+        self.sb.list.clear();
+        let mut sample_total = 0.0;
+        let ti = self
+            .cdf
+            .partition_point(|&c| c <= x)
+            .min(self.cdf.len() - 1);
+        let tri = &prep.hidden[ti];
+        let su = u1.sqrt();
+        let p = tri.v[0] * (1.0 - su) + tri.v[1] * (su * (1.0 - u2)) + tri.v[2] * (su * u2);
+        // Two-sided: the normal facing l.
+        let n = if tri.n.dot(pair.l - p) >= 0.0 {
+            tri.n
+        } else {
+            -tri.n
+        };
+        let vis_on = prep.terms.visibility;
+        // Single bounce: Γ f g v A_total.
+        let w = pair.gamma * prep.integrand(&pair, p, n, &tri.material) * self.a_total;
+        let mut lit: Option<bool> = None;
+        if w > 0.0 {
+            let vl = !vis_on || {
+                self.rays += 1;
+                prep.occ.visible(p, pair.l)
+            };
+            lit = Some(vl);
+            let vs = vl
+                && (pair.same_point || !vis_on || {
+                    self.rays += 1;
+                    prep.occ.visible(p, pair.s)
+                });
+            if vs {
+                let u = (prep.path(&pair, p) - t0) * inv_bin;
+                let sb = &mut self.sb;
+                self.acc.deposit_tent(u, w, &mut |i, x| sb.push(i, x));
+                if let Some(s) = self.single.as_mut() {
+                    s.deposit_tent(u, w, &mut |_, _| {});
+                }
+                sample_total += w;
+            }
+        }
+        if self.multi {
+            let cos_l = (p - pair.l).normalize().dot(pair.nl);
+            if cos_l > 0.0 && n.dot(pair.l - p) > 0.0 {
+                let is_lit = match lit {
+                    Some(v) => v,
+                    None => {
+                        !vis_on || {
+                            self.rays += 1;
+                            prep.occ.visible(p, pair.l)
+                        }
+                    }
+                };
+                if is_lit {
+                    sample_total += continue_path(
+                        prep,
+                        &pair,
+                        p,
+                        n,
+                        ti,
+                        self.a_total,
+                        self.max_bounces,
+                        &mut self.rng,
+                        &mut self.acc,
+                        &mut self.sb,
+                        &mut self.rays,
+                        &mut self.cont_rays,
+                    );
+                }
+            }
+        }
+        sample_total
+    }
+}
+
 /// Eq. S13 for transient `k` by Monte Carlo.
+///
+/// [`Sampling::Independent`]: i.i.d. samples, standard errors from the per-sample sums of
+/// x and x². [`Sampling::Stratified`]: the samples form up to [`REPLICATES`] independent
+/// replicates, each a stratified sample of the area CDF (replicate r of n_r samples puts
+/// sample i at x = (i + ξ)/n_r · A_total; the hidden triangles are in Morton order, so a
+/// stratum is a small patch of surface). Each replicate is unbiased, the estimate is the
+/// mean over all samples, and the standard errors come from the spread of the replicate
+/// means: se² = Σ_r (m_r − m̄)² / (R (R − 1)) (equal-size replicates; sizes differ by at
+/// most one sample).
 pub(crate) fn render_transient(
     prep: &Prepared,
     k: usize,
     spp: u64,
     max_bounces: u32,
+    sampling: Sampling,
 ) -> TransientResult {
-    let pair = prep.pair(k);
-    let time = prep.time;
-    let bins = time.bins;
-    let mut rng = rng::stream(prep.seed, rng::domain::PATH_SAMPLING, k as u64);
+    let bins = prep.time.bins;
     let multi = prep.terms.interreflection && max_bounces >= 2;
-
     // Area CDF over hidden triangles.
     let mut cdf = Vec::with_capacity(prep.hidden.len());
     let mut a_total = 0.0;
@@ -79,123 +186,23 @@ pub(crate) fn render_transient(
         a_total += t.area;
         cdf.push(a_total);
     }
-    let mut acc = Accumulator::new(bins);
-    let mut single = multi.then(|| Accumulator::new(bins));
-    let mut sum2 = vec![0.0f64; bins];
-    let (mut tot1, mut tot2) = (0.0f64, 0.0f64);
-    let mut sb = SampleBins {
-        list: Vec::with_capacity(16),
+    let mut s = Sampler {
+        prep,
+        pair: prep.pair(k),
+        cdf,
+        a_total,
+        multi,
+        max_bounces,
+        rng: rng::stream(prep.seed, rng::domain::PATH_SAMPLING, k as u64),
+        acc: Accumulator::new(bins),
+        single: multi.then(|| Accumulator::new(bins)),
+        sb: SampleBins {
+            list: Vec::with_capacity(16),
+        },
+        rays: 0,
+        cont_rays: 0,
     };
-    let (mut rays, mut cont_rays) = (0u64, 0u64);
-    let inv_bin = 1.0 / time.bin_width_m;
-    let t0 = time.t_start_m;
-
-    let mut draws: Vec<(f64, f64, f64)> = Vec::with_capacity(BATCH as usize);
-    if a_total > 0.0 {
-        let mut remaining = spp;
-        while remaining > 0 {
-            let batch = remaining.min(BATCH);
-            remaining -= batch;
-            // Draw the batch's triangle choices and points first, then visit them in
-            // triangle order (the triangles are spatially sorted): the same i.i.d. samples,
-            // coherent memory access and shadow rays.
-            draws.clear();
-            for _ in 0..batch {
-                let x = uniform(&mut rng) * a_total;
-                draws.push((x, uniform(&mut rng), uniform(&mut rng)));
-            }
-            draws.sort_by(|a, b| a.0.total_cmp(&b.0));
-            for &(x, u1, u2) in &draws {
-                sb.list.clear();
-                let mut sample_total = 0.0;
-                // Triangle ∝ area, then a uniform point (√-parametrisation).
-                let ti = cdf.partition_point(|&c| c <= x).min(cdf.len() - 1);
-                let tri = &prep.hidden[ti];
-                let su = u1.sqrt();
-                let p = tri.v[0] * (1.0 - su) + tri.v[1] * (su * (1.0 - u2)) + tri.v[2] * (su * u2);
-                // Two-sided: the normal facing l.
-                let n = if tri.n.dot(pair.l - p) >= 0.0 {
-                    tri.n
-                } else {
-                    -tri.n
-                };
-                let vis_on = prep.terms.visibility;
-                // Single bounce: Γ f g v A_total.
-                let w = pair.gamma * prep.integrand(&pair, p, n, &tri.material) * a_total;
-                let mut lit: Option<bool> = None;
-                if w > 0.0 {
-                    let vl = !vis_on || {
-                        rays += 1;
-                        prep.occ.visible(p, pair.l)
-                    };
-                    lit = Some(vl);
-                    let vs = vl
-                        && (pair.same_point || !vis_on || {
-                            rays += 1;
-                            prep.occ.visible(p, pair.s)
-                        });
-                    if vs {
-                        let u = (prep.path(&pair, p) - t0) * inv_bin;
-                        acc.deposit_tent(u, w, &mut |i, x| sb.push(i, x));
-                        if let Some(s) = single.as_mut() {
-                            s.deposit_tent(u, w, &mut |_, _| {});
-                        }
-                        sample_total += w;
-                    }
-                }
-                if multi {
-                    let cos_l = (p - pair.l).normalize().dot(pair.nl);
-                    if cos_l > 0.0 && n.dot(pair.l - p) > 0.0 {
-                        let is_lit = match lit {
-                            Some(v) => v,
-                            None => {
-                                !vis_on || {
-                                    rays += 1;
-                                    prep.occ.visible(p, pair.l)
-                                }
-                            }
-                        };
-                        if is_lit {
-                            sample_total += continue_path(
-                                prep,
-                                &pair,
-                                p,
-                                n,
-                                ti,
-                                a_total,
-                                max_bounces,
-                                &mut rng,
-                                &mut acc,
-                                &mut sb,
-                                &mut rays,
-                                &mut cont_rays,
-                            );
-                        }
-                    }
-                }
-                for &(i, x) in &sb.list {
-                    if i >= 0 && (i as usize) < bins {
-                        sum2[i as usize] += x * x;
-                    }
-                }
-                tot1 += sample_total;
-                tot2 += sample_total * sample_total;
-            }
-        }
-    }
-
-    // Means: divide sums by N; standard errors from the second moments.
     let nf = spp as f64;
-    let scale = 1.0 / nf;
-    for v in acc.bins.iter_mut() {
-        *v *= scale;
-    }
-    acc.before *= scale;
-    acc.after *= scale;
-    let three_bounce = single.map(|mut s| {
-        s.bins.iter_mut().for_each(|v| *v *= scale);
-        s.bins
-    });
     let se_of = |mean: f64, s2: f64| {
         if spp < 2 {
             0.0
@@ -203,20 +210,107 @@ pub(crate) fn render_transient(
             ((s2 / nf - mean * mean).max(0.0) / (nf - 1.0)).sqrt()
         }
     };
-    let std_error = acc
-        .bins
-        .iter()
-        .zip(&sum2)
-        .map(|(&m, &s2)| se_of(m, s2))
-        .collect();
-    let total_std_error = se_of(tot1 / nf, tot2);
+    let (std_error, total_std_error): (Vec<f64>, f64) = match sampling {
+        Sampling::Independent => {
+            let mut sum2 = vec![0.0f64; bins];
+            let (mut tot1, mut tot2) = (0.0f64, 0.0f64);
+            let mut draws: Vec<(f64, f64, f64)> = Vec::with_capacity(BATCH as usize);
+            let mut remaining = if a_total > 0.0 { spp } else { 0 };
+            while remaining > 0 {
+                let batch = remaining.min(BATCH);
+                remaining -= batch;
+                // Draw the batch's triangle choices and points first, then visit them in
+                // triangle order (the triangles are spatially sorted): the same i.i.d.
+                // samples, coherent memory access and shadow rays.
+                draws.clear();
+                for _ in 0..batch {
+                    let x = uniform(&mut s.rng) * a_total;
+                    draws.push((x, uniform(&mut s.rng), uniform(&mut s.rng)));
+                }
+                draws.sort_by(|a, b| a.0.total_cmp(&b.0));
+                for &(x, u1, u2) in &draws {
+                    let sample_total = s.sample(x, u1, u2);
+                    for &(i, x) in &s.sb.list {
+                        if i >= 0 && (i as usize) < bins {
+                            sum2[i as usize] += x * x;
+                        }
+                    }
+                    tot1 += sample_total;
+                    tot2 += sample_total * sample_total;
+                }
+            }
+            let means = s.acc.bins.iter().map(|&v| v * (1.0 / nf));
+            (
+                means.zip(&sum2).map(|(m, &s2)| se_of(m, s2)).collect(),
+                se_of(tot1 / nf, tot2),
+            )
+        }
+        Sampling::Stratified => {
+            let r = REPLICATES.min(spp).max(1);
+            // Per replicate: its per-bin sums, then Σ_r m_r and Σ_r m_r² per bin.
+            let mut rep = Accumulator::new(bins);
+            let (mut m1, mut m2) = (vec![0.0f64; bins], vec![0.0f64; bins]);
+            let (mut t1, mut t2) = (0.0f64, 0.0f64);
+            for ri in 0..r {
+                let n_r = spp / r + u64::from(ri < spp % r);
+                let mut total = 0.0;
+                rep.bins.iter_mut().for_each(|v| *v = 0.0);
+                let inv_n = 1.0 / n_r as f64;
+                for i in 0..n_r {
+                    if a_total <= 0.0 {
+                        break;
+                    }
+                    let x = ((i as f64 + uniform(&mut s.rng)) * inv_n * a_total).min(a_total);
+                    let (u1, u2) = (uniform(&mut s.rng), uniform(&mut s.rng));
+                    total += s.sample(x, u1, u2);
+                    for &(i, x) in &s.sb.list {
+                        if i >= 0 && (i as usize) < bins {
+                            rep.bins[i as usize] += x;
+                        }
+                    }
+                }
+                for ((a, b), &v) in m1.iter_mut().zip(m2.iter_mut()).zip(&rep.bins) {
+                    let m = v * inv_n;
+                    *a += m;
+                    *b += m * m;
+                }
+                t1 += total * inv_n;
+                t2 += (total * inv_n).powi(2);
+            }
+            let rf = r as f64;
+            let se_r = |a: f64, b: f64| {
+                if r < 2 {
+                    0.0
+                } else {
+                    ((b - a * a / rf).max(0.0) / (rf * (rf - 1.0))).sqrt()
+                }
+            };
+            (
+                m1.iter().zip(&m2).map(|(&a, &b)| se_r(a, b)).collect(),
+                se_r(t1, t2),
+            )
+        }
+    };
+
+    // Means: divide sums by N.
+    let scale = 1.0 / nf;
+    let mut acc = s.acc;
+    for v in acc.bins.iter_mut() {
+        *v *= scale;
+    }
+    acc.before *= scale;
+    acc.after *= scale;
+    let three_bounce = s.single.map(|mut a| {
+        a.bins.iter_mut().for_each(|v| *v *= scale);
+        a.bins
+    });
     TransientResult {
         acc,
         three_bounce,
         std_error: Some(std_error),
         total_std_error,
-        shadow_rays: rays,
-        continuation_rays: cont_rays,
+        shadow_rays: s.rays,
+        continuation_rays: s.cont_rays,
         paths: spp,
         depth_map_decisions: 0,
     }

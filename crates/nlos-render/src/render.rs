@@ -92,17 +92,32 @@ pub enum Visibility {
     DepthMap { resolution: usize },
 }
 
+/// How the Monte Carlo integrator places its samples on the hidden surfaces (both are
+/// unbiased estimators of Eq. S13 with area sampling, pdf_A = 1/A_total).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Sampling {
+    /// Independent samples; standard errors from the per-sample second moments.
+    #[default]
+    Independent,
+    /// Stratified along the (Morton-ordered) area CDF in independent replicates; standard
+    /// errors from the spread of the replicates (see `montecarlo::render_transient`).
+    /// Far less noise per sample on smooth surfaces (BENCHMARKS.md).
+    Stratified,
+}
+
 /// Implementation choices that do not change the physics (beyond the accuracy of the
-/// fast visibility path).
+/// fast visibility path and the noise of the Monte Carlo estimate).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RenderOptions {
     pub visibility: Visibility,
+    pub sampling: Sampling,
 }
 
 impl Default for RenderOptions {
     fn default() -> Self {
         Self {
             visibility: Visibility::DepthMap { resolution: 512 },
+            sampling: Sampling::Independent,
         }
     }
 }
@@ -156,7 +171,13 @@ fn render_in_pool(
                 Method::MonteCarlo {
                     samples_per_point,
                     max_bounces,
-                } => crate::montecarlo::render_transient(&prep, k, samples_per_point, max_bounces),
+                } => crate::montecarlo::render_transient(
+                    &prep,
+                    k,
+                    samples_per_point,
+                    max_bounces,
+                    options.sampling,
+                ),
             };
             let d = done.fetch_add(1, Ordering::Relaxed) + 1;
             progress(d, total);
@@ -414,13 +435,14 @@ impl<'a> Prepared<'a> {
                 material,
             });
         }
-        // The relay wall always occludes (it sits 1e-5 m behind its plane).
+        // The relay wall always occludes (it sits 1e-5 m behind its plane, in the BVH part
+        // that only segments reaching behind the plane traverse).
         for t in job.wall.triangles() {
             bvh_tris.push(t);
             hidden_of_input.push(u32::MAX);
         }
         sort_spatially(&mut hidden, &mut hidden_of_input);
-        let occ = Occluders::build(&bvh_tris);
+        let occ = Occluders::build_with_plane(&bvh_tris, job.wall.centre, job.wall.normal);
         let pairs = (0..empty.n_transients()).map(|k| empty.pair(k)).collect();
         let gamma = gamma_per_sensor(job)?;
         let occluder_tris = match visibility {

@@ -323,6 +323,7 @@ pub fn linear_confocal(job: &RenderJob) -> Result<Capture, RenderError> {
     let j = linear_confocal_job(job)?;
     let opts = RenderOptions {
         visibility: Visibility::ShadowRays,
+        ..Default::default()
     };
     Ok(render_with(&j, &opts, &|_, _| {})?.transient)
 }

@@ -310,6 +310,18 @@ fn flat_tilted_plane_gives_a_smooth_transient_not_a_comb() {
 
 #[test]
 fn same_seed_same_bits_at_any_thread_count() {
+    same_bits_at_any_thread_count(&RenderOptions::default());
+}
+
+#[test]
+fn stratified_sampling_same_bits_at_any_thread_count() {
+    same_bits_at_any_thread_count(&RenderOptions {
+        sampling: Sampling::Stratified,
+        ..Default::default()
+    });
+}
+
+fn same_bits_at_any_thread_count(opts: &RenderOptions) {
     let mut g = lambert(square(
         DVec3::new(0.0, 0.0, 0.5),
         DVec3::new(0.2, 0.1, 1.0),
@@ -338,9 +350,9 @@ fn same_seed_same_bits_at_any_thread_count() {
         let mut j = job(g.clone(), CaptureMode::Confocal, &s, &s, time, method);
         j.settings.terms.interreflection = matches!(method, Method::MonteCarlo { .. });
         j.settings.threads = 1;
-        let a = render(&j, &quiet).expect("render");
+        let a = render_with(&j, opts, &quiet).expect("render");
         j.settings.threads = 2;
-        let b = render(&j, &quiet).expect("render");
+        let b = render_with(&j, opts, &quiet).expect("render");
         assert!(a.transient.total() > 0.0);
         assert_eq!(a.transient.data, b.transient.data);
         assert_eq!(
@@ -357,7 +369,7 @@ fn same_seed_same_bits_at_any_thread_count() {
         // Another seed changes Monte Carlo output.
         if matches!(method, Method::MonteCarlo { .. }) {
             j.settings.seed += 1;
-            let c = render(&j, &quiet).expect("render");
+            let c = render_with(&j, opts, &quiet).expect("render");
             assert_ne!(a.transient.data, c.transient.data);
         }
     }

@@ -1,7 +1,8 @@
 //! Timing of the supplement's bunny scene (scenes/bunny.json geometry): 69k triangles,
 //! a 64 × 64 confocal grid over 0.8 m, 2048 bins of 4 ps. Ignored by default; run with
 //! `cargo test --release -p nlos-render --test render_timing -- --ignored --nocapture`
-//! (`NLOS_GRID`, `NLOS_SPP`, `NLOS_FOOTPRINT`, `NLOS_SA` override the defaults).
+//! (`NLOS_GRID`, `NLOS_SPP`, `NLOS_FOOTPRINT`, `NLOS_SA`, `NLOS_SAMPLING=stratified`
+//! override the defaults).
 
 use glam::{DVec3, Vec3};
 use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};
@@ -107,13 +108,21 @@ fn time_bunny_64x64() {
                 resolution: env_or("NLOS_MAP_RES", 512usize),
             },
         };
+        let sampling = sampling_from_env();
         let cpu0 = cpu_seconds();
-        let out =
-            render_with(&job, &RenderOptions { visibility: vis }, &|_, _| {}).expect("render");
+        let out = render_with(
+            &job,
+            &RenderOptions {
+                visibility: vis,
+                sampling,
+            },
+            &|_, _| {},
+        )
+        .expect("render");
         let cpu = cpu_seconds() - cpu0;
         let st = &out.stats;
         eprintln!(
-            "{name} {grid}x{grid} ({vis:?}): {:.2} s wall, {cpu:.2} s CPU (BVH {:.2} s), {} shadow rays ({:.2} M rays/s wall), \
+            "{name} {grid}x{grid} ({vis:?}, {sampling:?}): {:.2} s wall, {cpu:.2} s CPU (BVH {:.2} s), {} shadow rays ({:.2} M rays/s wall), \
              {} map decisions, {} paths/pieces, total {:.6e}",
             st.seconds,
             st.bvh_seconds,
@@ -129,6 +138,96 @@ fn time_bunny_64x64() {
             eprintln!(
                 "  MC mean relative standard error of per-point totals: {:.3} %",
                 100.0 * rel
+            );
+        }
+    }
+}
+
+fn sampling_from_env() -> Sampling {
+    match std::env::var("NLOS_SAMPLING").as_deref() {
+        Ok("stratified") => Sampling::Stratified,
+        _ => Sampling::Independent,
+    }
+}
+
+/// Equal-error study (BENCHMARKS.md): Monte Carlo at several sample counts, both sampling
+/// plans, against the deterministic render as the noise-free reference, on the bunny at
+/// `NLOS_GRID` × `NLOS_GRID` (default 16). Errors as docs/mitransient.md measures
+/// mitransient's: the RMS over scan points of the per-point total's relative error, and
+/// the rel. L2 of the whole capture after summing 8 bins. Run with
+/// `cargo test --release -p nlos-render --test render_timing equal_error -- --ignored --nocapture`
+/// (`NLOS_SPP_LIST=256,1024,4096` sets the sample counts).
+#[test]
+#[ignore = "a study of minutes, not a test: run it as BENCHMARKS.md says (cargo test --release ... -- --ignored)"]
+fn equal_error_study() {
+    let grid = env_or("NLOS_GRID", 16usize);
+    let list = std::env::var("NLOS_SPP_LIST").unwrap_or_else(|_| "256,1024,4096".into());
+    let det = Method::Deterministic {
+        max_solid_angle_sr: 1e-3,
+        max_footprint_bins: 8.0,
+    };
+    let Some(job) = bunny_job(det, grid) else {
+        return;
+    };
+    let cpu0 = cpu_seconds();
+    let reference = render(&job, &|_, _| {}).expect("reference");
+    eprintln!(
+        "reference: deterministic {grid}x{grid}, {:.2} s wall, {:.2} s CPU",
+        reference.stats.seconds,
+        cpu_seconds() - cpu0
+    );
+    let bins = reference.transient.time.bins;
+    let rebin = |c: &nlos_core::Capture| -> Vec<f64> {
+        c.data
+            .chunks_exact(bins)
+            .flat_map(|t| {
+                t.chunks(8)
+                    .map(|b| b.iter().map(|&v| v as f64).sum::<f64>())
+            })
+            .collect()
+    };
+    let ref_tot = reference.transient.steady_state();
+    let ref_rb = rebin(&reference.transient);
+    let peak = ref_tot.iter().cloned().fold(0.0f64, f64::max);
+    for spp in list.split(',').filter_map(|v| v.trim().parse::<u64>().ok()) {
+        for sampling in [Sampling::Independent, Sampling::Stratified] {
+            let mut j = job.clone();
+            j.settings.method = Method::MonteCarlo {
+                samples_per_point: spp,
+                max_bounces: 1,
+            };
+            let cpu0 = cpu_seconds();
+            let out = render_with(
+                &j,
+                &RenderOptions {
+                    sampling,
+                    ..Default::default()
+                },
+                &|_, _| {},
+            )
+            .expect("mc");
+            let cpu = cpu_seconds() - cpu0;
+            let tot = out.transient.steady_state();
+            let se = out.total_std_error.as_ref().expect("se");
+            let (mut e2, mut s2, mut n) = (0.0, 0.0, 0.0);
+            for k in 0..tot.len() {
+                if ref_tot[k] > 1e-3 * peak {
+                    e2 += (tot[k] / ref_tot[k] - 1.0).powi(2);
+                    s2 += (se[k] / ref_tot[k]).powi(2);
+                    n += 1.0;
+                }
+            }
+            let rb = rebin(&out.transient);
+            let num: f64 = rb.iter().zip(&ref_rb).map(|(a, b)| (a - b).powi(2)).sum();
+            let den: f64 = ref_rb.iter().map(|b| b * b).sum();
+            eprintln!(
+                "{sampling:?} {spp} spp: per-point RMS error {:.3} % (predicted by the se {:.3} %), \
+                 rel. L2 (8-bin rebin) {:.4}; {:.2} s wall, {cpu:.2} s CPU, {:.2} M paths/CPU-s",
+                100.0 * (e2 / n).sqrt(),
+                100.0 * (s2 / n).sqrt(),
+                (num / den).sqrt(),
+                out.stats.seconds,
+                (spp * tot.len() as u64) as f64 / cpu / 1e6
             );
         }
     }
