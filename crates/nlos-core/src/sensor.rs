@@ -179,11 +179,19 @@ impl SensorModel {
 
     /// Expected counts τ * j + b (the argument of Pois in Eq. S18), in place.
     pub fn apply_expected(&self, cap: &mut Capture) {
-        let bins = cap.time.bins;
-        let bin_ps = cap.time.bin_width_m / M_PER_PS;
+        let time = cap.time;
+        self.apply_expected_rows(&mut cap.data, &time);
+    }
+
+    /// [`Self::apply_expected`] on whole transients `rows` (`rows.len()` a multiple of
+    /// `time.bins`): each transient is processed on its own, so any slice of a capture
+    /// gets the bits it would get inside the whole capture.
+    pub fn apply_expected_rows(&self, rows: &mut [f32], time: &crate::TimeAxis) {
+        let bins = time.bins;
+        let bin_ps = time.bin_width_m / M_PER_PS;
         let kernel = self.jitter.map(|j| j.kernel(bin_ps));
         let bias = self.bias as f32;
-        cap.data.par_chunks_mut(bins).for_each(|row| {
+        rows.par_chunks_mut(bins).for_each(|row| {
             if let Some((lo, w)) = &kernel {
                 let out = convolve_delay(row, *lo, w);
                 row.copy_from_slice(&out);
@@ -198,25 +206,29 @@ impl SensorModel {
     /// own stream, so the result does not depend on the thread count.
     pub fn sample_counts(&self, expected: &Capture) -> Capture {
         let mut out = expected.clone();
-        let bins = out.time.bins;
-        let seed = self.seed;
-        out.data
-            .par_chunks_mut(bins)
-            .enumerate()
-            .for_each(|(k, row)| {
-                let mut r = rng::stream(seed, rng::domain::SENSOR_POISSON, k as u64);
-                for v in row.iter_mut() {
-                    let lam = *v as f64;
-                    *v = if lam > 0.0 && lam.is_finite() {
-                        Poisson::new(lam)
-                            .map(|p| p.sample(&mut r) as f32)
-                            .unwrap_or(0.0)
-                    } else {
-                        0.0
-                    };
-                }
-            });
+        self.sample_counts_rows(&mut out.data, out.time.bins, 0);
         out
+    }
+
+    /// [`Self::sample_counts`] in place on the whole transients `first, first + 1, ...`
+    /// held in `rows` (the stream of transient `k` is keyed by its index in the capture,
+    /// so a slice of rows draws exactly the counts the whole capture would).
+    pub fn sample_counts_rows(&self, rows: &mut [f32], bins: usize, first: usize) {
+        let seed = self.seed;
+        rows.par_chunks_mut(bins).enumerate().for_each(|(i, row)| {
+            let k = (first + i) as u64;
+            let mut r = rng::stream(seed, rng::domain::SENSOR_POISSON, k);
+            for v in row.iter_mut() {
+                let lam = *v as f64;
+                *v = if lam > 0.0 && lam.is_finite() {
+                    Poisson::new(lam)
+                        .map(|p| p.sample(&mut r) as f32)
+                        .unwrap_or(0.0)
+                } else {
+                    0.0
+                };
+            }
+        });
     }
 }
 

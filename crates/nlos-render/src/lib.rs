@@ -11,6 +11,7 @@ mod deterministic;
 mod direct;
 pub mod error;
 mod montecarlo;
+pub mod partial;
 mod render;
 
 pub use error::RenderError;

@@ -158,27 +158,7 @@ fn render_in_pool(
     let results: Vec<TransientResult> = (0..n)
         .into_par_iter()
         .map(|k| {
-            let r = match job.settings.method {
-                Method::Deterministic {
-                    max_solid_angle_sr,
-                    max_footprint_bins,
-                } => crate::deterministic::render_transient(
-                    &prep,
-                    k,
-                    max_solid_angle_sr,
-                    max_footprint_bins,
-                ),
-                Method::MonteCarlo {
-                    samples_per_point,
-                    max_bounces,
-                } => crate::montecarlo::render_transient(
-                    &prep,
-                    k,
-                    samples_per_point,
-                    max_bounces,
-                    options.sampling,
-                ),
-            };
+            let r = render_point(&prep, k, options);
             let d = done.fetch_add(1, Ordering::Relaxed) + 1;
             progress(d, total);
             r
@@ -263,7 +243,29 @@ fn render_in_pool(
     })
 }
 
-fn validate(job: &RenderJob) -> Result<(), RenderError> {
+/// Eq. S13 for transient `k` by the job's method (also the entry of [`crate::partial`]).
+pub(crate) fn render_point(prep: &Prepared, k: usize, options: &RenderOptions) -> TransientResult {
+    match prep.job.settings.method {
+        Method::Deterministic {
+            max_solid_angle_sr,
+            max_footprint_bins,
+        } => {
+            crate::deterministic::render_transient(prep, k, max_solid_angle_sr, max_footprint_bins)
+        }
+        Method::MonteCarlo {
+            samples_per_point,
+            max_bounces,
+        } => crate::montecarlo::render_transient(
+            prep,
+            k,
+            samples_per_point,
+            max_bounces,
+            options.sampling,
+        ),
+    }
+}
+
+pub(crate) fn validate(job: &RenderJob) -> Result<(), RenderError> {
     let g = &job.geometry;
     if g.material.len() != g.triangles.len() || g.role.len() != g.triangles.len() {
         return Err(RenderError::Geometry(format!(
@@ -395,7 +397,7 @@ pub(crate) struct Prepared<'a> {
     pub occluder_tris: Vec<[DVec3; 3]>,
     pairs: Vec<(usize, usize)>,
     gamma: Vec<f64>,
-    job: &'a RenderJob,
+    pub(crate) job: &'a RenderJob,
 }
 
 impl<'a> Prepared<'a> {
@@ -466,6 +468,11 @@ impl<'a> Prepared<'a> {
             gamma,
             job,
         })
+    }
+
+    /// Transients of the capture.
+    pub fn pairs_len(&self) -> usize {
+        self.pairs.len()
     }
 
     pub fn pair(&self, k: usize) -> Pair {

@@ -309,7 +309,7 @@ fn flat_tilted_plane_gives_a_smooth_transient_not_a_comb() {
 }
 
 #[test]
-fn same_seed_same_bits_at_any_thread_count() {
+fn same_seed_same_bits_at_1_2_and_n_threads() {
     same_bits_at_any_thread_count(&RenderOptions::default());
 }
 
@@ -349,22 +349,30 @@ fn same_bits_at_any_thread_count(opts: &RenderOptions) {
     ] {
         let mut j = job(g.clone(), CaptureMode::Confocal, &s, &s, time, method);
         j.settings.terms.interreflection = matches!(method, Method::MonteCarlo { .. });
+        j.sensor.poisson = true;
         j.settings.threads = 1;
         let a = render_with(&j, opts, &quiet).expect("render");
-        j.settings.threads = 2;
-        let b = render_with(&j, opts, &quiet).expect("render");
         assert!(a.transient.total() > 0.0);
-        assert_eq!(a.transient.data, b.transient.data);
-        assert_eq!(
-            a.stats.energy_binned.to_bits(),
-            b.stats.energy_binned.to_bits()
-        );
-        if let (Some(x), Some(y)) = (&a.std_error, &b.std_error) {
-            assert_eq!(x.data, y.data);
+        // 1, 2 and N threads: 3 (uneven split of 6 points) and 8 (more than the points).
+        for threads in [2, 3, 8] {
+            j.settings.threads = threads;
+            let b = render_with(&j, opts, &quiet).expect("render");
+            assert_eq!(a.transient.data, b.transient.data, "{threads} threads");
             assert_eq!(
-                a.three_bounce.as_ref().map(|c| &c.data),
-                b.three_bounce.as_ref().map(|c| &c.data)
+                a.counts.as_ref().map(|c| &c.data),
+                b.counts.as_ref().map(|c| &c.data)
             );
+            assert_eq!(
+                a.stats.energy_binned.to_bits(),
+                b.stats.energy_binned.to_bits()
+            );
+            if let (Some(x), Some(y)) = (&a.std_error, &b.std_error) {
+                assert_eq!(x.data, y.data);
+                assert_eq!(
+                    a.three_bounce.as_ref().map(|c| &c.data),
+                    b.three_bounce.as_ref().map(|c| &c.data)
+                );
+            }
         }
         // Another seed changes Monte Carlo output.
         if matches!(method, Method::MonteCarlo { .. }) {
