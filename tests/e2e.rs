@@ -455,3 +455,221 @@ fn compare_reports_metrics_and_refuses_other_geometry() {
     let err = String::from_utf8_lossy(&st.stderr);
     assert!(err.contains("point counts differ"), "{err}");
 }
+
+/// Every output file of a render (captures, previews, record) in `dir`, by name, with
+/// the bytes of the captures and previews (the JSON record holds timings, so only its
+/// name is listed).
+fn output_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    files_in(dir)
+        .into_iter()
+        .filter(|f| !f.ends_with(".rows") && !f.ends_with(".partial"))
+        .map(|f| {
+            let b = if f.ends_with(".json") {
+                Vec::new()
+            } else {
+                std::fs::read(dir.join(&f)).unwrap()
+            };
+            (f, b)
+        })
+        .collect()
+}
+
+fn nlos_ok(args: &[&std::ffi::OsStr]) -> std::process::Output {
+    let st = nlos().arg("--quiet").args(args).output().unwrap();
+    assert!(
+        st.status.success(),
+        "nlos {args:?} failed: {}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    st
+}
+
+#[test]
+fn shards_merge_to_the_bits_of_one_render() {
+    // Jitter, bias, Poisson counts and the direct return: every output kind but Monte
+    // Carlo's (crates/nlos-render/tests/render_partial.rs covers those).
+    let scene = root().join("scenes/calib_tilted.json");
+    let dir = tempfile::tempdir().unwrap();
+    let (one, many) = (dir.path().join("one"), dir.path().join("many"));
+    let st = render_scene(&scene, one.join("cap.h5"));
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    // 64 transients in 3 uneven shards, rendered out of order at different thread counts.
+    for (k, threads) in [("3/3", "1"), ("1/3", "2"), ("2/3", "3")] {
+        nlos_ok(&[
+            "render".as_ref(),
+            scene.as_os_str(),
+            "-o".as_ref(),
+            many.join("cap.h5").as_os_str(),
+            "--shard".as_ref(),
+            k.as_ref(),
+            "--threads".as_ref(),
+            threads.as_ref(),
+        ]);
+    }
+    let shards: Vec<PathBuf> = (1..=3)
+        .map(|k| many.join(format!("cap.shard-{k}-of-3.rows")))
+        .collect();
+    for s in &shards {
+        assert!(s.exists(), "{} missing: {:?}", s.display(), files_in(&many));
+    }
+    // A missing shard is refused, naming the gap.
+    let st = nlos()
+        .args(["--quiet", "merge"])
+        .args(&shards[..2])
+        .arg("-o")
+        .arg(many.join("cap.h5"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(!st.status.success() && err.contains("missing"), "{err}");
+    assert!(!many.join("cap.h5").exists());
+    let st = nlos()
+        .args(["--quiet", "merge"])
+        .args(shards.iter().rev())
+        .arg("-o")
+        .arg(many.join("cap.h5"))
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let a = output_bytes(&one);
+    let b = output_bytes(&many);
+    let names = |v: &[(String, Vec<u8>)]| v.iter().map(|x| x.0.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&a), names(&b));
+    for f in [
+        "cap.h5",
+        "cap.counts.h5",
+        "cap.direct.h5",
+        "cap.direct_counts.h5",
+    ] {
+        assert!(
+            names(&a).contains(&f.to_string()),
+            "{f} not written: {:?}",
+            names(&a)
+        );
+    }
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        assert!(
+            x == y,
+            "{name} differs between the sharded and the unsharded render"
+        );
+    }
+    // And the captures read back hold signal (equal empty files would prove nothing).
+    let c = nlos_io::load_any(one.join("cap.counts.h5")).unwrap();
+    assert!(c.total() > 0.0);
+    let rec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(many.join("cap.json")).unwrap()).unwrap();
+    let rec1: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(one.join("cap.json")).unwrap()).unwrap();
+    assert_eq!(rec["stats"], rec1["stats"]);
+    assert_eq!(rec["merged_from"].as_array().map(|a| a.len()), Some(3));
+}
+
+#[test]
+fn a_killed_render_leaves_a_partial_file_that_resume_finishes_bit_identically() {
+    let scene = root().join("scenes/calib_tilted.json");
+    let dir = tempfile::tempdir().unwrap();
+    let (one, cut) = (dir.path().join("one"), dir.path().join("cut"));
+    let st = render_scene(&scene, one.join("cap.h5"));
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let out = cut.join("cap.h5");
+    let partial = cut.join("cap.h5.partial");
+    let run = |extra: &[&str]| {
+        nlos()
+            .args(["--quiet", "render"])
+            .arg(&scene)
+            .arg("-o")
+            .arg(&out)
+            .args(["--checkpoint-every", "10"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    // Stopped after 2 of 7 blocks, as if killed: no capture under the final name, only
+    // the clearly named checkpoint.
+    let st = run(&["--stop-after-blocks", "2"]);
+    assert_eq!(
+        st.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    assert_eq!(files_in(&cut), vec!["cap.h5.partial".to_string()]);
+    // A kill in the middle of a write leaves a torn block at the end; resume drops it.
+    let mut torn = std::fs::read(&partial).unwrap();
+    let len = torn.len();
+    torn.extend_from_slice(b"BLK1\x14\0\0\0\0\0\0\0\x0a\0\0\0\0\0\0\0 half a block");
+    std::fs::write(&partial, &torn).unwrap();
+    // Without --resume the checkpoint is not silently overwritten.
+    let st = run(&[]);
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(!st.status.success() && err.contains("--resume"), "{err}");
+    assert_eq!(std::fs::read(&partial).unwrap().len(), torn.len());
+    // Resume, a second interruption, then a resume at another thread count.
+    let st = run(&["--resume", "--stop-after-blocks", "1", "--threads", "1"]);
+    assert_eq!(
+        st.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    assert!(std::fs::read(&partial).unwrap().len() > len);
+    let st = run(&["--resume", "--threads", "3"]);
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    assert!(
+        !partial.exists(),
+        "checkpoint left behind: {:?}",
+        files_in(&cut)
+    );
+    let (a, b) = (output_bytes(&one), output_bytes(&cut));
+    assert_eq!(a.len(), b.len());
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        assert!(x == y, "{name} differs after kill and resume");
+    }
+    // A checkpoint of another run (other seed) is refused by --resume.
+    let st = run(&["--stop-after-blocks", "1", "--seed", "5"]);
+    assert_eq!(st.status.code(), Some(3));
+    let st = run(&["--resume"]);
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(
+        !st.status.success() && err.contains("another scene, seed"),
+        "{err}"
+    );
+}
+
+#[test]
+fn bad_shard_arguments_are_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    for bad in ["0/3", "4/3", "x", "1/0", "2"] {
+        let st = nlos()
+            .args(["--quiet", "render"])
+            .arg(root().join("scenes/patch.json"))
+            .arg("-o")
+            .arg(dir.path().join("p.h5"))
+            .args(["--shard", bad])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&st.stderr);
+        assert!(!st.status.success() && err.contains("K/N"), "{bad}: {err}");
+    }
+    assert!(
+        files_in(dir.path()).is_empty(),
+        "{:?}",
+        files_in(dir.path())
+    );
+}

@@ -9,6 +9,7 @@ mod calibration;
 mod cmd;
 mod output;
 mod progress;
+mod rowsout;
 
 #[derive(Parser)]
 #[command(
@@ -28,6 +29,8 @@ struct Cli {
 enum Command {
     /// Render a scene's transient capture (Eq. S13) to HDF5 with PNG previews.
     Render(cmd::render::Args),
+    /// Join the shards of `nlos render --shard K/N` into one capture.
+    Merge(cmd::merge::Args),
     /// Print what a capture file holds (y-tal HDF5, LCT .mat, Onsite .mat).
     Info(cmd::info::Args),
     /// Compare two captures of the same geometry: metrics per scan point and overall.
@@ -45,6 +48,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Render(a) => cmd::render::run(a, cli.quiet),
         Command::Info(a) => cmd::info::run(a),
+        Command::Merge(a) => cmd::merge::run(a, cli.quiet),
         Command::Compare(a) => cmd::compare::run(a, cli.quiet),
         Command::Reconstruct(a) => cmd::reconstruct::run(a, cli.quiet),
         Command::Validate(a) => cmd::validate::run(a, cli.quiet),

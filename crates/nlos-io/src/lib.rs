@@ -37,6 +37,7 @@ pub mod hdf5;
 pub mod image;
 pub mod import;
 pub mod mat;
+pub mod rows;
 
 pub use describe::describe;
 pub use error::IoError;

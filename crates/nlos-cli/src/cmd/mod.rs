@@ -1,6 +1,7 @@
 pub mod calibrate;
 pub mod compare;
 pub mod info;
+pub mod merge;
 pub mod reconstruct;
 pub mod render;
 pub mod validate;

@@ -1,8 +1,8 @@
 //! `nlos render SCENE -o OUT.h5`: the Eq. S13 renderer with the S18–S21 sensor.
 
-use crate::output::Staging;
 use crate::progress::Progress;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
+use nlos_io::rows::{OutputSpec, RowBlock, RowsFile, RowsHeader, RowsWriter};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -26,10 +26,75 @@ pub struct Args {
     /// calibrated map when it covers every sensor point.
     #[arg(long)]
     calibration: Option<PathBuf>,
+    /// Render only shard K of N (1-based): a contiguous, deterministic slice of the
+    /// transients, written as OUT-stem.shard-K-of-N.rows beside OUT; `nlos merge` joins
+    /// the N shards into OUT, bit-identical to an unsharded render (docs/scale.md).
+    #[arg(long, value_name = "K/N")]
+    shard: Option<String>,
+    /// Continue an interrupted render from its checkpoint (OUT.partial, or the shard's
+    /// .rows.partial) instead of refusing to overwrite it.
+    #[arg(long)]
+    resume: bool,
+    /// Transients per checkpoint block (default: about 1/64 of the run, at least one per
+    /// thread, within --memory-limit).
+    #[arg(long, value_name = "N")]
+    checkpoint_every: Option<usize>,
+    /// Budget for the render's working set of finished rows, e.g. 512M or 4G (default 1G).
+    /// The final HDF5 write holds one whole capture on top (see docs/scale.md).
+    #[arg(long, value_name = "BYTES")]
+    memory_limit: Option<String>,
+    /// Test hook: exit with status 3 after writing this many checkpoint blocks, as if the
+    /// process had been killed.
+    #[arg(long, hide = true)]
+    stop_after_blocks: Option<usize>,
+}
+
+/// "K/N" with 1 <= K <= N.
+pub fn parse_shard(text: &str) -> Result<(usize, usize)> {
+    let bad = || anyhow::anyhow!("--shard {text}: expected K/N with 1 <= K <= N, e.g. --shard 3/8");
+    let (k, n) = text.split_once('/').ok_or_else(bad)?;
+    let (k, n): (usize, usize) = (
+        k.trim().parse().map_err(|_| bad())?,
+        n.trim().parse().map_err(|_| bad())?,
+    );
+    if k == 0 || k > n {
+        return Err(bad());
+    }
+    Ok((k, n))
+}
+
+/// Transients of shard K of N among `n`: `[n(K-1)/N, nK/N)`.
+pub fn shard_range(k: usize, shards: usize, n: usize) -> std::ops::Range<usize> {
+    let at = |i: usize| (i as u128 * n as u128 / shards as u128) as usize;
+    at(k - 1)..at(k)
+}
+
+/// "512M", "4G", "1.5GiB", "1000000" → bytes.
+pub fn parse_bytes(text: &str) -> Result<u64> {
+    let t = text.trim();
+    let split = t.find(|c: char| c.is_ascii_alphabetic()).unwrap_or(t.len());
+    let (num, unit) = t.split_at(split);
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| anyhow::anyhow!("--memory-limit {text}: expected a size like 512M or 4G"))?;
+    let mul = match unit.trim().to_ascii_lowercase().as_str() {
+        "" | "b" => 1u64,
+        "k" | "kb" | "kib" => 1 << 10,
+        "m" | "mb" | "mib" => 1 << 20,
+        "g" | "gb" | "gib" => 1 << 30,
+        "t" | "tb" | "tib" => 1 << 40,
+        u => bail!("--memory-limit {text}: unknown unit `{u}` (use K, M, G or T)"),
+    };
+    if !(v.is_finite() && v > 0.0) {
+        bail!("--memory-limit {text}: must be positive");
+    }
+    Ok((v * mul as f64) as u64)
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let (dest_dir, stem, ext) = crate::output::h5_output(&args.output)?;
+    let shard = args.shard.as_deref().map(parse_shard).transpose()?;
 
     let t0 = Instant::now();
     let mut job = match &args.calibration {
@@ -64,68 +129,191 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     }
     let load_s = t0.elapsed().as_secs_f64();
 
+    let renderer = nlos_render::partial::Renderer::new(&job, &Default::default())
+        .with_context(|| format!("rendering {}", args.scene.display()))?;
+    let n = renderer.n_transients();
+    let range = match shard {
+        Some((k, shards)) => shard_range(k, shards, n),
+        None => 0..n,
+    };
+    // Checkpoint and result paths: OUT.h5.partial, or the shard's .rows(.partial).
+    let (rows_final, partial) = match shard {
+        Some((k, shards)) => {
+            let f = dest_dir.join(format!("{stem}.shard-{k}-of-{shards}.rows"));
+            let p = PathBuf::from(format!("{}.partial", f.display()));
+            (Some(f), p)
+        }
+        None => (
+            None,
+            PathBuf::from(format!("{}.partial", args.output.display())),
+        ),
+    };
+    let scene_text = std::fs::read_to_string(&args.scene).unwrap_or_default();
+    let header = RowsHeader {
+        fingerprint: fingerprint(&job),
+        n_transients: n,
+        range: [range.start, range.end],
+        shard: shard.map(|(k, s)| [k, s]),
+        outputs: renderer
+            .outputs()
+            .iter()
+            .map(|(kind, c)| OutputSpec::of(kind.tag(), c))
+            .collect(),
+        extra_per_transient: crate::rowsout::EXTRA_PER_TRANSIENT,
+        meta: serde_json::json!({
+            "scene_text": scene_text,
+            "record": {
+                "nlos_version": env!("CARGO_PKG_VERSION"),
+                "scene_file": args.scene.display().to_string(),
+                "scene": serde_json::from_str::<serde_json::Value>(&scene_text).unwrap_or(serde_json::Value::Null),
+                "calibration": args.calibration.as_ref().map(|p| p.display().to_string()),
+                "seed": job.settings.seed,
+                "sensor_seed": job.sensor.seed,
+                "method": format!("{:?}", job.settings.method),
+            },
+        }),
+    };
+    if let Some(f) = rows_final.as_ref().filter(|f| f.exists()) {
+        if args.resume && RowsFile::open(f)?.header.fingerprint == header.fingerprint {
+            if !quiet {
+                eprintln!("{} is already complete", f.display());
+            }
+            return Ok(ExitCode::SUCCESS);
+        }
+        bail!(
+            "{} exists; delete it to render this shard again",
+            f.display()
+        );
+    }
+    std::fs::create_dir_all(&dest_dir)
+        .with_context(|| format!("cannot create output folder {}", dest_dir.display()))?;
+    let (mut writer, todo) = if partial.exists() {
+        if !args.resume {
+            bail!(
+                "{} is left from an interrupted render: pass --resume to continue it, or delete it",
+                partial.display()
+            );
+        }
+        RowsWriter::resume(&partial, header)?
+    } else {
+        let w = RowsWriter::create(&partial, header)?;
+        (w, vec![range.clone()])
+    };
+
+    // Block size: the working set of one block (its finished rows, their serialised copy
+    // and the f64 accumulators) within the memory budget.
+    let budget = match &args.memory_limit {
+        Some(t) => parse_bytes(t)?,
+        None => 1 << 30,
+    };
+    let f32_row: u64 = renderer
+        .outputs()
+        .iter()
+        .map(|(_, c)| c.time.bins as u64 * 4)
+        .sum();
+    let per_transient = 2 * f32_row + 3 * 8 * job.setup.time.bins as u64;
+    let fit = (budget / per_transient.max(1)) as usize;
+    if fit == 0 {
+        bail!(
+            "--memory-limit {budget} bytes is below one transient's working set ({per_transient} bytes)"
+        );
+    }
+    let threads = if job.settings.threads == 0 {
+        std::thread::available_parallelism().map_or(1, |t| t.get())
+    } else {
+        job.settings.threads
+    };
+    let block = args
+        .checkpoint_every
+        .unwrap_or_else(|| range.len().div_ceil(64).max(threads))
+        .clamp(1, fit);
+
     let bar = Progress::new("render", quiet);
     let t1 = Instant::now();
     let cb = bar.callback();
-    let out = nlos_render::render(&job, &cb)
-        .with_context(|| format!("rendering {}", args.scene.display()))?;
+    let total = range.len() as u64;
+    let mut done = total - todo.iter().map(|r| r.len() as u64).sum::<u64>();
+    cb(done, total);
+    let mut blocks = 0;
+    for r in &todo {
+        let mut a = r.start;
+        while a < r.end {
+            let b = (a + block).min(r.end);
+            let base = done;
+            let rows = renderer
+                .render_rows(a..b, &|d, _| cb(base + d, total))
+                .with_context(|| format!("rendering {}", args.scene.display()))?;
+            writer.append(&RowBlock {
+                start: rows.start,
+                len: rows.len,
+                data: rows.data,
+                extra: rows
+                    .stats
+                    .iter()
+                    .flat_map(crate::rowsout::stats_to_extra)
+                    .collect(),
+            })?;
+            done += (b - a) as u64;
+            blocks += 1;
+            if args.stop_after_blocks == Some(blocks) {
+                bar.finish();
+                eprintln!(
+                    "stopped after {blocks} blocks (test hook); {} holds transients so far",
+                    partial.display()
+                );
+                return Ok(ExitCode::from(3));
+            }
+            a = b;
+        }
+    }
+    drop(writer);
     bar.finish();
     let render_s = t1.elapsed().as_secs_f64();
 
-    let t2 = Instant::now();
-    let mut staging = Staging::new(&dest_dir)?;
-    let scene_text = std::fs::read_to_string(&args.scene).unwrap_or_default();
-    let mut main = out.expected.clone();
-    main.scene_info = Some(scene_text.clone());
-    nlos_io::hdf5::write_capture(&staging.path(&format!("{stem}.{ext}")), &main)?;
-    let extra = [
-        ("counts", &out.counts),
-        ("direct", &out.direct),
-        ("direct_counts", &out.direct_counts),
-        ("three_bounce", &out.three_bounce),
-        ("stderr", &out.std_error),
-    ];
-    for (name, cap) in extra {
-        if let Some(c) = cap {
-            nlos_io::hdf5::write_capture(&staging.path(&format!("{stem}.{name}.{ext}")), c)?;
+    if let Some(f) = rows_final {
+        std::fs::rename(&partial, &f)
+            .with_context(|| format!("cannot move {} to {}", partial.display(), f.display()))?;
+        if !quiet {
+            eprintln!(
+                "rendered shard {} (transients {}..{} of {n}) in {render_s:.2} s\n  wrote {}",
+                args.shard.as_deref().unwrap_or_default(),
+                range.start,
+                range.end,
+                f.display()
+            );
         }
+        return Ok(ExitCode::SUCCESS);
     }
-    nlos_io::image::write_previews(&main, staging.dir(), &stem)?;
-    let write_s = t2.elapsed().as_secs_f64();
 
-    let record = serde_json::json!({
-        "nlos_version": env!("CARGO_PKG_VERSION"),
-        "scene_file": args.scene.display().to_string(),
-        "scene": serde_json::from_str::<serde_json::Value>(&scene_text).unwrap_or(serde_json::Value::Null),
-        "calibration": args.calibration.as_ref().map(|p| p.display().to_string()),
-        "seed": job.settings.seed,
-        "sensor_seed": job.sensor.seed,
-        "threads": job.settings.threads,
-        "method": format!("{:?}", job.settings.method),
-        "timings_s": { "load": load_s, "render": render_s, "write": write_s },
-        "stats": {
-            "shadow_rays": out.stats.shadow_rays,
-            "paths": out.stats.paths,
-            "energy_binned": out.stats.energy_binned,
-            "energy_out_of_window": out.stats.energy_out_of_window,
-        },
-    });
-    crate::output::write_text_atomic(
-        &staging.path(&format!("{stem}.json")),
-        &serde_json::to_string_pretty(&record)?,
-    )?;
-    let written = staging.commit()?;
+    let t2 = Instant::now();
+    let file = RowsFile::open(&partial)?;
+    let mut record = file.header.meta["record"].clone();
+    record["threads"] = job.settings.threads.into();
+    record["timings_s"] = serde_json::json!({ "load": load_s, "render": render_s });
+    let written = crate::rowsout::write_final(&[file], &dest_dir, &stem, &ext, record)?;
+    std::fs::remove_file(&partial)
+        .with_context(|| format!("cannot remove the checkpoint {}", partial.display()))?;
     if !quiet {
         eprintln!(
-            "rendered {} transients x {} bins in {:.2} s ({} shadow rays)",
-            out.expected.n_transients(),
-            out.expected.time.bins,
-            render_s,
-            out.stats.shadow_rays
+            "rendered {n} transients x {} bins in {render_s:.2} s, wrote in {:.2} s",
+            job.setup.time.bins,
+            t2.elapsed().as_secs_f64()
         );
         for p in written {
             eprintln!("  wrote {}", p.display());
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Identifies a render for checkpoints and shards: everything in the compiled job (scene,
+/// meshes, Γ, sensor, seeds, settings) except the thread count, which does not change the
+/// bits, plus the nlos version.
+pub fn fingerprint(job: &nlos_render::RenderJob) -> String {
+    use std::fmt::Write;
+    let mut j = job.clone();
+    j.settings.threads = 0;
+    let mut h = nlos_io::rows::Fnv64::default();
+    let _ = write!(h, "nlos {} {:?}", env!("CARGO_PKG_VERSION"), j);
+    format!("{:016x}", h.0)
 }

@@ -1,0 +1,58 @@
+//! `nlos merge SHARDS... -o OUT.h5`: joins the row files of `nlos render --shard K/N`
+//! into the captures, previews and record one unsharded render would have written
+//! (the same bits: see docs/scale.md).
+
+use anyhow::Result;
+use nlos_io::rows::RowsFile;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The shard files (OUT-stem.shard-K-of-N.rows), all N of them, in any order.
+    #[arg(required = true)]
+    shards: Vec<PathBuf>,
+    /// Output capture (.h5); sidecars, previews and the JSON record go beside it.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Delete the shard files once the merged output is in place.
+    #[arg(long)]
+    remove_shards: bool,
+}
+
+pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
+    let (dest_dir, stem, ext) = crate::output::h5_output(&args.output)?;
+    let t = Instant::now();
+    let files = args
+        .shards
+        .iter()
+        .map(RowsFile::open)
+        .collect::<Result<Vec<_>, _>>()?;
+    crate::rowsout::check_complete(&files)?;
+    let mut record = files[0].header.meta["record"].clone();
+    record["merged_from"] = args
+        .shards
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .into();
+    let written = crate::rowsout::write_final(&files, &dest_dir, &stem, &ext, record)?;
+    if args.remove_shards {
+        for p in &args.shards {
+            std::fs::remove_file(p)?;
+        }
+    }
+    if !quiet {
+        eprintln!(
+            "merged {} shards ({} transients) in {:.2} s",
+            files.len(),
+            files[0].header.n_transients,
+            t.elapsed().as_secs_f64()
+        );
+        for p in written {
+            eprintln!("  wrote {}", p.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,159 @@
+//! From row files (checkpoints and shards, `nlos_io::rows`) to the final outputs of a
+//! render: the captures (main + counts, direct, ... sidecars), previews and the JSON record,
+//! staged and moved into place together. Shared by `nlos render` and `nlos merge`, so a
+//! merged sharded render writes exactly what one render writes.
+
+use crate::output::Staging;
+use anyhow::{bail, Context, Result};
+use nlos_io::rows::RowsFile;
+use nlos_render::partial::PointStats;
+use std::path::{Path, PathBuf};
+
+/// Per-transient counters as stored in a row file.
+pub const EXTRA_PER_TRANSIENT: usize = 7;
+
+pub fn stats_to_extra(p: &PointStats) -> [u64; EXTRA_PER_TRANSIENT] {
+    [
+        p.shadow_rays,
+        p.continuation_rays,
+        p.depth_map_decisions,
+        p.paths,
+        p.energy_binned.to_bits(),
+        p.energy_before_window.to_bits(),
+        p.energy_after_window.to_bits(),
+    ]
+}
+
+fn extra_to_stats(e: &[u64]) -> PointStats {
+    PointStats {
+        shadow_rays: e[0],
+        continuation_rays: e[1],
+        depth_map_decisions: e[2],
+        paths: e[3],
+        energy_binned: f64::from_bits(e[4]),
+        energy_before_window: f64::from_bits(e[5]),
+        energy_after_window: f64::from_bits(e[6]),
+    }
+}
+
+/// Checks that `files` are complete, of one run, and cover every transient once.
+pub fn check_complete(files: &[RowsFile]) -> Result<()> {
+    let Some(first) = files.first() else {
+        bail!("no row files given");
+    };
+    let h0 = &first.header;
+    for f in files {
+        let h = &f.header;
+        if h.fingerprint != h0.fingerprint || h.outputs != h0.outputs {
+            bail!(
+                "{} is from another run than {} (fingerprint {} vs {}: different scene, seed or settings)",
+                f.path.display(),
+                first.path.display(),
+                h.fingerprint,
+                h0.fingerprint
+            );
+        }
+        if h.extra_per_transient != EXTRA_PER_TRANSIENT {
+            bail!(
+                "{}: {} counters per transient, expected {EXTRA_PER_TRANSIENT}",
+                f.path.display(),
+                h.extra_per_transient
+            );
+        }
+        if let Some(r) = f.missing().first() {
+            bail!(
+                "{} is incomplete: transients {}..{} missing ({} ranges); finish it with `nlos render --resume`",
+                f.path.display(),
+                r.start,
+                r.end,
+                f.missing().len()
+            );
+        }
+    }
+    let mut ranges: Vec<(usize, usize, &Path)> = files
+        .iter()
+        .map(|f| (f.header.range[0], f.header.range[1], f.path.as_path()))
+        .collect();
+    ranges.sort();
+    let mut next = 0;
+    for (a, b, p) in &ranges {
+        if *a > next {
+            let shard = h0
+                .shard
+                .map(|[_, n]| format!(" (of {n} shards)"))
+                .unwrap_or_default();
+            bail!("transients {next}..{a} are in none of the files{shard}: a shard is missing");
+        }
+        if *a < next {
+            bail!(
+                "{} overlaps another file (transients {a}..{next}): the same shard given twice?",
+                p.display()
+            );
+        }
+        next = *b;
+    }
+    if next != h0.n_transients {
+        bail!(
+            "transients {next}..{} are in none of the files: a shard is missing",
+            h0.n_transients
+        );
+    }
+    Ok(())
+}
+
+/// Writes the final outputs of complete row files beside `dest_dir/stem.ext`.
+/// Memory: one output capture at a time (plus what the HDF5 writer needs for it).
+pub fn write_final(
+    files: &[RowsFile],
+    dest_dir: &Path,
+    stem: &str,
+    ext: &str,
+    mut record: serde_json::Value,
+) -> Result<Vec<PathBuf>> {
+    check_complete(files)?;
+    let h0 = &files[0].header;
+    let scene_text = h0.meta.get("scene_text").and_then(|v| v.as_str());
+    let mut staging = Staging::new(dest_dir)?;
+    for (o, spec) in h0.outputs.iter().enumerate() {
+        let mut data = vec![0f32; h0.n_transients * spec.time.bins];
+        for f in files {
+            f.read_output_into(o, &mut data)?;
+        }
+        let mut cap = spec
+            .capture(data)
+            .with_context(|| format!("assembling output `{}`", spec.tag))?;
+        let name = if spec.tag.is_empty() {
+            format!("{stem}.{ext}")
+        } else {
+            format!("{stem}.{}.{ext}", spec.tag)
+        };
+        if spec.tag.is_empty() {
+            cap.scene_info = scene_text.map(str::to_string);
+            nlos_io::image::write_previews(&cap, staging.dir(), stem)?;
+        }
+        nlos_io::hdf5::write_capture(staging.path(&name), &cap)?;
+    }
+    let mut points = Vec::with_capacity(h0.n_transients);
+    for f in files {
+        points.extend(f.read_extra()?);
+    }
+    points.sort_by_key(|p| p.0);
+    let per: Vec<PointStats> = points.iter().map(|(_, e)| extra_to_stats(e)).collect();
+    let s = nlos_render::partial::sum_stats(&per);
+    if let Some(m) = record.as_object_mut() {
+        m.insert(
+            "stats".into(),
+            serde_json::json!({
+                "shadow_rays": s.shadow_rays,
+                "paths": s.paths,
+                "energy_binned": s.energy_binned,
+                "energy_out_of_window": s.energy_out_of_window,
+            }),
+        );
+    }
+    crate::output::write_text_atomic(
+        &staging.path(&format!("{stem}.json")),
+        &serde_json::to_string_pretty(&record)?,
+    )?;
+    staging.commit()
+}
