@@ -21,6 +21,7 @@ mod capture;
 pub mod compare;
 pub mod data;
 mod error;
+pub mod mutate;
 pub mod rng;
 pub mod sensor;
 mod time;
