@@ -673,3 +673,41 @@ fn bad_shard_arguments_are_errors() {
         files_in(dir.path())
     );
 }
+
+#[test]
+fn bad_capture_files_fail_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    for (file, want) in [
+        ("huge_dims.mat", &["would need", "over the limit"][..]),
+        (
+            "overlong_element.mat",
+            &["claims 2147483647 bytes but only 88 remain"][..],
+        ),
+        ("not_a_capture.h5", &["not a recognised capture file"][..]),
+        ("truncated.h5", &["unexpected EOF"][..]),
+        ("bad_header.rows", &["header length"][..]),
+    ] {
+        let path = root().join("tests/bad").join(file);
+        let st = if file.ends_with(".rows") {
+            nlos()
+                .args(["--quiet", "merge"])
+                .arg(&path)
+                .arg("-o")
+                .arg(dir.path().join("m.h5"))
+                .output()
+                .unwrap()
+        } else {
+            nlos().arg("info").arg(&path).output().unwrap()
+        };
+        let err = String::from_utf8_lossy(&st.stderr);
+        assert_eq!(st.status.code(), Some(1), "{file}: {err}");
+        assert!(
+            err.contains(file),
+            "{file}: error does not name the file: {err}"
+        );
+        for w in want {
+            assert!(err.contains(w), "{file}: error lacks `{w}`: {err}");
+        }
+    }
+    assert!(files_in(dir.path()).is_empty());
+}
