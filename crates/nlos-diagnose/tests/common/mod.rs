@@ -1,0 +1,58 @@
+//! The nominal scene of the diagnosis tests, rendered once per test binary.
+#![allow(dead_code)]
+
+use nlos_diagnose::Problem;
+use std::sync::OnceLock;
+
+/// Two Lambertian rectangles at 0.5 m and 0.7 m behind an 8 × 8 confocal scan, 256 bins
+/// of 16 ps, a 24 ps Gaussian jitter (Eq. S20) and no bias in the nominal sensor.
+pub const SCENE: &str = r#"{
+  "wall": {"center": [0, 0, 0], "normal": [0, 0, 1], "u_axis": [1, 0, 0], "size_m": [2, 2], "albedo": 1},
+  "capture": {"mode": "confocal", "laser_origin": [1.5, 0, 0.5], "sensor_origin": [1.5, 0, 0.5],
+              "scan": {"type": "grid", "n": [8, 8], "size_m": [0.8, 0.8]}},
+  "time": {"bins": 256, "bin_width": {"ps": 16}, "start": {"ps": 2800}, "path_timing": "exclude_device_legs"},
+  "hidden": [
+    {"name": "near", "shape": {"type": "rectangle", "size_m": [0.2, 0.2]}, "translation": [-0.15, 0.1, 0.5],
+     "material": {"type": "lambertian", "albedo": 1}},
+    {"name": "far", "shape": {"type": "rectangle", "size_m": [0.3, 0.15]}, "translation": [0.2, -0.1, 0.7],
+     "material": {"type": "lambertian", "albedo": 1}}
+  ],
+  "sensor": {"jitter": {"sigma_ps": 24}},
+  "render": {"threads": 2}
+}"#;
+
+/// Photon counts in the brightest transient of the concealed captures.
+pub const PHOTONS_MAX_POINT: f64 = 20_000.0;
+
+pub struct Nominal {
+    /// The problem with the rendered expectation as base (y is a placeholder).
+    pub problem: Problem,
+    /// Scale that puts PHOTONS_MAX_POINT counts into the brightest transient.
+    pub scale: f64,
+}
+
+pub fn nominal() -> &'static Nominal {
+    static N: OnceLock<Nominal> = OnceLock::new();
+    N.get_or_init(|| {
+        let job = nlos_render::scene::parse_scene(SCENE, std::path::Path::new("."))
+            .expect("test scene parses");
+        let out = nlos_render::render(&job, &|_, _| {}).expect("render");
+        let problem = Problem::from_captures(&out.expected, &out.expected).expect("problem");
+        let max_row = problem
+            .base
+            .chunks_exact(problem.bins)
+            .map(|r| r.iter().sum::<f64>())
+            .fold(0.0, f64::max);
+        Nominal {
+            scale: PHOTONS_MAX_POINT / max_row,
+            problem,
+        }
+    })
+}
+
+/// The nominal problem with measured counts `y`.
+pub fn with_counts(y: Vec<f64>) -> Problem {
+    let mut p = nominal().problem.clone();
+    p.y = y;
+    p
+}

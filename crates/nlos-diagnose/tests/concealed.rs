@@ -1,0 +1,145 @@
+//! Concealed effects on a rendered scene: the generator puts effects of the catalogue
+//! with random parameters on the rendered expectation (τ∗j of Eq. S18) and draws
+//! Poisson counts; the diagnoser sees only the counts and the nominal expectation.
+//! The many-seed study behind docs/diagnosis.md is `examples/confusion.rs`.
+
+mod common;
+
+use common::{nominal, with_counts};
+use nlos_diagnose::generate::{conceal, random_params, Injection};
+use nlos_diagnose::{
+    diagnose, fit_from, locate, DiagnoseOptions, Diagnosis, Effect, LocateOptions, CATALOGUE,
+};
+
+fn opts() -> DiagnoseOptions {
+    DiagnoseOptions {
+        locate: LocateOptions {
+            bootstrap: 100,
+            ..Default::default()
+        },
+        ..Default::default()
+    }
+}
+
+/// Every injected parameter within 5 Fisher standard errors of its fit.
+fn check_params(d: &Diagnosis, inj: &[Injection]) {
+    for i in inj {
+        let f = d
+            .found
+            .iter()
+            .find(|f| f.effect == i.effect)
+            .unwrap_or_else(|| panic!("{:?} not found", i.effect));
+        for (pv, &truth) in f.params.iter().zip(&i.params) {
+            let err = (pv.value - truth).abs();
+            assert!(
+                err <= 5.0 * pv.std_err + 1e-6 * truth.abs(),
+                "{:?}.{}: fitted {} ± {}, injected {truth}",
+                i.effect,
+                pv.name,
+                pv.value,
+                pv.std_err
+            );
+        }
+    }
+}
+
+/// Refit χ²/dof within 5 standard deviations of 1 (sd ≈ √(2/dof)).
+fn check_chi2(d: &Diagnosis) {
+    let c = d.final_fit.chi2_per_dof;
+    let sd = (2.0 / d.final_fit.dof).sqrt();
+    assert!((c - 1.0).abs() < 5.0 * sd + 0.01, "refit χ²/dof {c}");
+}
+
+/// Locate: on counts drawn from the very model that is fitted (scale free), nothing is
+/// flagged in at least 95 % of 40 seeds (α = 1 % family-wise).
+#[test]
+fn same_model_counts_flag_nothing_in_95_percent_of_seeds() {
+    let nom = nominal();
+    let mut flagged = 0;
+    for seed in 0..40u64 {
+        let p = with_counts(conceal(&nom.problem, nom.scale, &[], 1000 + seed));
+        let f = fit_from(&p, None, &[]).expect("nuisance fit");
+        let loc = locate(
+            &p,
+            &f.mu,
+            &LocateOptions {
+                bootstrap: 200,
+                seed,
+                ..Default::default()
+            },
+            &|_, _| {},
+        );
+        if loc.any_flagged() {
+            flagged += 1;
+        }
+    }
+    eprintln!("false alarms: {flagged} of 40 seeds");
+    assert!(flagged <= 2, "{flagged} of 40 same-model seeds flagged");
+}
+
+/// Each sensor-side effect alone: located, named (and nothing else accepted), its
+/// parameters within tolerance, and the refit at χ²/dof ≈ 1.
+#[test]
+fn each_effect_alone_is_located_named_fitted_and_explained() {
+    let nom = nominal();
+    for (i, &e) in CATALOGUE
+        .iter()
+        .filter(|&&e| e != Effect::MeasuredResponse)
+        .enumerate()
+    {
+        for seed in 0..2u64 {
+            let inj = [Injection {
+                effect: e,
+                params: random_params(e, &nom.problem, nom.scale, seed, i as u64),
+            }];
+            let p = with_counts(conceal(&nom.problem, nom.scale, &inj, 50 + seed));
+            let (d, _, _) = diagnose(&p, &opts(), &|_, _| {}).expect("diagnose");
+            let named: Vec<Effect> = d.found.iter().map(|f| f.effect).collect();
+            eprintln!(
+                "{e:?} seed {seed}: found {named:?}, χ²/dof {:.4} → {:.4}",
+                d.nuisance.chi2_per_dof, d.final_fit.chi2_per_dof
+            );
+            // A weak effect can be significant for the likelihood-ratio test of its
+            // model without any single region passing the family-wise threshold; a
+            // clear one must be located.
+            if d.nuisance.chi2_per_dof > 1.2 {
+                assert!(d.before.any_flagged(), "{e:?}: nothing located");
+            }
+            assert_eq!(named, vec![e], "{e:?} seed {seed}");
+            check_params(&d, &inj);
+            check_chi2(&d);
+            assert!(!d.after.any_flagged(), "{e:?}: still flagged after the refit");
+        }
+    }
+}
+
+/// Two effects at once with different signatures are both found.
+#[test]
+fn two_effects_at_once_are_separated() {
+    let nom = nominal();
+    let pairs = [
+        (Effect::Bias, Effect::TimingResponse),
+        (Effect::Gain, Effect::TimeZero),
+        (Effect::PileUp, Effect::PointDelay),
+    ];
+    for (j, (a, b)) in pairs.into_iter().enumerate() {
+        let inj: Vec<Injection> = [a, b]
+            .iter()
+            .enumerate()
+            .map(|(i, &e)| Injection {
+                effect: e,
+                params: random_params(e, &nom.problem, nom.scale, 7, (10 * j + i) as u64),
+            })
+            .collect();
+        let p = with_counts(conceal(&nom.problem, nom.scale, &inj, 77 + j as u64));
+        let (d, _, _) = diagnose(&p, &opts(), &|_, _| {}).expect("diagnose");
+        let mut named: Vec<Effect> = d.found.iter().map(|f| f.effect).collect();
+        named.sort();
+        let mut want = vec![a, b];
+        want.sort();
+        eprintln!("{a:?}+{b:?}: found {named:?}");
+        assert_eq!(named, want);
+        check_params(&d, &inj);
+        check_chi2(&d);
+    }
+}
