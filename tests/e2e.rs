@@ -711,3 +711,105 @@ fn bad_capture_files_fail_clearly() {
     }
     assert!(files_in(dir.path()).is_empty());
 }
+
+/// `nlos diagnose`: the demo measurement (the nominal scene plus a 0.5 counts/bin
+/// background and Poisson noise, rendered by `nlos render`) against the nominal scene:
+/// the bias is located, named and fitted, the refit reaches χ²/dof ≈ 1, and the report
+/// is complete. A capture of another scan is refused with no report left behind.
+#[test]
+fn diagnose_finds_the_background_the_simulation_left_out() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let scenes = root().join("scenes");
+    let m = dir.path().join("m.h5");
+    let out = render_scene(scenes.join("diagnose_demo_measured.json"), &m);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = dir.path().join("rep");
+    let out = nlos()
+        .args(["--quiet", "diagnose", "--bootstrap", "100", "--scene"])
+        .arg(scenes.join("diagnose_demo.json"))
+        .arg("--measured")
+        .arg(dir.path().join("m.counts.h5"))
+        .arg("-o")
+        .arg(&rep)
+        .output()
+        .expect("run nlos");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        files_in(&rep),
+        [
+            "diagnosis.json",
+            "diagnosis.txt",
+            "residual_map_after.png",
+            "residual_map_before.png",
+            "residual_xt_after.png",
+            "residual_xt_before.png",
+            "worst_points.png"
+        ]
+    );
+    let j: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(rep.join("diagnosis.json")).expect("diagnosis.json"),
+    )
+    .expect("diagnosis.json is JSON");
+    let d = &j["diagnosis"];
+    assert!(!d["before"]["flagged_points"]
+        .as_array()
+        .expect("flagged_points")
+        .is_empty());
+    let found = d["found"].as_array().expect("found");
+    assert_eq!(found.len(), 1, "{found:?}");
+    assert_eq!(found[0]["effect"], "bias");
+    let (b, s) = (
+        found[0]["params"][0]["value"].as_f64().expect("value"),
+        found[0]["params"][0]["std_err"].as_f64().expect("std_err"),
+    );
+    assert!((b - 0.5).abs() < 5.0 * s, "bias {b} ± {s}");
+    let c = d["final_fit"]["chi2_per_dof"].as_f64().expect("chi2");
+    assert!((c - 1.0).abs() < 0.06, "χ²/dof {c}");
+    assert!(d["after"]["flagged_points"]
+        .as_array()
+        .expect("flagged_points")
+        .is_empty());
+    let text = std::fs::read_to_string(rep.join("diagnosis.txt")).expect("diagnosis.txt");
+    assert!(text.contains("background bias"), "{text}");
+
+    // Another scan's capture: refused, naming both files, nothing written.
+    let bad = dir.path().join("bad");
+    let out = nlos()
+        .args(["--quiet", "diagnose", "--scene"])
+        .arg(scenes.join("diagnose_demo.json"))
+        .arg("--measured")
+        .arg(root().join("scenes/../tests/bad/does_not_exist.h5"))
+        .arg("-o")
+        .arg(&bad)
+        .output()
+        .expect("run nlos");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("does_not_exist.h5"));
+    let other = dir.path().join("patch.h5");
+    let out = render_scene(scenes.join("patch.json"), &other);
+    assert!(out.status.success());
+    let out = nlos()
+        .args(["--quiet", "diagnose", "--scene"])
+        .arg(scenes.join("diagnose_demo.json"))
+        .arg("--measured")
+        .arg(&other)
+        .arg("-o")
+        .arg(&bad)
+        .output()
+        .expect("run nlos");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("patch.h5") && err.contains("point counts differ"),
+        "{err}"
+    );
+    assert!(files_in(&bad).is_empty(), "{:?}", files_in(&bad));
+}

@@ -72,3 +72,28 @@ pub fn apply_to_capture(cal: &Calibration, cap: &mut Capture) -> Result<()> {
     cap.sensors = sensors;
     Ok(())
 }
+
+/// The render job of `scene`, with `calibration` applied when given (scene-level wall
+/// pose first, then the job-level sensor, time zero and Γ; notes go to stderr).
+pub fn load_job(
+    scene: &Path,
+    calibration: Option<&Path>,
+    quiet: bool,
+) -> Result<nlos_render::RenderJob> {
+    let Some(cal_path) = calibration else {
+        return Ok(nlos_render::scene::load_scene(scene)?);
+    };
+    let cal = load(cal_path)?;
+    let file = scene.display().to_string();
+    let text = std::fs::read_to_string(scene).with_context(|| format!("cannot read {file}"))?;
+    let mut spec = nlos_render::scene::parse_scene_file(&text, &file)?;
+    apply_to_scene(&cal, &mut spec);
+    let base = scene.parent().map(Path::to_path_buf).unwrap_or_default();
+    let mut job = nlos_render::scene::compile_scene(&spec, &file, &base)?;
+    for note in apply_to_job(&cal, &mut job) {
+        if !quiet {
+            eprintln!("note: {note}");
+        }
+    }
+    Ok(job)
+}

@@ -41,6 +41,8 @@ enum Command {
     Validate(cmd::validate::Args),
     /// Relay-wall pose, time zero, jitter and Γ(s) from direct returns.
     Calibrate(cmd::calibrate::Args),
+    /// Where a simulation and a recording differ, which left-out physics explains it.
+    Diagnose(cmd::diagnose::Args),
 }
 
 fn main() -> ExitCode {
@@ -53,6 +55,7 @@ fn main() -> ExitCode {
         Command::Reconstruct(a) => cmd::reconstruct::run(a, cli.quiet),
         Command::Validate(a) => cmd::validate::run(a, cli.quiet),
         Command::Calibrate(a) => cmd::calibrate::run(a, cli.quiet),
+        Command::Diagnose(a) => cmd::diagnose::run(a, cli.quiet),
     };
     match result {
         Ok(code) => code,

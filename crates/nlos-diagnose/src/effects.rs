@@ -136,9 +136,13 @@ impl Effect {
         match self {
             Effect::Scale => "global scale (laser power, exposure, albedo)",
             Effect::TimeZero => "time-zero offset",
-            Effect::PointDelay => "per-point delays across the wall (or a tilted wall, to first order)",
+            Effect::PointDelay => {
+                "per-point delays across the wall (or a tilted wall, to first order)"
+            }
             Effect::Gain => "Γ(s) gain variation across the wall (Eq. S14)",
-            Effect::TimingResponse => "timing response: jitter peak and exponential tail (Eq. S19–S21)",
+            Effect::TimingResponse => {
+                "timing response: jitter peak and exponential tail (Eq. S19–S21)"
+            }
             Effect::MeasuredResponse => "the measured timing response",
             Effect::Bias => "background bias (dark counts and ambient light)",
             Effect::PileUp => "SPAD pile-up / dead time (Coates)",
@@ -266,7 +270,7 @@ pub fn n_params(effects: &[Effect]) -> usize {
 /// `lo..` (Eq. S20 binned); a Dirac when σ is far below a bin. The support is ±5σ,
 /// at most ±`max_half` bins (a window's length: wider kernels are truncated).
 pub fn gaussian_kernel(sigma: f64, max_half: usize) -> (i64, Vec<f64>) {
-    if !(sigma > 1e-3) {
+    if sigma.is_nan() || sigma <= 1e-3 {
         return (0, vec![1.0]);
     }
     let half = ((5.0 * sigma).ceil() as i64 + 1).min(max_half as i64);
@@ -397,7 +401,11 @@ pub fn predict(p: &Problem, effects: &[Effect], theta: &[f64]) -> Vec<f64> {
                 row.iter_mut().zip(&later).for_each(|(v, l)| *v += a * l);
             }
             for (o, v) in row_out.iter_mut().zip(&row) {
-                *o = if v.is_finite() { v.max(MU_FLOOR) } else { MU_FLOOR };
+                *o = if v.is_finite() {
+                    v.max(MU_FLOOR)
+                } else {
+                    MU_FLOOR
+                };
             }
         });
     out
@@ -415,7 +423,9 @@ mod tests {
             assert!((y[t] - x[t - 3]).abs() < 1e-12);
         }
         // Catmull–Rom reproduces quadratics exactly inside the window.
-        let q: Vec<f64> = (0..40).map(|i| 1.0 + 0.1 * i as f64 + 0.01 * (i * i) as f64).collect();
+        let q: Vec<f64> = (0..40)
+            .map(|i| 1.0 + 0.1 * i as f64 + 0.01 * (i * i) as f64)
+            .collect();
         let s = shift(&q, 0.4);
         for (t, v) in s.iter().enumerate().take(37).skip(3) {
             let p = t as f64 - 0.4;
@@ -426,7 +436,11 @@ mod tests {
     #[test]
     fn gaussian_kernel_has_unit_mass_zero_mean_and_the_s20_variance() {
         let (lo, w) = gaussian_kernel(4.0, 100);
-        let m: f64 = w.iter().enumerate().map(|(i, v)| (lo + i as i64) as f64 * v).sum();
+        let m: f64 = w
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (lo + i as i64) as f64 * v)
+            .sum();
         let var: f64 = w
             .iter()
             .enumerate()
@@ -442,7 +456,12 @@ mod tests {
         x[10] = 1.0;
         let h = exp_filter(&x, 20.0, 1);
         let s: f64 = h.iter().sum();
-        let mean: f64 = h.iter().enumerate().map(|(t, v)| (t as f64 - 10.0) * v).sum::<f64>() / s;
+        let mean: f64 = h
+            .iter()
+            .enumerate()
+            .map(|(t, v)| (t as f64 - 10.0) * v)
+            .sum::<f64>()
+            / s;
         assert!((s - 1.0).abs() < 1e-9);
         // ρ = e^{−1/20}: mean delay 1 + ρ/(1−ρ) ≈ 20.5 bins.
         assert!((mean - 20.5).abs() < 0.1, "{mean}");
@@ -452,8 +471,16 @@ mod tests {
     fn coates_pile_up_and_afterpulsing_through_predict() {
         // Two bins of m = (50, 30) counts over N = 1/η cycles: the first bin detects
         // N (1 − e^{−m₀/N}); the second only in cycles with nothing in the first.
-        let p = Problem::new(vec![50.0, 30.0], vec![0.0; 2], 1, 2, 16.0, 0.0, vec![[0.0; 2]])
-            .expect("problem");
+        let p = Problem::new(
+            vec![50.0, 30.0],
+            vec![0.0; 2],
+            1,
+            2,
+            16.0,
+            0.0,
+            vec![[0.0; 2]],
+        )
+        .expect("problem");
         let eta = 0.01;
         let mu = predict(&p, &[Effect::Scale, Effect::PileUp], &[1.0, eta]);
         let first = (1.0 - (-eta * 50.0f64).exp()) / eta;
@@ -461,9 +488,17 @@ mod tests {
         assert!((mu[0] - first).abs() < 1e-9 && (mu[1] - second).abs() < 1e-9);
         // Afterpulsing adds a·(1−ρ)·μ₀ to the next bin (ρ = e^{−1/decay}).
         let (a, decay_ps) = (0.05, 32.0);
-        let mu = predict(&p, &[Effect::Scale, Effect::Afterpulsing], &[1.0, a, decay_ps]);
+        let mu = predict(
+            &p,
+            &[Effect::Scale, Effect::Afterpulsing],
+            &[1.0, a, decay_ps],
+        );
         let rho = (-1.0 / 2.0f64).exp();
         assert!((mu[0] - 50.0).abs() < 1e-9);
-        assert!((mu[1] - (30.0 + a * (1.0 - rho) * 50.0)).abs() < 1e-9, "{}", mu[1]);
+        assert!(
+            (mu[1] - (30.0 + a * (1.0 - rho) * 50.0)).abs() < 1e-9,
+            "{}",
+            mu[1]
+        );
     }
 }

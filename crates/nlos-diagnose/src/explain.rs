@@ -151,15 +151,22 @@ fn where_it_shows(p: &Problem, before: &Fit, after: &Fit) -> (Vec<usize>, [f64; 
     let (mut lo, mut hi) = (0, p.bins);
     if total > 0.0 {
         let mut c = 0.0;
-        lo = pos.iter().position(|v| {
-            c += v;
-            c >= 0.25 * total
-        }).unwrap_or(0);
+        lo = pos
+            .iter()
+            .position(|v| {
+                c += v;
+                c >= 0.25 * total
+            })
+            .unwrap_or(0);
         let mut c = 0.0;
-        hi = pos.iter().position(|v| {
-            c += v;
-            c >= 0.75 * total
-        }).map(|i| i + 1).unwrap_or(p.bins);
+        hi = pos
+            .iter()
+            .position(|v| {
+                c += v;
+                c >= 0.75 * total
+            })
+            .map(|i| i + 1)
+            .unwrap_or(p.bins);
     }
     let ps = |b: usize| p.t_start_ps + b as f64 * p.bin_ps;
     (order, [ps(lo), ps(hi)])

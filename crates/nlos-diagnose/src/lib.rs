@@ -53,7 +53,7 @@ pub use explain::{
     StepReport,
 };
 pub use fit::{fit, fit_from, Fit};
-pub use locate::{locate, Location, LocateOptions, TimeWindow};
+pub use locate::{locate, LocateOptions, Location, TimeWindow};
 
 use nlos_core::{Capture, ScanPoints, M_PER_PS};
 
@@ -171,7 +171,11 @@ impl Problem {
     }
 
     /// Adds a measured timing response sampled at `curve_bin_ps` (see [`response_kernel`]).
-    pub fn with_response(mut self, curve: &[f64], curve_bin_ps: f64) -> Result<Self, DiagnoseError> {
+    pub fn with_response(
+        mut self,
+        curve: &[f64],
+        curve_bin_ps: f64,
+    ) -> Result<Self, DiagnoseError> {
         self.response = Some(response_kernel(curve, curve_bin_ps, self.bin_ps)?);
         Ok(self)
     }
@@ -267,7 +271,12 @@ pub fn scan_coordinates(points: &ScanPoints, cap: &Capture, n: usize) -> Vec<[f6
             .collect()
     } else {
         let c = points.points.iter().copied().sum::<nlos_core::DVec3>() / points.len() as f64;
-        let nrm = points.normals.iter().copied().sum::<nlos_core::DVec3>().normalize_or_zero();
+        let nrm = points
+            .normals
+            .iter()
+            .copied()
+            .sum::<nlos_core::DVec3>()
+            .normalize_or_zero();
         let far = points
             .points
             .iter()
@@ -339,7 +348,7 @@ pub fn response_kernel(
         }
     }
     let s: f64 = w.iter().sum();
-    if !(s > 0.0) {
+    if s.is_nan() || s <= 0.0 {
         return Err(bad("the curve has no signal above its floor".into()));
     }
     w.iter_mut().for_each(|v| *v /= s);

@@ -215,11 +215,7 @@ pub fn locate(
                     let id = (b as u64) << 32 | k as u64;
                     let mut r = nlos_core::rng::stream(opts.seed, DOMAIN_BOOTSTRAP, id);
                     row.iter()
-                        .map(|&m| {
-                            Poisson::new(m)
-                                .map(|d| d.sample(&mut r))
-                                .unwrap_or(0.0)
-                        })
+                        .map(|&m| Poisson::new(m).map(|d| d.sample(&mut r)).unwrap_or(0.0))
                         .collect::<Vec<f64>>()
                 })
                 .collect();
@@ -282,7 +278,7 @@ mod tests {
         for &mu in &[0.01, 0.3, 1.0, 4.5, 30.0, 700.0] {
             let (e, v) = deviance_moments(mu);
             // Direct sum with the pmf from lgamma-free recursion from y = 0.
-            let (mut p, mut s1, mut s2) = ((-mu as f64).exp(), 0.0, 0.0);
+            let (mut p, mut s1, mut s2) = ((-mu).exp(), 0.0, 0.0);
             for y in 0..5000u64 {
                 let d = unit_deviance(y as f64, mu);
                 s1 += p * d;

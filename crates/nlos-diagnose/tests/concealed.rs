@@ -108,7 +108,10 @@ fn each_effect_alone_is_located_named_fitted_and_explained() {
             assert_eq!(named, vec![e], "{e:?} seed {seed}");
             check_params(&d, &inj);
             check_chi2(&d);
-            assert!(!d.after.any_flagged(), "{e:?}: still flagged after the refit");
+            assert!(
+                !d.after.any_flagged(),
+                "{e:?}: still flagged after the refit"
+            );
         }
     }
 }

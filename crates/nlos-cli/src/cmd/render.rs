@@ -3,7 +3,7 @@
 use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use nlos_io::rows::{OutputSpec, RowBlock, RowsFile, RowsHeader, RowsWriter};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -97,29 +97,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let shard = args.shard.as_deref().map(parse_shard).transpose()?;
 
     let t0 = Instant::now();
-    let mut job = match &args.calibration {
-        None => nlos_render::scene::load_scene(&args.scene)?,
-        Some(cal_path) => {
-            let cal = crate::calibration::load(cal_path)?;
-            let file = args.scene.display().to_string();
-            let text = std::fs::read_to_string(&args.scene)
-                .with_context(|| format!("cannot read {file}"))?;
-            let mut scene = nlos_render::scene::parse_scene_file(&text, &file)?;
-            crate::calibration::apply_to_scene(&cal, &mut scene);
-            let base = args
-                .scene
-                .parent()
-                .map(Path::to_path_buf)
-                .unwrap_or_default();
-            let mut job = nlos_render::scene::compile_scene(&scene, &file, &base)?;
-            for note in crate::calibration::apply_to_job(&cal, &mut job) {
-                if !quiet {
-                    eprintln!("note: {note}");
-                }
-            }
-            job
-        }
-    };
+    let mut job = crate::calibration::load_job(&args.scene, args.calibration.as_deref(), quiet)?;
     if let Some(t) = args.threads {
         job.settings.threads = t;
     }

@@ -1,0 +1,415 @@
+//! `nlos diagnose --scene S --measured M -o report/`: where a simulation and a recording
+//! differ, which left-out physics explains it, and the fit before and after (nlos-diagnose).
+
+use crate::output::Staging;
+use crate::progress::Progress;
+use anyhow::{bail, Context, Result};
+use nlos_core::{Capture, TimeAxis, M_PER_PS};
+use nlos_diagnose::{diagnose, DiagnoseOptions, Diagnosis, Effect, Fit, LocateOptions, Problem};
+use nlos_io::image::{steady_image, upscale, write_png, xt_image, PngOptions, Scale};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The scene to simulate (rendered once; its expectation is the nominal model).
+    #[arg(long, required_unless_present = "nominal", conflicts_with = "nominal")]
+    scene: Option<PathBuf>,
+    /// Instead of --scene: an already simulated expectation (e.g. `nlos render`'s .h5).
+    #[arg(long)]
+    nominal: Option<PathBuf>,
+    /// The measured capture (photon counts): y-tal HDF5, LCT .mat or Onsite .mat.
+    #[arg(long)]
+    measured: PathBuf,
+    /// A calibration (from `nlos calibrate`) applied to the scene before rendering.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
+    /// A measured timing response (.mat with the counts and time variables of
+    /// --response-vars) offered as a candidate effect.
+    #[arg(long)]
+    response: Option<PathBuf>,
+    /// Names of the counts and time (seconds) variables in --response.
+    #[arg(long, value_delimiter = ',', default_value = "counts_1,t_1")]
+    response_vars: Vec<String>,
+    /// Use only bins FIRST..LAST of the measured capture.
+    #[arg(long, value_delimiter = ',')]
+    bins: Option<Vec<usize>>,
+    /// Fit time zero with the scale before locating.
+    #[arg(long)]
+    fit_time_zero: bool,
+    /// Family-wise false-alarm rate of the located regions.
+    #[arg(long, default_value_t = 0.01)]
+    alpha: f64,
+    /// Parametric bootstrap draws for the region threshold.
+    #[arg(long, default_value_t = 400)]
+    bootstrap: usize,
+    /// ΔBIC an effect must gain to be accepted.
+    #[arg(long, default_value_t = 10.0)]
+    bic_threshold: f64,
+    /// Seed of the bootstrap.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Report folder: diagnosis.json, diagnosis.txt and PNGs.
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+/// Samples above which the fit (a Jacobian of ~15 columns) would need too much memory.
+const MAX_SAMPLES: usize = 1 << 22;
+
+fn load_response(path: &Path, vars: &[String]) -> Result<(Vec<f64>, f64)> {
+    let [counts, t] = vars else {
+        bail!("--response-vars: expected two names (counts,time), got {vars:?}");
+    };
+    let m = nlos_io::mat::read_mat(path)?;
+    let y = m
+        .get(counts)
+        .with_context(|| format!("response {}", path.display()))?
+        .data
+        .clone();
+    let t = &m
+        .get(t)
+        .with_context(|| format!("response {}", path.display()))?
+        .data;
+    if t.len() != y.len() || t.len() < 3 {
+        bail!(
+            "response {}: {counts} has {} samples and {} has {}: expected the same number (≥ 3)",
+            path.display(),
+            y.len(),
+            vars[1],
+            t.len()
+        );
+    }
+    let bin_ps = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64 * 1e12;
+    Ok((y, bin_ps))
+}
+
+/// A capture on the problem's (possibly cropped) axis holding `values` per bin.
+fn as_capture(like: &Capture, p: &Problem, values: &[f64]) -> Capture {
+    let mut c = like.clone();
+    c.time = TimeAxis {
+        bins: p.bins,
+        t_start_m: p.t_start_ps * M_PER_PS,
+        ..like.time
+    };
+    c.data = values.iter().map(|&v| v as f32).collect();
+    c
+}
+
+fn pearson_residuals(p: &Problem, mu: &[f64]) -> Vec<f64> {
+    p.y.iter()
+        .zip(mu)
+        .map(|(y, m)| (y - m) / m.max(1e-9).sqrt())
+        .collect()
+}
+
+fn write_xt(path: &Path, cap: &Capture) -> Result<()> {
+    let (w, h, img, _, _) = xt_image(cap);
+    let (w, h, img) = upscale(w, h, &img, (h / 2).div_ceil(w.max(1)).max(1), 1);
+    write_png(
+        path,
+        w,
+        h,
+        &img,
+        &PngOptions {
+            scale: Scale::Linear,
+            range: Some((-5.0, 5.0)),
+        },
+    )?;
+    Ok(())
+}
+
+fn write_map(path: &Path, cap: &Capture, range: (f64, f64)) -> Result<()> {
+    let (w, h, img) = steady_image(cap);
+    let f = (256 / w.max(h).max(1)).max(1);
+    let (w, h, img) = upscale(w, h, &img, f, f);
+    write_png(
+        path,
+        w,
+        h,
+        &img,
+        &PngOptions {
+            scale: Scale::Linear,
+            range: Some(range),
+        },
+    )?;
+    Ok(())
+}
+
+/// Measured counts (yellow dots), the nuisance fit (blue) and the final fit (green) at
+/// each of `points`, one panel per point, stacked.
+fn write_fits(path: &Path, p: &Problem, points: &[usize], before: &Fit, after: &Fit) -> Result<()> {
+    const W: usize = 640;
+    const H: usize = 160;
+    let mut img = vec![0.0; W * H * points.len().max(1)];
+    for (panel, &k) in points.iter().enumerate() {
+        let row = |v: &[f64]| v[k * p.bins..(k + 1) * p.bins].to_vec();
+        let (y, m0, m1) = (row(&p.y), row(&before.mu), row(&after.mu));
+        let top = y
+            .iter()
+            .chain(&m0)
+            .chain(&m1)
+            .fold(0.0f64, |a, &b| a.max(b))
+            .max(1e-9);
+        let py = |v: f64| {
+            let f = (v / top).clamp(0.0, 1.0);
+            panel * H + (H - 1) - ((H - 6) as f64 * f) as usize - 2
+        };
+        for x in 0..W {
+            let t = x * p.bins / W;
+            img[py(m0[t]) * W + x] = 0.35;
+            img[py(m1[t]) * W + x] = 0.65;
+        }
+        for (t, &v) in y.iter().enumerate() {
+            let x = (t * W + W / 2) / p.bins;
+            let yy = py(v);
+            for dy in 0..2 {
+                for dx in 0..2 {
+                    let (xx, yy) = ((x + dx).min(W - 1), (yy + dy).min(panel * H + H - 1));
+                    img[yy * W + xx] = 1.0;
+                }
+            }
+        }
+        for x in 0..W {
+            img[(panel * H) * W + x] = 0.15;
+        }
+    }
+    write_png(
+        path,
+        W,
+        H * points.len().max(1),
+        &img,
+        &PngOptions {
+            scale: Scale::Linear,
+            range: Some((0.0, 1.0)),
+        },
+    )?;
+    Ok(())
+}
+
+fn fmt_params(d: &Diagnosis, e: Effect) -> String {
+    d.final_fit
+        .params
+        .iter()
+        .find(|(x, _)| *x == e)
+        .map(|(_, ps)| {
+            ps.iter()
+                .map(|p| {
+                    format!(
+                        "{} = {:.4e} ± {:.2e}{}",
+                        p.name,
+                        p.value,
+                        p.std_err,
+                        if p.unit.is_empty() {
+                            String::new()
+                        } else {
+                            format!(" {}", p.unit)
+                        }
+                    )
+                })
+                .collect::<Vec<_>>()
+                .join(", ")
+        })
+        .unwrap_or_default()
+}
+
+/// The report for people.
+pub fn text_report(d: &Diagnosis, simulation: &str, measured: &str) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "nlos diagnose: {simulation} against {measured}");
+    let _ = writeln!(
+        s,
+        "{} transients x {} bins of {:.3} ps; regions flagged at family-wise alpha = {} (bootstrap {} draws, z > {:.2})",
+        d.n_transients, d.bins, d.bin_ps, d.before.alpha, d.before.bootstrap, d.before.threshold_z
+    );
+    let loc = |s: &mut String,
+               name: &str,
+               f: &nlos_diagnose::FitSummary,
+               l: &nlos_diagnose::Location| {
+        let _ = writeln!(
+            s,
+            "{name}: model [{}]: deviance {:.1} ({:.3} of its expectation), chi2/dof {:.4} (dof {:.0}); flagged {} of {} scan points{}",
+            f.effects.iter().map(|e| e.name()).collect::<Vec<_>>().join(", "),
+            f.deviance,
+            l.deviance / l.point_expected.iter().sum::<f64>().max(1e-300),
+            f.chi2_per_dof,
+            f.dof,
+            l.flagged_points.len(),
+            l.point_z.len(),
+            if l.flagged_time_ranges_ps.is_empty() {
+                ", no time window".to_string()
+            } else {
+                format!(
+                    ", time {}",
+                    l.flagged_time_ranges_ps
+                        .iter()
+                        .map(|r| format!("{:.0}–{:.0} ps", r[0], r[1]))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            }
+        );
+    };
+    loc(&mut s, "before", &d.nuisance, &d.before);
+    for (i, st) in d.steps.iter().enumerate() {
+        let _ = writeln!(
+            s,
+            "step {}: {}",
+            i + 1,
+            st.candidates
+                .iter()
+                .map(|c| format!("{} ΔBIC {:.1}", c.effect.name(), c.delta_bic))
+                .collect::<Vec<_>>()
+                .join("; ")
+        );
+    }
+    if d.found.is_empty() {
+        let _ = writeln!(
+            s,
+            "found: nothing the catalogue explains (ΔBIC ≤ {})",
+            d.bic_threshold
+        );
+    }
+    for (i, f) in d.found.iter().enumerate() {
+        let _ = writeln!(
+            s,
+            "found {}: {} (ΔBIC {:.1})\n    {}\n    shows most at scan points {:?}, {:.0}–{:.0} ps",
+            i + 1,
+            f.description,
+            f.delta_bic,
+            fmt_params(d, f.effect),
+            f.top_points,
+            f.time_range_ps[0],
+            f.time_range_ps[1]
+        );
+    }
+    let _ = writeln!(s, "nuisance: {}", fmt_params(d, Effect::Scale));
+    loc(&mut s, "after", &d.final_fit, &d.after);
+    s
+}
+
+pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
+    if args.output.exists() && !args.output.is_dir() {
+        bail!("report folder {} is a file", args.output.display());
+    }
+    if !(args.alpha > 0.0 && args.alpha < 1.0) {
+        bail!("--alpha must be in (0, 1), got {}", args.alpha);
+    }
+    if args.bootstrap < 20 {
+        bail!(
+            "--bootstrap needs at least 20 draws, got {}",
+            args.bootstrap
+        );
+    }
+    let mut measured = nlos_io::load_any(&args.measured)?;
+    if let Some(c) = &args.calibration {
+        let cal = crate::calibration::load(c)?;
+        crate::calibration::apply_to_capture(&cal, &mut measured).with_context(|| {
+            format!("calibration {} on {}", c.display(), args.measured.display())
+        })?;
+    }
+    let (nominal, sim_name) = match (&args.scene, &args.nominal) {
+        (Some(scene), _) => {
+            let job = crate::calibration::load_job(scene, args.calibration.as_deref(), quiet)?;
+            let bar = Progress::new("render", quiet);
+            let cb = bar.callback();
+            let out = nlos_render::render(&job, &cb)
+                .with_context(|| format!("rendering {}", scene.display()))?;
+            bar.finish();
+            (out.expected, scene.display().to_string())
+        }
+        (None, Some(n)) => (nlos_io::load_any(n)?, n.display().to_string()),
+        (None, None) => bail!("give --scene or --nominal"),
+    };
+    let mut p = Problem::from_captures(&nominal, &measured)
+        .with_context(|| format!("{sim_name} against {}", args.measured.display()))?;
+    if let Some(b) = &args.bins {
+        let [a, z] = b.as_slice() else {
+            bail!("--bins: expected FIRST,LAST, got {b:?}");
+        };
+        p = p.crop(*a, *z).context("--bins")?;
+    }
+    if p.y.len() > MAX_SAMPLES {
+        bail!(
+            "{}: {} transients x {} bins = {} samples; the fit handles at most {MAX_SAMPLES}: choose a time window with --bins",
+            args.measured.display(),
+            p.n,
+            p.bins,
+            p.y.len()
+        );
+    }
+    if let Some(r) = &args.response {
+        let (curve, bin_ps) = load_response(r, &args.response_vars)?;
+        p = p
+            .with_response(&curve, bin_ps)
+            .with_context(|| format!("response {}", r.display()))?;
+    }
+    let opts = DiagnoseOptions {
+        fit_time_zero: args.fit_time_zero,
+        bic_threshold: args.bic_threshold,
+        locate: LocateOptions {
+            bootstrap: args.bootstrap,
+            alpha: args.alpha,
+            seed: args.seed,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let bar = Progress::new("diagnose", quiet);
+    let cb = bar.callback();
+    let (d, before, after) = diagnose(&p, &opts, &cb)?;
+    bar.finish();
+    let text = text_report(&d, &sim_name, &args.measured.display().to_string());
+
+    let mut st = Staging::new(&args.output)?;
+    write_xt(
+        &st.path("residual_xt_before.png"),
+        &as_capture(&measured, &p, &pearson_residuals(&p, &before.mu)),
+    )?;
+    write_xt(
+        &st.path("residual_xt_after.png"),
+        &as_capture(&measured, &p, &pearson_residuals(&p, &after.mu)),
+    )?;
+    let zmax = d
+        .before
+        .point_z
+        .iter()
+        .fold(d.before.threshold_z, |a, &b| a.max(b));
+    let range = (-zmax, zmax);
+    for (name, l) in [("before", &d.before), ("after", &d.after)] {
+        let map = as_capture(&measured, &p, &l.point_z);
+        let map = Capture {
+            time: TimeAxis {
+                bins: 1,
+                ..map.time
+            },
+            ..map
+        };
+        write_map(&st.path(&format!("residual_map_{name}.png")), &map, range)?;
+    }
+    let mut worst: Vec<usize> = (0..p.n).collect();
+    worst.sort_by(|&a, &b| d.before.point_z[b].total_cmp(&d.before.point_z[a]));
+    worst.truncate(3);
+    write_fits(&st.path("worst_points.png"), &p, &worst, &before, &after)?;
+    let json = serde_json::json!({
+        "simulation": sim_name,
+        "measured": args.measured.display().to_string(),
+        "calibration": args.calibration.as_ref().map(|c| c.display().to_string()),
+        "worst_points": worst,
+        "diagnosis": d,
+    });
+    crate::output::write_text_atomic(
+        &st.path("diagnosis.json"),
+        &serde_json::to_string_pretty(&json)?,
+    )?;
+    crate::output::write_text_atomic(&st.path("diagnosis.txt"), &text)?;
+    let written = st.commit()?;
+    if !quiet {
+        print!("{text}");
+        for w in written {
+            eprintln!("  wrote {}", w.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
