@@ -194,9 +194,23 @@ fn benches(c: &mut Criterion) {
         4,
     );
     g.throughput(Throughput::Elements(spp * 16));
-    g.bench_function("monte_carlo_4096spp", |b| {
-        b.iter(|| render(&j, &|_, _| {}).expect("render").stats.paths)
-    });
+    for (name, sampling) in [
+        ("monte_carlo_4096spp", Sampling::Independent),
+        ("monte_carlo_4096spp_stratified", Sampling::Stratified),
+    ] {
+        let opts = RenderOptions {
+            sampling,
+            ..Default::default()
+        };
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                render_with(&j, &opts, &|_, _| {})
+                    .expect("render")
+                    .stats
+                    .paths
+            })
+        });
+    }
     g.finish();
 }
 

@@ -166,6 +166,12 @@ impl Occluders {
     }
 
     /// True when nothing blocks the open segment between `a` and `b` (early-out query).
+    ///
+    /// The ray runs from `a` to `b`; the integrators pass the wall point as `a` and the
+    /// hidden point as `b`: a ray that starts in free space meets the occluders, which lie
+    /// between the two, before the hidden point's own neighbourhood (whose triangles it
+    /// cannot hit, and which the opposite direction visits first): ≈ 12 % less CPU time for
+    /// the bunny's deterministic render with exact rays (BENCHMARKS.md).
     #[inline]
     pub fn visible(&self, a: DVec3, b: DVec3) -> bool {
         let Some(ray) = Self::segment(a, b) else {

@@ -171,7 +171,8 @@ impl Ctx<'_, '_> {
     }
 
     /// v(p; l, s) for a piece centroid: the depth maps where they decide, else exact
-    /// shadow rays (one when l = s).
+    /// shadow rays (one when l = s), traced from the wall point (see
+    /// [`crate::bvh::Occluders::visible`]).
     #[inline]
     fn visible(&mut self, c: DVec3, n: DVec3) -> bool {
         let pair = self.pair;
@@ -187,7 +188,7 @@ impl Ctx<'_, '_> {
             }
             None => {
                 self.rays += 1;
-                occ.visible(c, pair.l)
+                occ.visible(pair.l, c)
             }
         };
         if !vl || pair.same_point {
@@ -200,7 +201,7 @@ impl Ctx<'_, '_> {
             }
             None => {
                 self.rays += 1;
-                occ.visible(c, pair.s)
+                occ.visible(pair.s, c)
             }
         }
     }

@@ -108,13 +108,13 @@ impl<R: Rng> Sampler<'_, '_, R> {
         if w > 0.0 {
             let vl = !vis_on || {
                 self.rays += 1;
-                prep.occ.visible(p, pair.l)
+                prep.occ.visible(pair.l, p)
             };
             lit = Some(vl);
             let vs = vl
                 && (pair.same_point || !vis_on || {
                     self.rays += 1;
-                    prep.occ.visible(p, pair.s)
+                    prep.occ.visible(pair.s, p)
                 });
             if vs {
                 let u = (prep.path(&pair, p) - t0) * inv_bin;
@@ -134,7 +134,7 @@ impl<R: Rng> Sampler<'_, '_, R> {
                     None => {
                         !vis_on || {
                             self.rays += 1;
-                            prep.occ.visible(p, pair.l)
+                            prep.occ.visible(pair.l, p)
                         }
                     }
                 };
@@ -393,7 +393,7 @@ fn continue_path(
                     * pick(t.falloff_sensor, 1.0 / rs2);
                 if c > 0.0 && {
                     *rays += 1;
-                    !t.visibility || prep.occ.visible(q, pair.s)
+                    !t.visibility || prep.occ.visible(pair.s, q)
                 } {
                     let u = (path + rs2.sqrt() - t0) * inv_bin;
                     acc.deposit_tent(u, c, &mut |i, x| sb.push(i, x));
