@@ -231,6 +231,18 @@ fn mesh_job(mesh: &str, centre: DVec3) -> Option<impl Fn(Method) -> RenderJob> {
     })
 }
 
+/// The fine deterministic render (2e-5 sr, 4-bin footprint) that Monte Carlo is tested against.
+fn fine_deterministic(job: &impl Fn(Method) -> RenderJob) -> RenderOutput {
+    render(
+        &job(Method::Deterministic {
+            max_solid_angle_sr: 2e-5,
+            max_footprint_bins: 4.0,
+        }),
+        &|_, _| {},
+    )
+    .expect("det")
+}
+
 #[test]
 fn stratified_monte_carlo_is_unbiased_less_noisy_and_knows_its_error() {
     // Sampling::Stratified against the deterministic Eq. S13 totals on spot (with
@@ -240,14 +252,7 @@ fn stratified_monte_carlo_is_unbiased_less_noisy_and_knows_its_error() {
     let Some(job) = mesh_job("spot.obj", DVec3::new(0.0, 0.0, 0.7)) else {
         return;
     };
-    let d = render(
-        &job(Method::Deterministic {
-            max_solid_angle_sr: 2e-5,
-            max_footprint_bins: 4.0,
-        }),
-        &|_, _| {},
-    )
-    .expect("det");
+    let d = fine_deterministic(&job);
     let td = d.transient.steady_state();
     let mc = Method::MonteCarlo {
         samples_per_point: 4096,
@@ -297,14 +302,7 @@ fn det_vs_mc(mesh: &str, centre: DVec3) {
     let Some(job) = mesh_job(mesh, centre) else {
         return;
     };
-    let d = render(
-        &job(Method::Deterministic {
-            max_solid_angle_sr: 2e-5,
-            max_footprint_bins: 4.0,
-        }),
-        &|_, _| {},
-    )
-    .expect("det");
+    let d = fine_deterministic(&job);
     let m = render(
         &job(Method::MonteCarlo {
             samples_per_point: 40_000,
