@@ -813,3 +813,92 @@ fn diagnose_finds_the_background_the_simulation_left_out() {
     );
     assert!(files_in(&bad).is_empty(), "{:?}", files_in(&bad));
 }
+
+fn read_exr(path: &Path) -> Vec<f32> {
+    let img = exr::prelude::read_first_flat_layer_from_file(path).unwrap();
+    match &img.layer_data.channel_data.list[0].sample_data {
+        exr::prelude::FlatSamples::F32(v) => v.clone(),
+        other => panic!("{}: not f32: {other:?}", path.display()),
+    }
+}
+
+#[test]
+fn dataset_renders_scenes_with_ground_truth_seen_from_the_wall() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::create_dir(d.join("meshes")).unwrap();
+    // A unit square in the z = 0 plane: after the fit to 0.3 m it faces the wall at z = 0.5.
+    // (Shifted 4 mm in x so that no scan point lies exactly on its diagonal edge, where
+    // the BVH's ray test is not watertight: docs/validation.md.)
+    std::fs::write(
+        d.join("meshes/square.obj"),
+        "v -0.5 -0.5 0\nv 0.5 -0.5 0\nv 0.5 0.5 0\nv -0.5 0.5 0\nf 1 2 3\nf 1 3 4\n",
+    )
+    .unwrap();
+    let base = std::fs::read_to_string(root().join("scenes/patch.json"))
+        .unwrap()
+        .replace("\"n\": [16, 16]", "\"n\": [8, 8]")
+        .replace("\"bins\": 2048", "\"bins\": 1024");
+    std::fs::write(d.join("base.json"), base).unwrap();
+    std::fs::write(
+        d.join("spec.json"),
+        r#"{"base": "base.json", "count": 2, "seed": 3, "meshes": "meshes", "size_m": [0.3, 0.3],
+            "center_x": [0.004, 0.004], "center_y": [0, 0], "center_z": [0.5, 0.5], "albedo": [0.7, 0.7],
+            "rotate": false}"#,
+    )
+    .unwrap();
+    let out = d.join("out");
+    let run = |extra: &[&str]| {
+        nlos()
+            .args(["--quiet", "dataset"])
+            .arg(d.join("spec.json"))
+            .arg("-o")
+            .arg(&out)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    // Shard 2 of 2 renders scene 1 only.
+    let st = run(&["--shard", "2/2"]);
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    assert_eq!(
+        files_in(&out),
+        vec!["dataset.shard-2-of-2.json".to_string(), "scene_0001".into()]
+    );
+    let st = run(&[]);
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let s0 = out.join("scene_0000");
+    let cap = nlos_io::hdf5::read_capture(s0.join("capture.h5")).unwrap();
+    assert!(cap.total() > 0.0);
+    // Ground truth: the 8 x 8 grid over 0.6 m has cell centres at ±0.0375, ±0.1125, ...;
+    // 4 x 4 of them lie over the 0.3 m square, at depth 0.5 with the normal facing the wall.
+    let mask = read_exr(&s0.join("gt_mask.exr"));
+    let depth = read_exr(&s0.join("gt_depth.exr"));
+    let nz = read_exr(&s0.join("gt_normal_z.exr"));
+    let albedo = read_exr(&s0.join("gt_albedo.exr"));
+    assert_eq!(mask.len(), 64);
+    assert_eq!(mask.iter().filter(|&&m| m == 1.0).count(), 16, "{mask:?}");
+    for i in (0..64).filter(|&i| mask[i] == 1.0) {
+        assert!((depth[i] - 0.5).abs() < 1e-5, "depth {}", depth[i]);
+        assert!((nz[i] + 1.0).abs() < 1e-6, "normal z {}", nz[i]);
+        assert!((albedo[i] - 0.7).abs() < 1e-6);
+    }
+    assert!(s0.join("gt_depth.png").exists() && s0.join("scene.json").exists());
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(index["scenes"].as_array().map(|a| a.len()), Some(2));
+    // The same spec draws the same scenes (here: scene 1 as drawn by the shard run).
+    let shard: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("dataset.shard-2-of-2.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(shard["scenes"][0]["object"], index["scenes"][1]["object"]);
+}

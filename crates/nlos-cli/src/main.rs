@@ -31,6 +31,8 @@ enum Command {
     Render(cmd::render::Args),
     /// Join the shards of `nlos render --shard K/N` into one capture.
     Merge(cmd::merge::Args),
+    /// Render many random scenes with ground-truth depth, normals and albedo.
+    Dataset(cmd::dataset::Args),
     /// Print what a capture file holds (y-tal HDF5, LCT .mat, Onsite .mat).
     Info(cmd::info::Args),
     /// Compare two captures of the same geometry: metrics per scan point and overall.
@@ -51,6 +53,7 @@ fn main() -> ExitCode {
         Command::Render(a) => cmd::render::run(a, cli.quiet),
         Command::Info(a) => cmd::info::run(a),
         Command::Merge(a) => cmd::merge::run(a, cli.quiet),
+        Command::Dataset(a) => cmd::dataset::run(a, cli.quiet),
         Command::Compare(a) => cmd::compare::run(a, cli.quiet),
         Command::Reconstruct(a) => cmd::reconstruct::run(a, cli.quiet),
         Command::Validate(a) => cmd::validate::run(a, cli.quiet),

@@ -26,4 +26,6 @@ pub mod domain {
     pub const SENSOR_POISSON: u64 = 1;
     pub const PATH_SAMPLING: u64 = 2;
     pub const SCAN_PATTERN: u64 = 3;
+    /// `nlos dataset`: the random scene of index i.
+    pub const DATASET: u64 = 4;
 }

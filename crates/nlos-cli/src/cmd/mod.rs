@@ -1,5 +1,6 @@
 pub mod calibrate;
 pub mod compare;
+pub mod dataset;
 pub mod diagnose;
 pub mod info;
 pub mod merge;

@@ -3,7 +3,7 @@
 use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use nlos_io::rows::{OutputSpec, RowBlock, RowsFile, RowsHeader, RowsWriter};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -47,6 +47,30 @@ pub struct Args {
     /// process had been killed.
     #[arg(long, hide = true)]
     stop_after_blocks: Option<usize>,
+}
+
+/// `nlos render SCENE -o OUTPUT --resume` from other subcommands (`nlos dataset`).
+pub fn render_file(
+    scene: &Path,
+    output: &Path,
+    threads: Option<usize>,
+    quiet: bool,
+) -> Result<ExitCode> {
+    run(
+        Args {
+            scene: scene.to_path_buf(),
+            output: output.to_path_buf(),
+            threads,
+            seed: None,
+            calibration: None,
+            shard: None,
+            resume: true,
+            checkpoint_every: None,
+            memory_limit: None,
+            stop_after_blocks: None,
+        },
+        quiet,
+    )
 }
 
 /// "K/N" with 1 <= K <= N.
