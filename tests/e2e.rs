@@ -484,19 +484,27 @@ fn nlos_ok(args: &[&std::ffi::OsStr]) -> std::process::Output {
     st
 }
 
+/// `scenes/calib_tilted.json` rendered in one go into `dir/one/cap.h5`: the reference of
+/// the sharding and resume tests. Returns (scene, folder).
+fn reference_render(dir: &Path) -> (PathBuf, PathBuf) {
+    let scene = root().join("scenes/calib_tilted.json");
+    let one = dir.join("one");
+    nlos_ok(&[
+        "render".as_ref(),
+        scene.as_os_str(),
+        "-o".as_ref(),
+        one.join("cap.h5").as_os_str(),
+    ]);
+    (scene, one)
+}
+
 #[test]
 fn shards_merge_to_the_bits_of_one_render() {
     // Jitter, bias, Poisson counts and the direct return: every output kind but Monte
     // Carlo's (crates/nlos-render/tests/render_partial.rs covers those).
-    let scene = root().join("scenes/calib_tilted.json");
     let dir = tempfile::tempdir().unwrap();
-    let (one, many) = (dir.path().join("one"), dir.path().join("many"));
-    let st = render_scene(&scene, one.join("cap.h5"));
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    let (scene, one) = reference_render(dir.path());
+    let many = dir.path().join("many");
     // 64 transients in 3 uneven shards, rendered out of order at different thread counts.
     for (k, threads) in [("3/3", "1"), ("1/3", "2"), ("2/3", "3")] {
         nlos_ok(&[
@@ -574,15 +582,9 @@ fn shards_merge_to_the_bits_of_one_render() {
 
 #[test]
 fn a_killed_render_leaves_a_partial_file_that_resume_finishes_bit_identically() {
-    let scene = root().join("scenes/calib_tilted.json");
     let dir = tempfile::tempdir().unwrap();
-    let (one, cut) = (dir.path().join("one"), dir.path().join("cut"));
-    let st = render_scene(&scene, one.join("cap.h5"));
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    let (scene, one) = reference_render(dir.path());
+    let cut = dir.path().join("cut");
     let out = cut.join("cap.h5");
     let partial = cut.join("cap.h5.partial");
     let run = |extra: &[&str]| {

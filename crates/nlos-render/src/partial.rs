@@ -10,7 +10,7 @@
 //! thread count; `tests/render_partial.rs` checks it against [`crate::render`].
 
 use crate::error::RenderError;
-use crate::render::{render_point, validate, Prepared, RenderOptions, RenderStats};
+use crate::render::{render_point, thread_pool, validate, Prepared, RenderOptions, RenderStats};
 use crate::world::{Method, RenderJob};
 use nlos_core::Capture;
 use rayon::prelude::*;
@@ -99,13 +99,7 @@ pub struct Renderer<'a> {
 impl<'a> Renderer<'a> {
     pub fn new(job: &'a RenderJob, options: &RenderOptions) -> Result<Self, RenderError> {
         validate(job)?;
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(job.settings.threads)
-            .build()
-            .map_err(|source| RenderError::ThreadPool {
-                threads: job.settings.threads,
-                source,
-            })?;
+        let pool = thread_pool(job)?;
         // The zeros are never touched (calloc'd pages cost no memory); the skeletons keep
         // only the geometry and time axis.
         let mut empty = job.setup.empty_capture()?;

@@ -130,14 +130,19 @@ pub fn render_with(
 ) -> Result<RenderOutput, RenderError> {
     let start = Instant::now();
     validate(job)?;
-    let pool = rayon::ThreadPoolBuilder::new()
+    let pool = thread_pool(job)?;
+    pool.install(|| render_in_pool(job, options, progress, start))
+}
+
+/// The local pool of `job.settings.threads` workers (0 = all cores).
+pub(crate) fn thread_pool(job: &RenderJob) -> Result<rayon::ThreadPool, RenderError> {
+    rayon::ThreadPoolBuilder::new()
         .num_threads(job.settings.threads)
         .build()
         .map_err(|source| RenderError::ThreadPool {
             threads: job.settings.threads,
             source,
-        })?;
-    pool.install(|| render_in_pool(job, options, progress, start))
+        })
 }
 
 fn render_in_pool(

@@ -1,7 +1,6 @@
 //! Rendering in slices (`nlos_render::partial`, behind `nlos render --shard` and
 //! `--resume`) gives the same bits as one [`render`] call, at any slicing and thread count.
 
-use glam::DVec3;
 use nlos_core::{CaptureMode, JitterModel, PathTiming, TimeAxis};
 use nlos_render::partial::{sum_stats, OutputKind, Renderer};
 use nlos_render::*;
@@ -12,23 +11,7 @@ use common::*;
 /// A Phong square behind a tilted Lambertian one, confocal scan of 7 points, with jitter
 /// (Eq. S19), bias, Poisson counts (Eq. S18) and the direct return.
 fn scene(method: Method) -> RenderJob {
-    let mut g = lambert(square(
-        DVec3::new(0.0, 0.0, 0.5),
-        DVec3::new(0.2, 0.1, 1.0),
-        0.3,
-    ));
-    g.push_mesh(
-        square(DVec3::new(0.05, 0.0, 0.3), DVec3::Z, 0.1),
-        Material::Phong {
-            kd: 0.3,
-            ks: 0.5,
-            exponent: 10.0,
-        },
-        Role::Hidden,
-    );
-    let s: Vec<DVec3> = (0..7)
-        .map(|i| DVec3::new(-0.3 + 0.1 * i as f64, 0.05, 0.0))
-        .collect();
+    let (g, s) = two_squares_and_a_row(7);
     let time = TimeAxis::new(400, 0.004, 0.3, PathTiming::ExcludeDeviceLegs).expect("axis");
     let mut j = job(g, CaptureMode::Confocal, &s, &s, time, method);
     j.sensor.jitter = Some(JitterModel::gaussian(30.0));

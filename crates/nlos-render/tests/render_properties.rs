@@ -322,23 +322,7 @@ fn stratified_sampling_same_bits_at_any_thread_count() {
 }
 
 fn same_bits_at_any_thread_count(opts: &RenderOptions) {
-    let mut g = lambert(square(
-        DVec3::new(0.0, 0.0, 0.5),
-        DVec3::new(0.2, 0.1, 1.0),
-        0.3,
-    ));
-    g.push_mesh(
-        square(DVec3::new(0.05, 0.0, 0.3), DVec3::Z, 0.1),
-        Material::Phong {
-            kd: 0.3,
-            ks: 0.5,
-            exponent: 10.0,
-        },
-        Role::Hidden,
-    );
-    let s: Vec<DVec3> = (0..6)
-        .map(|i| DVec3::new(-0.3 + 0.1 * i as f64, 0.05, 0.0))
-        .collect();
+    let (g, s) = two_squares_and_a_row(6);
     let time = TimeAxis::new(600, 0.003, 0.3, PathTiming::ExcludeDeviceLegs).expect("axis");
     for method in [
         det(),

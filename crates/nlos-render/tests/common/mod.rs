@@ -144,3 +144,27 @@ pub fn load(path: &std::path::Path, size: f64, centre: DVec3) -> Vec<[Vec3; 3]> 
         .map(|t| t.map(|v| ((v - mid) * s + centre).as_vec3()))
         .collect()
 }
+
+/// A tilted Lambertian square (0.5 m away) with a small Phong square in front of it, and a
+/// row of `n` wall points 0.1 m apart: a scene with occlusion and a view-dependent BRDF
+/// for the determinism and slicing tests.
+pub fn two_squares_and_a_row(n: usize) -> (Geometry, Vec<DVec3>) {
+    let mut g = lambert(square(
+        DVec3::new(0.0, 0.0, 0.5),
+        DVec3::new(0.2, 0.1, 1.0),
+        0.3,
+    ));
+    g.push_mesh(
+        square(DVec3::new(0.05, 0.0, 0.3), DVec3::Z, 0.1),
+        Material::Phong {
+            kd: 0.3,
+            ks: 0.5,
+            exponent: 10.0,
+        },
+        Role::Hidden,
+    );
+    let s = (0..n)
+        .map(|i| DVec3::new(-0.3 + 0.1 * i as f64, 0.05, 0.0))
+        .collect();
+    (g, s)
+}
