@@ -904,3 +904,63 @@ fn dataset_renders_scenes_with_ground_truth_seen_from_the_wall() {
     .unwrap();
     assert_eq!(shard["scenes"][0]["object"], index["scenes"][1]["object"]);
 }
+
+#[test]
+fn a_sigkilled_render_resumes_from_its_checkpoint_bit_identically() {
+    // A real SIGKILL at an arbitrary moment (the test hook above stops between blocks).
+    let scene = root().join("scenes/patch.json");
+    let dir = tempfile::tempdir().unwrap();
+    let (one, cut) = (dir.path().join("one"), dir.path().join("cut"));
+    let render = |out: &Path, extra: &[&str]| {
+        let mut c = nlos();
+        c.args(["--quiet", "render"])
+            .arg(&scene)
+            .arg("-o")
+            .arg(out)
+            .args(["--checkpoint-every", "1", "--threads", "1"])
+            .args(extra);
+        c
+    };
+    let st = render(&one.join("p.h5"), &[]).output().unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    std::fs::create_dir_all(&cut).unwrap();
+    let partial = cut.join("p.h5.partial");
+    let mut child = render(&cut.join("p.h5"), &[]).spawn().unwrap();
+    // Kill once a few of the 256 blocks are on disk.
+    let t = std::time::Instant::now();
+    let header = loop {
+        if let Ok(f) = nlos_io::rows::RowsFile::open(&partial) {
+            if f.blocks.len() >= 3 {
+                break f.valid_len;
+            }
+        }
+        assert!(t.elapsed().as_secs() < 120, "no checkpoint appeared");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    };
+    child.kill().unwrap();
+    let status = child.wait().unwrap();
+    assert!(
+        !status.success(),
+        "the render finished before the kill: make it longer"
+    );
+    assert!(!cut.join("p.h5").exists(), "{:?}", files_in(&cut));
+    assert!(std::fs::metadata(&partial).unwrap().len() >= header);
+    let st = render(&cut.join("p.h5"), &["--resume"]).output().unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let (a, b) = (output_bytes(&one), output_bytes(&cut));
+    assert_eq!(
+        a.iter().map(|x| &x.0).collect::<Vec<_>>(),
+        b.iter().map(|x| &x.0).collect::<Vec<_>>()
+    );
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        assert!(x == y, "{name} differs after SIGKILL and resume");
+    }
+}
