@@ -964,3 +964,183 @@ fn a_sigkilled_render_resumes_from_its_checkpoint_bit_identically() {
         assert!(x == y, "{name} differs after SIGKILL and resume");
     }
 }
+
+/// A sweep over the patch scene (16×16 grid): 0°, 5°, 10° in every direction, with and
+/// without noise, FBP on a small volume.
+fn write_patch_sweep(dir: &Path) -> PathBuf {
+    let spec = dir.join("sweep.json");
+    let scene = root().join("scenes/patch.json");
+    std::fs::write(
+        &spec,
+        serde_json::json!({
+            "scene": scene.display().to_string(),
+            "angles_deg": [0, 5, 10],
+            "noise_seed": 3,
+            "method": "fbp",
+            "reconstruction": {"resolution": [16, 16, 32]},
+        })
+        .to_string(),
+    )
+    .unwrap();
+    spec
+}
+
+fn run_sweep(spec: &Path, out: &Path) -> std::process::Output {
+    nlos()
+        .arg("sweep")
+        .arg(spec)
+        .arg("-o")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+fn cells_json(out: &Path) -> Vec<serde_json::Value> {
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    j["cells"].as_array().unwrap().clone()
+}
+
+#[test]
+fn sweep_reconstructs_under_rotated_walls_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = write_patch_sweep(dir.path());
+    let out = dir.path().join("out");
+    let st = run_sweep(&spec, &out);
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(err.contains("14 cells (0 already done"), "{err}");
+    for f in ["sweep.png", "metrics.csv", "metrics.json"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 15, "{csv}");
+    let cells = cells_json(&out);
+    assert_eq!(cells.len(), 14);
+    let get = |id: &str, key: &str| {
+        cells
+            .iter()
+            .find(|c| c["id"] == id)
+            .unwrap_or_else(|| panic!("no cell {id}"))[key]
+            .as_f64()
+            .unwrap()
+    };
+    // The reference is itself; noise alone costs something; each wall error costs more
+    // at 10° than at 5°, and moves the scan points more.
+    assert!(get("clean-0", "volume_nrmse") < 1e-12);
+    assert!(get("clean-0", "rms_displacement_m") == 0.0);
+    assert!(get("noisy-0", "volume_nrmse") > 0.0);
+    for d in ["cw", "ccw", "fwd"] {
+        for n in ["clean", "noisy"] {
+            let (a, b) = (format!("{n}-{d}-5"), format!("{n}-{d}-10"));
+            let (da, db) = (get(&a, "rms_displacement_m"), get(&b, "rms_displacement_m"));
+            assert!(da > 0.005 && db > 1.3 * da, "{a}: {da} m, {b}: {db} m");
+            let (aa, ab) = (
+                get(&a, "rms_displacement_aimed_m"),
+                get(&b, "rms_displacement_aimed_m"),
+            );
+            assert!(
+                aa > 0.005 && ab > 1.3 * aa,
+                "{a}: aimed {aa} m, {b}: {ab} m"
+            );
+        }
+        let (ea, eb) = (
+            get(&format!("clean-{d}-5"), "volume_nrmse"),
+            get(&format!("clean-{d}-10"), "volume_nrmse"),
+        );
+        assert!(ea > 0.0 && eb > ea, "{d}: error {ea} at 5°, {eb} at 10°");
+    }
+
+    // Resume: two cells lost (as if the run had stopped), the rest must be kept as is.
+    let cdir = out.join("cells");
+    let keep = cdir.join("clean-ccw-5.json");
+    let before = std::fs::read_to_string(&keep).unwrap();
+    let mtime = std::fs::metadata(&keep).unwrap().modified().unwrap();
+    let lost = ["clean-cw-10.json", "noisy-fwd-5.json"];
+    let old: Vec<serde_json::Value> = lost
+        .iter()
+        .map(|f| serde_json::from_str(&std::fs::read_to_string(cdir.join(f)).unwrap()).unwrap())
+        .collect();
+    for f in lost {
+        std::fs::remove_file(cdir.join(f)).unwrap();
+    }
+    let st = run_sweep(&spec, &out);
+    assert!(st.status.success());
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(err.contains("14 cells (12 already done, skipped)"), "{err}");
+    assert_eq!(std::fs::read_to_string(&keep).unwrap(), before);
+    assert_eq!(std::fs::metadata(&keep).unwrap().modified().unwrap(), mtime);
+    // The recomputed cells are the same numbers (seeded noise, deterministic FBP).
+    for (f, o) in lost.iter().zip(&old) {
+        let new: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(cdir.join(f)).unwrap()).unwrap();
+        for key in ["volume_nrmse", "correlation", "rms_displacement_m", "mip"] {
+            assert_eq!(new[key], o[key], "{f}: {key}");
+        }
+    }
+    // Another spec in the same folder is refused rather than mixed in.
+    let other = dir.path().join("other.json");
+    let text = std::fs::read_to_string(&spec)
+        .unwrap()
+        .replace("\"noise_seed\":3", "\"noise_seed\":4");
+    std::fs::write(&other, text).unwrap();
+    let st = run_sweep(&other, &out);
+    assert!(!st.status.success());
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(err.contains("different sweep"), "{err}");
+}
+
+#[test]
+fn sweep_rejects_bad_spec_fields_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = root().join("scenes/patch.json").display().to_string();
+    let cases = [
+        (
+            serde_json::json!({"scene": scene, "angel_deg": [5]}),
+            "unknown field `angel_deg`",
+        ),
+        (
+            serde_json::json!({"scene": scene, "capture": "x.h5"}),
+            "`scene` and `capture`",
+        ),
+        (
+            serde_json::json!({"angles_deg": [5]}),
+            "`scene` or `capture`",
+        ),
+        (
+            serde_json::json!({"scene": scene, "angles_deg": [0, -5]}),
+            "`angles_deg[1]`",
+        ),
+        (
+            serde_json::json!({"scene": scene, "directions": ["cw", "left"]}),
+            "unknown variant `left`",
+        ),
+        (
+            serde_json::json!({"scene": scene, "method": "lct"}),
+            "field `method`: lct needs a regular grid",
+        ),
+        (
+            serde_json::json!({"capture": "x.h5", "noise": [true]}),
+            "field `noise`",
+        ),
+        (
+            serde_json::json!({"scene": "no_such_scene.json"}),
+            "field `scene`",
+        ),
+    ];
+    for (i, (spec, want)) in cases.iter().enumerate() {
+        let path = dir.path().join(format!("bad{i}.json"));
+        std::fs::write(&path, spec.to_string()).unwrap();
+        let out = dir.path().join(format!("out{i}"));
+        let st = run_sweep(&path, &out);
+        assert_eq!(st.status.code(), Some(1), "case {i}");
+        let err = String::from_utf8_lossy(&st.stderr);
+        assert!(err.contains(&format!("bad{i}.json")), "case {i}: {err}");
+        assert!(err.contains(want), "case {i}: want {want:?} in {err}");
+        assert!(!out.exists(), "case {i}: output folder created");
+    }
+}

@@ -155,6 +155,20 @@ pub fn miscalibrated_plane(
     })
 }
 
+/// `v` turned by the wall error's rotation (for normals of the believed scan points).
+pub fn rotate_vector(
+    wall: &Plane,
+    up: DVec3,
+    m: Miscalibration,
+    v: DVec3,
+) -> Result<DVec3, CalibError> {
+    let up = up
+        .try_normalize()
+        .ok_or_else(|| invalid("wall mis-calibration", "up axis is zero"))?;
+    let (axis, a) = m.rotation.axis_angle(wall.normal, up, m.angle_deg);
+    Ok(DMat3::from_axis_angle(axis, a) * v)
+}
+
 /// Where the ray from `origin` through `through` meets `plane` (in front of the origin).
 pub fn ray_hit(plane: &Plane, origin: DVec3, through: DVec3) -> Option<DVec3> {
     let w = through - origin;
@@ -293,6 +307,7 @@ pub fn believed_points(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -45,6 +45,8 @@ enum Command {
     Calibrate(cmd::calibrate::Args),
     /// Where a simulation and a recording differ, which left-out physics explains it.
     Diagnose(cmd::diagnose::Args),
+    /// Relay-wall mis-calibration ablation (Fig. S3): reconstruct under rotated walls.
+    Sweep(cmd::sweep::Args),
 }
 
 fn main() -> ExitCode {
@@ -59,6 +61,7 @@ fn main() -> ExitCode {
         Command::Validate(a) => cmd::validate::run(a, cli.quiet),
         Command::Calibrate(a) => cmd::calibrate::run(a, cli.quiet),
         Command::Diagnose(a) => cmd::diagnose::run(a, cli.quiet),
+        Command::Sweep(a) => cmd::sweep::run(a, cli.quiet),
     };
     match result {
         Ok(code) => code,

@@ -145,12 +145,31 @@ pub fn write_png(
     for u in normalise(values, opts) {
         rgb.extend(viridis(u));
     }
+    write_png_rgb(path, width, height, &rgb)
+}
+
+/// Writes 8-bit RGB pixels (`3 · width · height` bytes, row-major, row 0 at the top) as
+/// a PNG (atomically), for pictures composed by the caller (figure grids).
+pub fn write_png_rgb(
+    path: impl AsRef<Path>,
+    width: usize,
+    height: usize,
+    rgb: &[u8],
+) -> Result<(), IoError> {
+    let path = path.as_ref();
+    check_dims(path, width, height, rgb.len() / 3)?;
+    if !rgb.len().is_multiple_of(3) {
+        return Err(IoError::Image {
+            path: path.to_path_buf(),
+            detail: format!("{} bytes is not a whole number of RGB pixels", rgb.len()),
+        });
+    }
     crate::write_atomic(path, |w| {
         let mut enc = png::Encoder::new(w, width as u32, height as u32);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
         let mut wr = enc.write_header().map_err(std::io::Error::other)?;
-        wr.write_image_data(&rgb).map_err(std::io::Error::other)?;
+        wr.write_image_data(rgb).map_err(std::io::Error::other)?;
         wr.finish().map_err(std::io::Error::other)
     })
 }

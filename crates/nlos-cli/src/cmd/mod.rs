@@ -6,4 +6,5 @@ pub mod info;
 pub mod merge;
 pub mod reconstruct;
 pub mod render;
+pub mod sweep;
 pub mod validate;
