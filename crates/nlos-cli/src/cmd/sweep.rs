@@ -510,8 +510,22 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let cells_dir = out.join("cells");
     std::fs::create_dir_all(&cells_dir)
         .with_context(|| format!("cannot create {}", cells_dir.display()))?;
-    // A folder holds the cells of one sweep: refuse to mix in another spec's cells.
-    let spec_json = serde_json::to_string_pretty(&spec)?;
+    // A folder holds the cells of one sweep: refuse to mix in another spec's cells (or
+    // cells of an edited scene: its text is part of the record).
+    let scene_text = match &spec.scene {
+        Some(rel) => {
+            let p = resolve(&args.spec, rel);
+            Some(
+                std::fs::read_to_string(&p)
+                    .with_context(|| format!("cannot read scene {}", p.display()))?,
+            )
+        }
+        None => None,
+    };
+    let spec_json = serde_json::to_string_pretty(&serde_json::json!({
+        "spec": spec,
+        "scene_text": scene_text,
+    }))?;
     let spec_file = cells_dir.join("spec.json");
     if spec_file.is_file() {
         let old = std::fs::read_to_string(&spec_file)?;
