@@ -31,7 +31,12 @@ fn main() {
         b: sc("b"),
     };
     let (w0, w1) = (4275usize, 5299usize);
-    let curve = authors.curve(w1 - w0, 1.0);
+    // Their curve without their background b (the catalogue's bias fits it afresh).
+    let curve: Vec<f64> = authors
+        .curve(w1 - w0, 1.0)
+        .iter()
+        .map(|v| (v - authors.b.abs()).max(0.0))
+        .collect();
     let opts = DiagnoseOptions {
         candidates: vec![
             Effect::TimeZero,

@@ -273,7 +273,7 @@ pub fn gaussian_kernel(sigma: f64, max_half: usize) -> (i64, Vec<f64>) {
     if sigma.is_nan() || sigma <= 1e-3 {
         return (0, vec![1.0]);
     }
-    let half = ((5.0 * sigma).ceil() as i64 + 1).min(max_half as i64);
+    let half = (5.0 * sigma + 1.0).ceil().min(max_half.max(1) as f64) as i64;
     let cdf = |x: f64| 0.5 * nlos_calib::optim::erfc(-x / (sigma * std::f64::consts::SQRT_2));
     let mut w: Vec<f64> = (-half..=half)
         .map(|i| (cdf(i as f64 + 0.5) - cdf(i as f64 - 0.5)).max(0.0))
@@ -320,6 +320,8 @@ fn exp_filter(x: &[f64], decay: f64, lag: usize) -> Vec<f64> {
 fn shift(x: &[f64], delta: f64) -> Vec<f64> {
     let n = x.len() as i64;
     let at = |i: i64| x[i.clamp(0, n - 1) as usize];
+    // Beyond the window every sample is an edge value; keeps the indices finite.
+    let delta = delta.clamp(-2.0 * n as f64, 2.0 * n as f64);
     (0..n)
         .map(|t| {
             let p = t as f64 - delta;
@@ -430,6 +432,19 @@ mod tests {
         for (t, v) in s.iter().enumerate().take(37).skip(3) {
             let p = t as f64 - 0.4;
             assert!((v - (1.0 + 0.1 * p + 0.01 * p * p)).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn extreme_parameters_give_finite_predictions() {
+        let p = Problem::new(vec![1.0; 8], vec![0.0; 8], 1, 8, 16.0, 0.0, vec![[0.0; 2]])
+            .expect("problem");
+        let effects = [Effect::Scale, Effect::TimeZero, Effect::TimingResponse];
+        for theta in [
+            [1.0, f64::INFINITY, f64::INFINITY, 0.5, f64::INFINITY],
+            [1.0, -1e300, 1e300, 1.0, 1e-300],
+        ] {
+            assert!(predict(&p, &effects, &theta).iter().all(|v| v.is_finite()));
         }
     }
 
