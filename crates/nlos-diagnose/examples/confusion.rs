@@ -8,18 +8,8 @@
 mod common;
 
 use common::{nominal, with_counts};
-use nlos_diagnose::generate::{conceal, random_params, Injection};
-use nlos_diagnose::{diagnose, DiagnoseOptions, Diagnosis, Effect, LocateOptions, CATALOGUE};
-
-fn opts() -> DiagnoseOptions {
-    DiagnoseOptions {
-        locate: LocateOptions {
-            bootstrap: 200,
-            ..Default::default()
-        },
-        ..Default::default()
-    }
-}
+use nlos_diagnose::generate::{conceal, random_injections, random_params, Injection};
+use nlos_diagnose::{diagnose, Diagnosis, Effect, CATALOGUE};
 
 struct Row {
     label: String,
@@ -33,7 +23,8 @@ struct Row {
 
 fn run(label: &str, inj: &[Injection], y: Vec<f64>, rows: &mut Vec<Row>) {
     let p = with_counts(y);
-    let (d, _, _): (Diagnosis, _, _) = diagnose(&p, &opts(), &|_, _| {}).expect("diagnose");
+    let (d, _, _): (Diagnosis, _, _) =
+        diagnose(&p, &common::opts(200), &|_, _| {}).expect("diagnose");
     let row = match rows.iter_mut().position(|r| r.label == label) {
         Some(i) => &mut rows[i],
         None => {
@@ -97,20 +88,8 @@ fn main() {
             (Effect::TimingResponse, Effect::Afterpulsing),
         ];
         for (j, (a, b)) in pairs.into_iter().enumerate() {
-            let inj: Vec<Injection> = [a, b]
-                .iter()
-                .enumerate()
-                .map(|(i, &e)| Injection {
-                    effect: e,
-                    params: random_params(
-                        e,
-                        &nom.problem,
-                        nom.scale,
-                        3000 + seed,
-                        (10 * j + i) as u64,
-                    ),
-                })
-                .collect();
+            let inj =
+                random_injections(&[a, b], &nom.problem, nom.scale, 3000 + seed, 10 * j as u64);
             let y = conceal(&nom.problem, nom.scale, &inj, 4000 + seed);
             run(&format!("{}+{}", a.name(), b.name()), &inj, y, &mut rows);
         }

@@ -86,3 +86,21 @@ pub fn random_params(effect: Effect, p: &Problem, scale: f64, seed: u64, id: u64
         Effect::Afterpulsing => vec![u(0.02, 0.08), u(5.0, 30.0) * b],
     }
 }
+
+/// Injections of `effects` with [`random_params`], the i-th drawn from `(seed, id0 + i)`.
+pub fn random_injections(
+    effects: &[Effect],
+    p: &Problem,
+    scale: f64,
+    seed: u64,
+    id0: u64,
+) -> Vec<Injection> {
+    effects
+        .iter()
+        .enumerate()
+        .map(|(i, &effect)| Injection {
+            effect,
+            params: random_params(effect, p, scale, seed, id0 + i as u64),
+        })
+        .collect()
+}

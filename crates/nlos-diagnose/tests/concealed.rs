@@ -6,20 +6,8 @@
 mod common;
 
 use common::{nominal, with_counts};
-use nlos_diagnose::generate::{conceal, random_params, Injection};
-use nlos_diagnose::{
-    diagnose, fit_from, locate, DiagnoseOptions, Diagnosis, Effect, LocateOptions, CATALOGUE,
-};
-
-fn opts() -> DiagnoseOptions {
-    DiagnoseOptions {
-        locate: LocateOptions {
-            bootstrap: 100,
-            ..Default::default()
-        },
-        ..Default::default()
-    }
-}
+use nlos_diagnose::generate::{conceal, random_injections, random_params, Injection};
+use nlos_diagnose::{diagnose, fit_from, locate, Diagnosis, Effect, LocateOptions, CATALOGUE};
 
 /// Every injected parameter within 5 Fisher standard errors of its fit.
 fn check_params(d: &Diagnosis, inj: &[Injection]) {
@@ -93,7 +81,7 @@ fn each_effect_alone_is_located_named_fitted_and_explained() {
                 params: random_params(e, &nom.problem, nom.scale, seed, i as u64),
             }];
             let p = with_counts(conceal(&nom.problem, nom.scale, &inj, 50 + seed));
-            let (d, _, _) = diagnose(&p, &opts(), &|_, _| {}).expect("diagnose");
+            let (d, _, _) = diagnose(&p, &common::opts(100), &|_, _| {}).expect("diagnose");
             let named: Vec<Effect> = d.found.iter().map(|f| f.effect).collect();
             eprintln!(
                 "{e:?} seed {seed}: found {named:?}, χ²/dof {:.4} → {:.4}",
@@ -126,16 +114,9 @@ fn two_effects_at_once_are_separated() {
         (Effect::PileUp, Effect::PointDelay),
     ];
     for (j, (a, b)) in pairs.into_iter().enumerate() {
-        let inj: Vec<Injection> = [a, b]
-            .iter()
-            .enumerate()
-            .map(|(i, &e)| Injection {
-                effect: e,
-                params: random_params(e, &nom.problem, nom.scale, 7, (10 * j + i) as u64),
-            })
-            .collect();
+        let inj = random_injections(&[a, b], &nom.problem, nom.scale, 7, 10 * j as u64);
         let p = with_counts(conceal(&nom.problem, nom.scale, &inj, 77 + j as u64));
-        let (d, _, _) = diagnose(&p, &opts(), &|_, _| {}).expect("diagnose");
+        let (d, _, _) = diagnose(&p, &common::opts(100), &|_, _| {}).expect("diagnose");
         let mut named: Vec<Effect> = d.found.iter().map(|f| f.effect).collect();
         named.sort();
         let mut want = vec![a, b];

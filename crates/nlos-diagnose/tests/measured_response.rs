@@ -7,7 +7,7 @@ mod common;
 use common::{nominal, with_counts};
 use nlos_core::data::shared_data_file;
 use nlos_diagnose::generate::{conceal, Injection};
-use nlos_diagnose::{diagnose, DiagnoseOptions, Effect, LocateOptions};
+use nlos_diagnose::{diagnose, Effect};
 
 fn cmu_curve() -> Option<(Vec<f64>, f64)> {
     let p = shared_data_file("jitter/cmu_spad_jitter.mat")?;
@@ -15,16 +15,6 @@ fn cmu_curve() -> Option<(Vec<f64>, f64)> {
     let y = m.get("counts_1").expect("counts_1").data.clone();
     let t = &m.get("t_1").expect("t_1").data;
     Some((y, (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64 * 1e12))
-}
-
-fn opts() -> DiagnoseOptions {
-    DiagnoseOptions {
-        locate: LocateOptions {
-            bootstrap: 100,
-            ..Default::default()
-        },
-        ..Default::default()
-    }
 }
 
 #[test]
@@ -46,7 +36,7 @@ fn a_measured_response_is_found_as_a_timing_response_and_as_itself() {
 
     // The diagnoser does not know the curve: the parametric timing response explains it.
     let blind = with_counts(y.clone());
-    let (d, _, _) = diagnose(&blind, &opts(), &|_, _| {}).expect("diagnose");
+    let (d, _, _) = diagnose(&blind, &common::opts(100), &|_, _| {}).expect("diagnose");
     let named: Vec<Effect> = d.found.iter().map(|f| f.effect).collect();
     eprintln!(
         "blind: found {named:?}, χ²/dof {:.4} → {:.4}",
@@ -66,7 +56,7 @@ fn a_measured_response_is_found_as_a_timing_response_and_as_itself() {
     // Offered the measured curve, the diagnoser prefers it and the refit reaches χ²/dof ≈ 1.
     let mut told = with_counts(y);
     told.response = truth.response.clone();
-    let (d, _, _) = diagnose(&told, &opts(), &|_, _| {}).expect("diagnose");
+    let (d, _, _) = diagnose(&told, &common::opts(100), &|_, _| {}).expect("diagnose");
     let named: Vec<Effect> = d.found.iter().map(|f| f.effect).collect();
     eprintln!(
         "told: found {named:?}, χ²/dof → {:.4}",

@@ -1,7 +1,7 @@
 //! The nominal scene of the diagnosis tests, rendered once per test binary.
 #![allow(dead_code)]
 
-use nlos_diagnose::Problem;
+use nlos_diagnose::{DiagnoseOptions, LocateOptions, Problem};
 use std::sync::OnceLock;
 
 /// Two Lambertian rectangles at 0.5 m and 0.7 m behind an 8 × 8 confocal scan, 256 bins
@@ -55,4 +55,15 @@ pub fn with_counts(y: Vec<f64>) -> Problem {
     let mut p = nominal().problem.clone();
     p.y = y;
     p
+}
+
+/// Default diagnosis options with `bootstrap` draws for the region threshold.
+pub fn opts(bootstrap: usize) -> DiagnoseOptions {
+    DiagnoseOptions {
+        locate: LocateOptions {
+            bootstrap,
+            ..Default::default()
+        },
+        ..Default::default()
+    }
 }
