@@ -47,6 +47,8 @@ enum Command {
     Diagnose(cmd::diagnose::Args),
     /// Relay-wall mis-calibration ablation (Fig. S3): reconstruct under rotated walls.
     Sweep(cmd::sweep::Args),
+    /// Write any capture nlos reads (LCT/Onsite .mat, HDF5) as y-tal HDF5.
+    Convert(cmd::convert::Args),
 }
 
 fn main() -> ExitCode {
@@ -62,6 +64,7 @@ fn main() -> ExitCode {
         Command::Calibrate(a) => cmd::calibrate::run(a, cli.quiet),
         Command::Diagnose(a) => cmd::diagnose::run(a, cli.quiet),
         Command::Sweep(a) => cmd::sweep::run(a, cli.quiet),
+        Command::Convert(a) => cmd::convert::run(a, cli.quiet),
     };
     match result {
         Ok(code) => code,

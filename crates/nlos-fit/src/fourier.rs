@@ -53,18 +53,40 @@ fn pad(cube: &ConfocalCube, col: impl Fn(&[f32], &mut [Complex32]) + Sync) -> Ve
 /// with the light-cone kernel h(x, y, v) = δ(x² + y² − v) in the 3-D Fourier domain
 /// (H* / (|H|² + 1/snr)), and the inverse resampling v → z. Negative values are clipped.
 pub fn lct(cube: &ConfocalCube, snr: f64) -> Vec<f32> {
+    let inv_snr = (1.0 / snr) as f32;
+    light_cone(cube, 4, move |h| h.conj() / (h.norm_sqr() + inv_snr))
+}
+
+/// Backprojection in the light-cone domain (the FBP path of Lindell et al.'s
+/// `cnlos_reconstruction`, before its filter): the t → v resampling, the adjoint of the
+/// light-cone convolution (H*), and v → z. For a confocal grid every voxel then sums the
+/// transient samples on its sphere x² + y² + z² = (ct/2)², as the explicit
+/// backprojection does, in O(N log N) instead of O(voxels × scan points).
+///
+/// The resampling's 1/√x weights (the Jacobian dt/dv = 1/(2√v)) would weight each
+/// sample by 1/t; τ is scaled by z ∝ t first, so the result is the plain backprojection
+/// (g = 1) up to one constant factor.
+pub fn light_cone_backprojection(cube: &ConfocalCube) -> Vec<f32> {
+    light_cone(cube, 1, |h| h.conj())
+}
+
+/// The light-cone transform pipeline shared by LCT and its backprojection: τ is scaled
+/// by z^`zpow` (z = (t + ½)/m), resampled to v = t², multiplied by `filter(H)` in the 3-D
+/// Fourier domain, and resampled back.
+fn light_cone(
+    cube: &ConfocalCube,
+    zpow: i32,
+    filter: impl Fn(Complex32) -> Complex32 + Sync,
+) -> Vec<f32> {
     let (n, m) = (cube.n, cube.m);
     let (n2, m2) = (2 * n, 2 * m);
     let rows = resampling_rows(m);
-    // Step 1-2: τ·z⁴, then resample to v (mtx · data along t).
+    // Step 1-2: τ·z^zpow, then resample to v (mtx · data along t).
     let mut t = pad(cube, |src, dst| {
         let scaled: Vec<f32> = src
             .iter()
             .enumerate()
-            .map(|(i, &v)| {
-                let z = (i as f32 + 0.5) / m as f32;
-                v * z * z * z * z
-            })
+            .map(|(i, &v)| v * ((i as f32 + 0.5) / m as f32).powi(zpow))
             .collect();
         for (v, row) in rows.iter().enumerate() {
             dst[v] = Complex32::new(row.iter().map(|&(c, w)| w * scaled[c]).sum(), 0.0);
@@ -99,10 +121,9 @@ pub fn lct(cube: &ConfocalCube, snr: f64) -> Vec<f32> {
     psf.par_iter_mut().for_each(|v| *v /= norm);
     fft3(&mut psf, [n2, n2, m2], FftDirection::Forward);
     fft3_region(&mut t, [n2, n2, m2], FftDirection::Forward, [n, n]);
-    let inv_snr = (1.0 / snr) as f32;
     let scale = 1.0 / (n2 * n2 * m2) as f32;
     t.par_iter_mut().zip(psf.par_iter()).for_each(|(x, h)| {
-        *x = *x * h.conj() / (h.norm_sqr() + inv_snr) * scale;
+        *x = *x * filter(*h) * scale;
     });
     fft3_region(&mut t, [n2, n2, m2], FftDirection::Inverse, [n, n]);
     // Inverse resampling: vol[t] = Σ_v mtx[v][t] · tvol[v].

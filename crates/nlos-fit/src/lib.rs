@@ -120,8 +120,23 @@ pub struct ReconParams {
     pub falloff: Falloff,
     /// Fold this timing response (Eq. S19) into Ψ for Poisson-TV.
     pub jitter: Option<JitterModel>,
+    /// How BP and FBP backproject: voxel by voxel, or in the light-cone domain.
+    pub backprojection: BpAlgorithm,
     /// Seed (the solvers are deterministic; kept for reproducible randomised variants).
     pub seed: u64,
+}
+
+/// The backprojection algorithm behind [`Method::Bp`] and [`Method::Fbp`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum BpAlgorithm {
+    /// The light-cone domain for confocal square grids, voxel by voxel otherwise.
+    #[default]
+    Auto,
+    /// Ψᵀτ voxel by voxel (any scan pattern and capture mode).
+    Exact,
+    /// [`fourier::light_cone_backprojection`] (confocal square grids only).
+    LightCone,
 }
 
 impl Default for ReconParams {
@@ -139,6 +154,7 @@ impl Default for ReconParams {
             bias: 1e-3,
             falloff: Falloff::InverseSquare,
             jitter: None,
+            backprojection: BpAlgorithm::Auto,
             seed: 0,
         }
     }
@@ -272,6 +288,67 @@ pub fn auto_volume(
     })
 }
 
+/// A confocal square-grid method in the light-cone/f-k frame: the capture binned to half
+/// the voxel depth (`factor` bins), `transform` on the padded cube, and the native
+/// `n × n × m` volume pooled onto `resolution` voxels in `bbox` (maximum along depth for
+/// LCT and f-k, mean for backprojection).
+#[allow(clippy::too_many_arguments)]
+fn fourier_volume(
+    capture: &Capture,
+    frame: &WallFrame,
+    method: &'static str,
+    range: [usize; 2],
+    bbox: VolumeBox,
+    factor: usize,
+    resolution: [usize; 3],
+    transform: impl Fn(&frame::ConfocalCube) -> Vec<f32>,
+) -> Result<Volume, FitError> {
+    let bin_m = capture.time.bin_width_m * factor as f64;
+    let t = capture.time;
+    let geom = frame::pair_geometry(capture, frame);
+    let off_min = geom
+        .iter()
+        .map(|g| g.offset_m)
+        .fold(f64::INFINITY, f64::min);
+    let path_hi = t.t_start_m + range[1] as f64 * t.bin_width_m - off_min;
+    let path_hi = path_hi.max(2.0 * bbox.max[2]);
+    let m = ((path_hi / bin_m).ceil() as usize)
+        .max(2)
+        .next_multiple_of(16);
+    let n = capture.sensors.grid.map(|g| g[0]).unwrap_or(0) as u128;
+    let bytes = 64 * n * n * m as u128;
+    if bytes > MEMORY_LIMIT_BYTES {
+        return Err(FitError::TooLarge {
+            what: "the padded FFT cube",
+            bytes,
+            limit: MEMORY_LIMIT_BYTES,
+        });
+    }
+    let cube = frame::confocal_cube(capture, frame, range, bin_m, m, method)?;
+    let data = transform(&cube);
+    let h = cube.pitch / 2.0;
+    let native = Volume {
+        dims: [cube.n, cube.n, cube.m],
+        bbox: VolumeBox {
+            min: [cube.x0 - h, cube.x0 - h, 0.0],
+            max: [
+                cube.x0 + (cube.n as f64 - 0.5) * cube.pitch,
+                cube.x0 + (cube.n as f64 - 0.5) * cube.pitch,
+                cube.m as f64 * bin_m / 2.0,
+            ],
+        },
+        data,
+    };
+    if method == "lct" || method == "fk" {
+        native.resample_max_z(resolution, bbox)
+    } else {
+        // Backprojection's voxels are means over their depth, as Ψᵀ's linear
+        // interpolation between bins is (max-pooling would sharpen peaks that FBP's
+        // Laplacian then amplifies).
+        native.resample(resolution, bbox)
+    }
+}
+
 /// Reconstructs the hidden volume from `capture` with `method`.
 ///
 /// `progress(done, total)` is called as work completes (per iteration for Poisson-TV).
@@ -329,18 +406,57 @@ pub fn reconstruct_with_report(
         Some(f) => f,
         None => ((dz / capture.time.bin_width_m).floor() as usize).max(1),
     };
-    // LCT/f-k bin to half the voxel depth (path dz), and max-pool into the voxels.
-    let fourier_factor = factor;
     progress(0, 1);
     let out = match method {
         Method::Bp | Method::Fbp => {
-            let (cap, r) = coarsen(capture, factor, range);
-            let op =
-                Operator::with_frame(&cap, frame, params.resolution, bbox, Falloff::None, None, r)?;
-            let mut vol = Volume {
-                dims: params.resolution,
-                bbox,
-                data: backprojection::backproject(&op, &cap.data),
+            let fourier = match params.backprojection {
+                BpAlgorithm::Exact => None,
+                BpAlgorithm::LightCone => Some(fourier_volume(
+                    capture,
+                    &frame,
+                    method.name(),
+                    range,
+                    bbox,
+                    factor,
+                    params.resolution,
+                    fourier::light_cone_backprojection,
+                )?),
+                // Any capture LCT could take goes the fast way; the rest (non-confocal,
+                // non-grid) is backprojected voxel by voxel.
+                BpAlgorithm::Auto => match fourier_volume(
+                    capture,
+                    &frame,
+                    method.name(),
+                    range,
+                    bbox,
+                    factor,
+                    params.resolution,
+                    fourier::light_cone_backprojection,
+                ) {
+                    Ok(v) => Some(v),
+                    Err(FitError::Unsupported { .. }) => None,
+                    Err(e) => return Err(e),
+                },
+            };
+            let mut vol = match fourier {
+                Some(v) => v,
+                None => {
+                    let (cap, r) = coarsen(capture, factor, range);
+                    let op = Operator::with_frame(
+                        &cap,
+                        frame,
+                        params.resolution,
+                        bbox,
+                        Falloff::None,
+                        None,
+                        r,
+                    )?;
+                    Volume {
+                        dims: params.resolution,
+                        bbox,
+                        data: backprojection::backproject(&op, &cap.data),
+                    }
+                }
             };
             if method == Method::Fbp {
                 backprojection::laplacian_z(&mut vol);
@@ -354,47 +470,31 @@ pub fn reconstruct_with_report(
                     why: format!("must be positive, got {}", params.lct_snr),
                 });
             }
-            let bin_m = capture.time.bin_width_m * fourier_factor as f64;
-            let t = capture.time;
-            let geom = frame::pair_geometry(capture, &frame);
-            let off_min = geom
-                .iter()
-                .map(|g| g.offset_m)
-                .fold(f64::INFINITY, f64::min);
-            let path_hi = t.t_start_m + range[1] as f64 * t.bin_width_m - off_min;
-            let path_hi = path_hi.max(2.0 * bbox.max[2]);
-            let m = ((path_hi / bin_m).ceil() as usize)
-                .max(2)
-                .next_multiple_of(16);
-            let n = capture.sensors.grid.map(|g| g[0]).unwrap_or(0) as u128;
-            let bytes = 64 * n * n * m as u128;
-            if bytes > MEMORY_LIMIT_BYTES {
-                return Err(FitError::TooLarge {
-                    what: "the padded FFT cube",
-                    bytes,
-                    limit: MEMORY_LIMIT_BYTES,
-                });
-            }
-            let cube = frame::confocal_cube(capture, &frame, range, bin_m, m, method.name())?;
-            let data = if method == Method::Lct {
-                fourier::lct(&cube, params.lct_snr)
+            let snr = params.lct_snr;
+            let vol = if method == Method::Lct {
+                fourier_volume(
+                    capture,
+                    &frame,
+                    method.name(),
+                    range,
+                    bbox,
+                    factor,
+                    params.resolution,
+                    |c| fourier::lct(c, snr),
+                )?
             } else {
-                fourier::fk(&cube)
+                fourier_volume(
+                    capture,
+                    &frame,
+                    method.name(),
+                    range,
+                    bbox,
+                    factor,
+                    params.resolution,
+                    fourier::fk,
+                )?
             };
-            let h = cube.pitch / 2.0;
-            let native = Volume {
-                dims: [cube.n, cube.n, cube.m],
-                bbox: VolumeBox {
-                    min: [cube.x0 - h, cube.x0 - h, 0.0],
-                    max: [
-                        cube.x0 + (cube.n as f64 - 0.5) * cube.pitch,
-                        cube.x0 + (cube.n as f64 - 0.5) * cube.pitch,
-                        cube.m as f64 * bin_m / 2.0,
-                    ],
-                },
-                data,
-            };
-            (native.resample_max_z(params.resolution, bbox)?, None)
+            (vol, None)
         }
         Method::PoissonTv => {
             let (cap, r) = coarsen(capture, factor, range);

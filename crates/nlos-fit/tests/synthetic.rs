@@ -9,8 +9,8 @@ use nlos_core::{
     TimeAxis,
 };
 use nlos_fit::{
-    correlation, reconstruct, reconstruct_with_report, Falloff, Method, Operator, ReconParams,
-    Volume, VolumeBox,
+    correlation, reconstruct, reconstruct_with_report, BpAlgorithm, Falloff, Method, Operator,
+    ReconParams, Volume, VolumeBox,
 };
 use rand::RngExt;
 
@@ -92,6 +92,21 @@ fn point_target_reconstructs_at_its_voxel_with_every_method() {
         let vol = reconstruct(&cap, m, &params(), &|_, _| {}).unwrap();
         assert_peak(&vol, [10, 5, 20], [0, 0, 1], m.name());
     }
+    for bp in [BpAlgorithm::Exact, BpAlgorithm::LightCone] {
+        let p = ReconParams {
+            backprojection: bp,
+            ..params()
+        };
+        for m in [Method::Bp, Method::Fbp] {
+            let vol = reconstruct(&cap, m, &p, &|_, _| {}).unwrap();
+            assert_peak(
+                &vol,
+                [10, 5, 20],
+                [0, 0, 1],
+                &format!("{} {bp:?}", m.name()),
+            );
+        }
+    }
     // Poisson-TV on a coarser grid (fast): voxel (10, 5, 20) of 16×16×40 is voxel
     // (5, 2, 10) of 8×8×20.
     let p = ReconParams {
@@ -139,7 +154,11 @@ fn lct_and_fk_correlate_with_backprojection() {
     .concat();
     let a = confocal_points(grid(16), &scene_a, 1.0);
     let b = confocal_points(grid(16), &scene_b, 1.0);
-    let p = params();
+    // The slow reference: backprojection voxel by voxel.
+    let p = ReconParams {
+        backprojection: BpAlgorithm::Exact,
+        ..params()
+    };
     let run = |c: &Capture, m| reconstruct(c, m, &p, &|_, _| {}).unwrap();
     let (fbp_a, fbp_b) = (run(&a, Method::Fbp), run(&b, Method::Fbp));
     let (bp_a, bp_b) = (run(&a, Method::Bp), run(&b, Method::Bp));
@@ -456,4 +475,82 @@ fn bad_input_is_an_error_and_progress_is_reported() {
     assert_eq!(rep.objective.len(), 6);
     // 5 iterations plus the start and end marks of `reconstruct`.
     assert_eq!(calls.load(std::sync::atomic::Ordering::Relaxed), 7);
+}
+
+#[test]
+fn light_cone_backprojection_matches_the_voxel_by_voxel_one() {
+    // Fast against slow: BP in the light-cone domain (the t → t² resampling and H*) must
+    // be the plain backprojection Σ_s τ(s, 2|p−s|) up to one constant, on a scene with
+    // patches at three depths (so a depth-dependent weight error would show).
+    let scene = [
+        patch(4, 4, 8, 1.0),
+        patch(11, 9, 20, 1.0),
+        patch(7, 12, 32, 1.5),
+    ]
+    .concat();
+    let cap = confocal_points(grid(16), &scene, 1.0);
+    let run = |bp, m| {
+        let p = ReconParams {
+            backprojection: bp,
+            ..params()
+        };
+        reconstruct(&cap, m, &p, &|_, _| {}).unwrap()
+    };
+    for m in [Method::Bp, Method::Fbp] {
+        let exact = run(BpAlgorithm::Exact, m);
+        let fast = run(BpAlgorithm::LightCone, m);
+        let c = correlation(&exact.data, &fast.data);
+        // Depth profiles (sum over x, y) must agree up to one scale: the 1/t Jacobian of
+        // the resampling, if left in, changes the profile's shape by ×4 over this range.
+        let prof = |v: &Volume| -> Vec<f64> {
+            (0..40)
+                .map(|iz| {
+                    (0..16 * 16)
+                        .map(|c| v.data[c * 40 + iz] as f64)
+                        .sum::<f64>()
+                })
+                .collect()
+        };
+        let (pe, pf) = (prof(&exact), prof(&fast));
+        let scale = pe.iter().sum::<f64>() / pf.iter().sum::<f64>();
+        let rel_l2 = (pe
+            .iter()
+            .zip(&pf)
+            .map(|(a, b)| (a - scale * b).powi(2))
+            .sum::<f64>()
+            / pe.iter().map(|a| a * a).sum::<f64>())
+        .sqrt();
+        // Near-to-far energy ratio: a weight of t^±1 too many would move it by ≈ ×2.5.
+        let trend = |p: &[f64]| p[..10].iter().sum::<f64>() / p[30..].iter().sum::<f64>();
+        let trend_err = trend(&pf) / trend(&pe) - 1.0;
+        eprintln!(
+            "{}: light-cone vs exact corr {c:.4}, depth profile rel L2 {rel_l2:.3}, \
+             near/far ratio off by {trend_err:+.3}",
+            m.name()
+        );
+        // Each patch's column peaks at its depth in both.
+        for (ix, iy, iz) in [(4, 4, 8), (11, 9, 20), (7, 12, 32)] {
+            for v in [&exact, &fast] {
+                let col = &v.data[(ix * 16 + iy) * 40..(ix * 16 + iy + 1) * 40];
+                let at = (0..40).max_by(|&a, &b| col[a].total_cmp(&col[b])).unwrap();
+                assert!(
+                    at.abs_diff(iz) <= 1,
+                    "{}: patch at {iz} peaks at {at}",
+                    m.name()
+                );
+            }
+        }
+        if m == Method::Bp {
+            assert!(c > 0.95, "bp: corr {c}");
+            assert!(rel_l2 < 0.08, "bp: depth profile rel L2 {rel_l2}");
+            assert!(trend_err.abs() < 0.1, "bp: near/far {trend_err}");
+        } else {
+            // FBP's second difference along depth amplifies the two paths' different
+            // depth kernels (linear interpolation between bins in Ψᵀ, summed bins in the
+            // light-cone cube): measured corr 0.81.
+            assert!(c > 0.75, "fbp: corr {c}");
+        }
+        // Auto takes the light-cone path for a confocal square grid.
+        assert_eq!(run(BpAlgorithm::Auto, m).data, fast.data);
+    }
 }

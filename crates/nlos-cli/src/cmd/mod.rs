@@ -2,6 +2,7 @@ pub mod calibrate;
 pub mod compare;
 pub mod dataset;
 pub mod diagnose;
+pub mod convert;
 pub mod info;
 pub mod merge;
 pub mod reconstruct;
