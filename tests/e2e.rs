@@ -209,6 +209,39 @@ fn info_reads_the_real_lct_capture() {
 }
 
 #[test]
+fn convert_writes_the_real_lct_capture_as_ytal_hdf5() {
+    let Some(p) = nlos_core::data::shared_data_file("lct/data_s_u.mat") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // A wrong extension is refused before anything is read or written.
+    let bad = nlos()
+        .args(["--quiet", "convert"])
+        .arg(&p)
+        .arg("-o")
+        .arg(dir.path().join("s_u.txt"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("expected a .h5"));
+    assert!(files_in(dir.path()).is_empty());
+    let out = dir.path().join("s_u.h5");
+    let st = nlos()
+        .args(["--quiet", "convert"])
+        .arg(&p)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let a = nlos_io::load_any(&p).unwrap();
+    let b = nlos_io::load_any(&out).unwrap();
+    assert_eq!(a.data, b.data);
+    assert_eq!(a.sensors.points, b.sensors.points);
+    assert_eq!(a.time, b.time);
+}
+
+#[test]
 fn reconstruct_finds_the_rendered_patch_at_its_depth() {
     let dir = tempfile::tempdir().unwrap();
     let cap = dir.path().join("patch.h5");

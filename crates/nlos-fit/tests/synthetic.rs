@@ -554,3 +554,68 @@ fn light_cone_backprojection_matches_the_voxel_by_voxel_one() {
         assert_eq!(run(BpAlgorithm::Auto, m).data, fast.data);
     }
 }
+
+#[test]
+fn poisson_tv_beats_fbp_at_low_photon_counts() {
+    // Eq. S23's claim to fame: at a few photons per scan point, the Poisson likelihood
+    // with TV recovers depth where filtered backprojection drowns in shot noise. Three
+    // patches at three depths, ≈ 3 signal photons per scan point and ≈ 1.6 background
+    // counts per transient; depth error of each patch column's brightest voxel, over
+    // three noise seeds (docs/reconstruction.md has the rendered-scene version).
+    let scene = [
+        patch(4, 4, 10, 1.0),
+        patch(11, 9, 22, 1.0),
+        patch(7, 12, 30, 1.5),
+    ]
+    .concat();
+    let clean = confocal_points(grid(16), &scene, 1.0);
+    let per_point = clean.total() / clean.n_transients() as f64;
+    let truth: Vec<((usize, usize), usize)> = [(4, 4, 10), (11, 9, 22), (7, 12, 30)]
+        .iter()
+        .flat_map(|&(x, y, z)| {
+            (0..3).flat_map(move |dx| (0..3).map(move |dy| ((x + dx - 1, y + dy - 1), z)))
+        })
+        .collect();
+    let depth_err = |v: &Volume| -> f64 {
+        let e: usize = truth
+            .iter()
+            .map(|&((ix, iy), iz)| {
+                let col = &v.data[(ix * 16 + iy) * 40..(ix * 16 + iy + 1) * 40];
+                let at = (0..40)
+                    .max_by(|&a, &b| col[a].total_cmp(&col[b]))
+                    .unwrap();
+                at.abs_diff(iz)
+            })
+            .sum();
+        e as f64 / truth.len() as f64
+    };
+    let (mut e_tv, mut e_fbp) = (0.0, 0.0);
+    for seed in 0..3 {
+        let mut cap = clean.clone();
+        let s = (3.0 / per_point) as f32;
+        cap.data.iter_mut().for_each(|v| *v *= s);
+        let sensor = SensorModel {
+            jitter: None,
+            bias: 0.005,
+            poisson: true,
+            seed: 40 + seed,
+        };
+        sensor.apply_expected(&mut cap);
+        let counts = sensor.sample_counts(&cap);
+        let fbp = reconstruct(&counts, Method::Fbp, &params(), &|_, _| {}).unwrap();
+        let p = ReconParams {
+            bias: 0.005,
+            tv_lambda: 0.02,
+            iterations: 80,
+            ..params()
+        };
+        let tv = reconstruct(&counts, Method::PoissonTv, &p, &|_, _| {}).unwrap();
+        let (a, b) = (depth_err(&tv), depth_err(&fbp));
+        eprintln!("seed {seed}: mean depth error Poisson-TV {a:.2} voxels, FBP {b:.2} voxels");
+        e_tv += a / 3.0;
+        e_fbp += b / 3.0;
+    }
+    eprintln!("mean over seeds: Poisson-TV {e_tv:.2}, FBP {e_fbp:.2} voxels");
+    assert!(e_tv < 1.0, "Poisson-TV depth error {e_tv} voxels");
+    assert!(e_tv < 0.5 * e_fbp, "Poisson-TV {e_tv} vs FBP {e_fbp} voxels");
+}
