@@ -233,7 +233,11 @@ fn convert_writes_the_real_lct_capture_as_ytal_hdf5() {
         .arg(&out)
         .output()
         .unwrap();
-    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
     let a = nlos_io::load_any(&p).unwrap();
     let b = nlos_io::load_any(&out).unwrap();
     assert_eq!(a.data, b.data);

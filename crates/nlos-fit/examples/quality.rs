@@ -68,7 +68,9 @@ fn ground_truth(job: &nlos_render::RenderJob) -> Truth {
             let x = BOX.min[0] + (ix as f64 + 0.5) * (BOX.max[0] - BOX.min[0]) / nx as f64;
             let y = BOX.min[1] + (iy as f64 + 0.5) * (BOX.max[1] - BOX.min[1]) / ny as f64;
             let hit = occ.closest_hit(DVec3::new(x, y, 0.0), DVec3::Z, 1e-6);
-            let d = hit.map(|(_, t)| t).filter(|&t| t >= BOX.min[2] && t < BOX.max[2]);
+            let d = hit
+                .map(|(_, t)| t)
+                .filter(|&t| t >= BOX.min[2] && t < BOX.max[2]);
             depth_m.push(d);
             depth_voxel.push(d.map(|t| ((t - BOX.min[2]) / dz) as usize));
         }
@@ -133,10 +135,10 @@ fn depth_image(vol: &Volume) -> Vec<f64> {
     for ix in 0..nx {
         for iy in 0..ny {
             let col = &vol.data[(ix * ny + iy) * nz..(ix * ny + iy + 1) * nz];
-            let (at, m) = col
-                .iter()
-                .enumerate()
-                .fold((0, f32::MIN), |b, (i, &v)| if v > b.1 { (i, v) } else { b });
+            let (at, m) =
+                col.iter()
+                    .enumerate()
+                    .fold((0, f32::MIN), |b, (i, &v)| if v > b.1 { (i, v) } else { b });
             if m >= 0.2 * vmax {
                 img[(ny - 1 - iy) * nx + ix] = vol.bbox.min[2] + (at as f64 + 0.5) * dz;
             }
@@ -160,7 +162,11 @@ fn main() {
     let job = nlos_render::scene::load_scene(&scene).unwrap();
     let t0 = Instant::now();
     let rendered = render(&job, &|_, _| {}).unwrap();
-    eprintln!("rendered {} in {:.1} s", scene.display(), t0.elapsed().as_secs_f64());
+    eprintln!(
+        "rendered {} in {:.1} s",
+        scene.display(),
+        t0.elapsed().as_secs_f64()
+    );
     let truth = ground_truth(&job);
     let tau = rendered.transient;
     let per_point = tau.total() / tau.n_transients() as f64;

@@ -581,9 +581,7 @@ fn poisson_tv_beats_fbp_at_low_photon_counts() {
             .iter()
             .map(|&((ix, iy), iz)| {
                 let col = &v.data[(ix * 16 + iy) * 40..(ix * 16 + iy + 1) * 40];
-                let at = (0..40)
-                    .max_by(|&a, &b| col[a].total_cmp(&col[b]))
-                    .unwrap();
+                let at = (0..40).max_by(|&a, &b| col[a].total_cmp(&col[b])).unwrap();
                 at.abs_diff(iz)
             })
             .sum();
@@ -617,5 +615,8 @@ fn poisson_tv_beats_fbp_at_low_photon_counts() {
     }
     eprintln!("mean over seeds: Poisson-TV {e_tv:.2}, FBP {e_fbp:.2} voxels");
     assert!(e_tv < 1.0, "Poisson-TV depth error {e_tv} voxels");
-    assert!(e_tv < 0.5 * e_fbp, "Poisson-TV {e_tv} vs FBP {e_fbp} voxels");
+    assert!(
+        e_tv < 0.5 * e_fbp,
+        "Poisson-TV {e_tv} vs FBP {e_fbp} voxels"
+    );
 }

@@ -1,8 +1,8 @@
 pub mod calibrate;
 pub mod compare;
+pub mod convert;
 pub mod dataset;
 pub mod diagnose;
-pub mod convert;
 pub mod info;
 pub mod merge;
 pub mod reconstruct;
