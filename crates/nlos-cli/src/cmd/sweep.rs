@@ -15,7 +15,9 @@ use nlos_calib::miscal::{
 };
 use nlos_calib::Plane;
 use nlos_core::{Capture, DVec3, ScanPoints, SensorModel};
-use nlos_fit::{correlation, reconstruct, Method, Projection, ReconParams, Volume, VolumeBox};
+use nlos_fit::{
+    correlation, reconstruct, BpAlgorithm, Method, Projection, ReconParams, Volume, VolumeBox,
+};
 use nlos_io::hdf5::{read_capture, read_volume, write_capture, write_volume, VolumeFile};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -406,6 +408,16 @@ fn run_cell(
     let (believed, disp) = match cell.error {
         None => (cap.clone(), [0.0; 3]),
         Some(m) => believed_capture(cap, &src.plane, src.up, m)?,
+    };
+    // The 0° cell is a regular grid and the rotated ones are not: `auto` would
+    // backproject the one in the light-cone domain and the others voxel by voxel, and
+    // the metrics would measure the algorithms' difference. Every cell uses the same one.
+    let params = &ReconParams {
+        backprojection: match params.backprojection {
+            BpAlgorithm::Auto => BpAlgorithm::Exact,
+            b => b,
+        },
+        ..params.clone()
     };
     let vol = reconstruct(&believed, spec.method, params, &|_, _| {})
         .with_context(|| format!("reconstructing cell {}", cell.id()))?;
