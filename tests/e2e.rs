@@ -1091,6 +1091,24 @@ fn sweep_reconstructs_under_rotated_walls_and_resumes() {
         );
         assert!(ea > 0.0 && eb > ea, "{d}: error {ea} at 5°, {eb} at 10°");
     }
+    // Against the ground truth (the patch ray-cast from the true wall): the calibrated
+    // reconstruction finds all of the patch within one voxel of its depth. (At this
+    // test's coarse depth voxels the 10° cells are quantised to the same error or one
+    // voxel more; docs/ablation.md has the finer bunny sweep.)
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    let v = &j["volume"];
+    let dz = (v["max"][2].as_f64().unwrap() - v["min"][2].as_f64().unwrap())
+        / v["dims"][2].as_f64().unwrap();
+    let (t0, c0) = (
+        get("clean-0", "truth_depth_rmse_m"),
+        get("clean-0", "truth_depth_coverage"),
+    );
+    assert!(t0 <= dz && c0 > 0.9, "0°: {t0} m (voxel {dz} m), coverage {c0}");
+    for d in ["cw", "ccw", "fwd"] {
+        let t10 = get(&format!("clean-{d}-10"), "truth_depth_rmse_m");
+        assert!(t10 >= t0 - 1e-9, "{d} 10°: {t10} m, better than 0° ({t0} m)");
+    }
 
     // Resume: two cells lost (as if the run had stopped), the rest must be kept as is.
     let cdir = out.join("cells");

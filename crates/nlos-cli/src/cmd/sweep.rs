@@ -17,8 +17,10 @@ use nlos_calib::Plane;
 use nlos_core::{Capture, DVec3, ScanPoints, SensorModel};
 use nlos_fit::{
     correlation, reconstruct, BpAlgorithm, Method, Projection, ReconParams, Volume, VolumeBox,
+    WallFrame,
 };
 use nlos_io::hdf5::{read_capture, read_volume, write_capture, write_volume, VolumeFile};
+use nlos_render::{bvh::Occluders, Role};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -228,6 +230,14 @@ struct CellResult {
     depth_rmse_m: f64,
     /// Fraction of the reference's valid depth pixels that are valid here too.
     depth_coverage: f64,
+    /// Scene sweeps: RMS difference between the depth map and the true one (the first
+    /// hidden surface along the true wall's normal above each pixel, ray-cast through the
+    /// scene's triangles), over pixels valid in both, metres; `None` for real captures.
+    #[serde(default)]
+    truth_depth_rmse_m: Option<f64>,
+    /// Scene sweeps: fraction of the true surface's pixels with a valid depth here.
+    #[serde(default)]
+    truth_depth_coverage: Option<f64>,
     seconds: f64,
     mip: Picture,
 }
@@ -384,6 +394,47 @@ struct Sources {
     noisy: Option<Capture>,
     plane: Plane,
     up: DVec3,
+    /// Scene sweeps: the hidden geometry and the true wall frame, for the ground truth.
+    truth: Option<(Occluders, WallFrame)>,
+}
+
+/// (RMS depth error, coverage) of `v`'s depth map against the true surface: pixel (x, y)
+/// of the volume's box, ray-cast from the true wall along its normal.
+fn truth_depth(v: &Volume, occ: &Occluders, frame: &WallFrame, threshold: f32) -> (f64, f64) {
+    let [nx, ny, _] = v.dims;
+    let dv = v.depth_map(threshold);
+    let (mut s, mut n, mut nt) = (0.0, 0usize, 0usize);
+    for ix in 0..nx {
+        for iy in 0..ny {
+            let at = frame.to_world(DVec3::new(v.centre(0, ix), v.centre(1, iy), 0.0));
+            let Some((_, t)) = occ.closest_hit(at, frame.n, 1e-6) else {
+                continue;
+            };
+            if t < v.bbox.min[2] || t > v.bbox.max[2] {
+                continue;
+            }
+            nt += 1;
+            // depth_map's layout: the front view (row 0 = largest y, col 0 = largest x).
+            let d = dv.data[(ny - 1 - iy) * nx + (nx - 1 - ix)];
+            if d.is_finite() {
+                s += (d as f64 - t).powi(2);
+                n += 1;
+            }
+        }
+    }
+    let rmse = if n > 0 {
+        (s / n as f64).sqrt()
+    } else {
+        f64::NAN
+    };
+    (
+        rmse,
+        if nt > 0 {
+            n as f64 / nt as f64
+        } else {
+            f64::NAN
+        },
+    )
 }
 
 impl Sources {
@@ -422,6 +473,10 @@ fn run_cell(
     let vol = reconstruct(&believed, spec.method, params, &|_, _| {})
         .with_context(|| format!("reconstructing cell {}", cell.id()))?;
     let (nrmse, corr, drmse, cov) = metrics(&vol, reference.unwrap_or(&vol), spec.depth_threshold);
+    let truth = src
+        .truth
+        .as_ref()
+        .map(|(occ, frame)| truth_depth(&vol, occ, frame, spec.depth_threshold));
     Ok((
         CellResult {
             id: cell.id(),
@@ -435,6 +490,8 @@ fn run_cell(
             correlation: corr,
             depth_rmse_m: drmse,
             depth_coverage: cov,
+            truth_depth_rmse_m: truth.map(|t| t.0),
+            truth_depth_coverage: truth.map(|t| t.1),
             seconds: t0.elapsed().as_secs_f64(),
             mip: picture(&vol),
         },
@@ -472,6 +529,7 @@ fn load_sources(
     quiet: bool,
 ) -> Result<Sources> {
     let up = DVec3::from_array(spec.up).normalize();
+    let mut hidden = None;
     let (clean, sensor) = if let Some(rel) = &spec.capture {
         let path = resolve(spec_path, rel);
         (nlos_io::load_any(&path)?, None)
@@ -482,6 +540,15 @@ fn load_sources(
             .with_context(|| format!("sweep file {}: field `scene`", spec_path.display()))?;
         job.settings.direct = false;
         job.settings.threads = threads;
+        let g = &job.geometry;
+        hidden = Some(
+            g.triangles
+                .iter()
+                .zip(&g.role)
+                .filter(|(_, r)| **r == Role::Hidden)
+                .map(|(t, _)| *t)
+                .collect::<Vec<_>>(),
+        );
         let cached = cells_dir.join("source.h5");
         let cap = if cached.is_file() {
             read_capture(&cached).with_context(|| {
@@ -508,11 +575,16 @@ fn load_sources(
         None
     };
     let plane = wall_plane(&clean.sensors, clean.laser_origin)?;
+    let truth = match hidden {
+        Some(tris) => Some((Occluders::build(&tris), WallFrame::from_capture(&clean)?)),
+        None => None,
+    };
     Ok(Sources {
         clean,
         noisy,
         plane,
         up,
+        truth,
     })
 }
 
@@ -685,11 +757,12 @@ fn sweep(
 fn metrics_csv(results: &[CellResult]) -> String {
     let mut s = String::from(
         "id,noise,direction,angle_deg,rms_displacement_m,max_displacement_m,\
-         rms_displacement_aimed_m,volume_nrmse,correlation,depth_rmse_m,depth_coverage,seconds\n",
+         rms_displacement_aimed_m,volume_nrmse,correlation,depth_rmse_m,depth_coverage,\
+         truth_depth_rmse_m,truth_depth_coverage,seconds\n",
     );
     for r in results {
         s.push_str(&format!(
-            "{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.3}\n",
+            "{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{},{},{:.3}\n",
             r.id,
             r.noise,
             r.direction.map_or("none", Rotation::name),
@@ -701,6 +774,10 @@ fn metrics_csv(results: &[CellResult]) -> String {
             r.correlation,
             r.depth_rmse_m,
             r.depth_coverage,
+            r.truth_depth_rmse_m
+                .map_or(String::new(), |v| format!("{v:.6}")),
+            r.truth_depth_coverage
+                .map_or(String::new(), |v| format!("{v:.4}")),
             r.seconds
         ));
     }
