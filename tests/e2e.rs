@@ -1104,10 +1104,16 @@ fn sweep_reconstructs_under_rotated_walls_and_resumes() {
         get("clean-0", "truth_depth_rmse_m"),
         get("clean-0", "truth_depth_coverage"),
     );
-    assert!(t0 <= dz && c0 > 0.9, "0°: {t0} m (voxel {dz} m), coverage {c0}");
+    assert!(
+        t0 <= dz && c0 > 0.9,
+        "0°: {t0} m (voxel {dz} m), coverage {c0}"
+    );
     for d in ["cw", "ccw", "fwd"] {
         let t10 = get(&format!("clean-{d}-10"), "truth_depth_rmse_m");
-        assert!(t10 >= t0 - 1e-9, "{d} 10°: {t10} m, better than 0° ({t0} m)");
+        assert!(
+            t10 >= t0 - 1e-9,
+            "{d} 10°: {t10} m, better than 0° ({t0} m)"
+        );
     }
 
     // Resume: two cells lost (as if the run had stopped), the rest must be kept as is.
