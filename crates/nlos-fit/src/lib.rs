@@ -301,7 +301,7 @@ fn fourier_volume(
     bbox: VolumeBox,
     factor: usize,
     resolution: [usize; 3],
-    transform: impl Fn(&frame::ConfocalCube) -> Vec<f32>,
+    transform: &dyn Fn(&frame::ConfocalCube) -> Vec<f32>,
 ) -> Result<Volume, FitError> {
     let bin_m = capture.time.bin_width_m * factor as f64;
     let t = capture.time;
@@ -409,30 +409,24 @@ pub fn reconstruct_with_report(
     progress(0, 1);
     let out = match method {
         Method::Bp | Method::Fbp => {
+            let light_cone = || {
+                fourier_volume(
+                    capture,
+                    &frame,
+                    method.name(),
+                    range,
+                    bbox,
+                    factor,
+                    params.resolution,
+                    &fourier::light_cone_backprojection,
+                )
+            };
             let fourier = match params.backprojection {
                 BpAlgorithm::Exact => None,
-                BpAlgorithm::LightCone => Some(fourier_volume(
-                    capture,
-                    &frame,
-                    method.name(),
-                    range,
-                    bbox,
-                    factor,
-                    params.resolution,
-                    fourier::light_cone_backprojection,
-                )?),
+                BpAlgorithm::LightCone => Some(light_cone()?),
                 // Any capture LCT could take goes the fast way; the rest (non-confocal,
                 // non-grid) is backprojected voxel by voxel.
-                BpAlgorithm::Auto => match fourier_volume(
-                    capture,
-                    &frame,
-                    method.name(),
-                    range,
-                    bbox,
-                    factor,
-                    params.resolution,
-                    fourier::light_cone_backprojection,
-                ) {
+                BpAlgorithm::Auto => match light_cone() {
                     Ok(v) => Some(v),
                     Err(FitError::Unsupported { .. }) => None,
                     Err(e) => return Err(e),
@@ -471,29 +465,22 @@ pub fn reconstruct_with_report(
                 });
             }
             let snr = params.lct_snr;
-            let vol = if method == Method::Lct {
-                fourier_volume(
-                    capture,
-                    &frame,
-                    method.name(),
-                    range,
-                    bbox,
-                    factor,
-                    params.resolution,
-                    |c| fourier::lct(c, snr),
-                )?
+            let lct = |c: &frame::ConfocalCube| fourier::lct(c, snr);
+            let transform: &dyn Fn(&frame::ConfocalCube) -> Vec<f32> = if method == Method::Lct {
+                &lct
             } else {
-                fourier_volume(
-                    capture,
-                    &frame,
-                    method.name(),
-                    range,
-                    bbox,
-                    factor,
-                    params.resolution,
-                    fourier::fk,
-                )?
+                &fourier::fk
             };
+            let vol = fourier_volume(
+                capture,
+                &frame,
+                method.name(),
+                range,
+                bbox,
+                factor,
+                params.resolution,
+                transform,
+            )?;
             (vol, None)
         }
         Method::PoissonTv => {
