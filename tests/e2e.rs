@@ -1192,6 +1192,10 @@ fn sweep_rejects_bad_spec_fields_by_name() {
             serde_json::json!({"scene": "no_such_scene.json"}),
             "field `scene`",
         ),
+        (
+            serde_json::json!({"scene": scene, "calibration": "calibration.json"}),
+            "field `calibration`: only with `capture`",
+        ),
     ];
     for (i, (spec, want)) in cases.iter().enumerate() {
         let path = dir.path().join(format!("bad{i}.json"));

@@ -50,6 +50,10 @@ pub struct SweepSpec {
     /// Or a capture file (y-tal HDF5, LCT or Onsite .mat), reconstructed as measured.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub capture: Option<String>,
+    /// With `capture`: its calibration (`nlos calibrate`'s JSON); the scan points move
+    /// onto the calibrated wall first, and that wall is the one the sweep rotates.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<String>,
     /// The scanner's vertical axis, in the capture's frame.
     #[serde(default = "default_up")]
     pub up: [f64; 3],
@@ -122,6 +126,12 @@ impl SweepSpec {
             (Some(_), Some(_)) => bail!("fields `scene` and `capture`: give one, not both"),
             (None, None) => bail!("field `scene` or `capture`: one is required"),
             _ => {}
+        }
+        if self.calibration.is_some() && self.capture.is_none() {
+            bail!(
+                "field `calibration`: only with `capture` (a scene's wall is known exactly; \
+                 give the calibration to `nlos render --calibration` instead)"
+            );
         }
         let up = DVec3::from_array(self.up);
         if !up.is_finite() || up.length() < 1e-9 {
@@ -532,7 +542,21 @@ fn load_sources(
     let mut hidden = None;
     let (clean, sensor) = if let Some(rel) = &spec.capture {
         let path = resolve(spec_path, rel);
-        (nlos_io::load_any(&path)?, None)
+        let mut cap = nlos_io::load_any(&path)?;
+        if let Some(c) = &spec.calibration {
+            let cp = resolve(spec_path, c);
+            let cal = crate::calibration::load(&cp).with_context(|| {
+                format!("sweep file {}: field `calibration`", spec_path.display())
+            })?;
+            crate::calibration::apply_to_capture(&cal, &mut cap).with_context(|| {
+                format!(
+                    "applying calibration {} to {}",
+                    cp.display(),
+                    path.display()
+                )
+            })?;
+        }
+        (cap, None)
     } else {
         let rel = spec.scene.as_deref().unwrap_or_default();
         let scene_path = resolve(spec_path, rel);
