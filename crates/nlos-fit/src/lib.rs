@@ -407,20 +407,22 @@ pub fn reconstruct_with_report(
         None => ((dz / capture.time.bin_width_m).floor() as usize).max(1),
     };
     progress(0, 1);
+    // A confocal-grid method in the light-cone/f-k frame, by its cube transform.
+    let on_cube = |transform: &dyn Fn(&frame::ConfocalCube) -> Vec<f32>| {
+        fourier_volume(
+            capture,
+            &frame,
+            method.name(),
+            range,
+            bbox,
+            factor,
+            params.resolution,
+            transform,
+        )
+    };
     let out = match method {
         Method::Bp | Method::Fbp => {
-            let light_cone = || {
-                fourier_volume(
-                    capture,
-                    &frame,
-                    method.name(),
-                    range,
-                    bbox,
-                    factor,
-                    params.resolution,
-                    &fourier::light_cone_backprojection,
-                )
-            };
+            let light_cone = || on_cube(&fourier::light_cone_backprojection);
             let fourier = match params.backprojection {
                 BpAlgorithm::Exact => None,
                 BpAlgorithm::LightCone => Some(light_cone()?),
@@ -471,17 +473,7 @@ pub fn reconstruct_with_report(
             } else {
                 &fourier::fk
             };
-            let vol = fourier_volume(
-                capture,
-                &frame,
-                method.name(),
-                range,
-                bbox,
-                factor,
-                params.resolution,
-                transform,
-            )?;
-            (vol, None)
+            (on_cube(transform)?, None)
         }
         Method::PoissonTv => {
             let (cap, r) = coarsen(capture, factor, range);
