@@ -38,6 +38,7 @@ fn fft_rows(data: &mut [Complex32], len: usize, dir: FftDirection) {
 
 /// In-place 3-D DFT of `data` with shape `[a, b, c]`. The inverse is unnormalised
 /// (divide by a·b·c yourself, or fold it into a kernel).
+#[cfg(test)]
 pub fn fft3(data: &mut Vec<Complex32>, shape: [usize; 3], dir: FftDirection) {
     fft3_region(data, shape, dir, [shape[0], shape[1]]);
 }

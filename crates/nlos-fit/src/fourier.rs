@@ -3,10 +3,10 @@
 //! [`ConfocalCube`](crate::frame::ConfocalCube). Both return the native volume
 //! `[ix][iy][t]` (n × n × m) whose depth sample `t` covers `[t, t+1)·bin_m/2`.
 
-use crate::fft3::{fft3, fft3_region};
+use crate::fft3::fft3_region;
 use crate::frame::ConfocalCube;
 use rayon::prelude::*;
-use rustfft::{num_complex::Complex32, FftDirection};
+use rustfft::{num_complex::Complex32, FftDirection, FftPlanner};
 
 /// The LCT resampling t → v = t² (their `resamplingOperator`) as sparse rows: row `v`
 /// (v_n ∈ (v/m, (v+1)/m]) averages the fine samples x = v·m+1 ..= (v+1)·m of
@@ -72,12 +72,215 @@ pub fn light_cone_backprojection(cube: &ConfocalCube) -> Vec<f32> {
 
 /// The light-cone transform pipeline shared by LCT and its backprojection: τ is scaled
 /// by z^`zpow` (z = (t + ½)/m), resampled to v = t², multiplied by `filter(H)` in the 3-D
-/// Fourier domain, and resampled back.
+/// Fourier domain of the 2n × 2n × 2m zero-padded cube, and resampled back.
+///
+/// The cube is real, so only the half spectrum along v (k_v = 0..=m) is formed: one
+/// complex FFT transforms two columns at once (the real one in the real part, the other
+/// in the imaginary part, split by Hermitian symmetry). The lateral 2-D transforms then
+/// run plane by plane (each 2n × 2n plane of one k_v stays in cache), and the kernel's
+/// spectrum is formed per plane too: along v the light cone δ(x² + y² − v) is one sample
+/// per lateral offset, whose DFT is a root of unity in closed form, so only its lateral
+/// 2-D FFT is computed and the kernel cube is never stored. [`light_cone_reference`]
+/// (tests) is the same pipeline with full complex 3-D FFTs.
 fn light_cone(
     cube: &ConfocalCube,
     zpow: i32,
     filter: impl Fn(Complex32) -> Complex32 + Sync,
 ) -> Vec<f32> {
+    let (n, m) = (cube.n, cube.m);
+    let (n2, m2) = (2 * n, 2 * m);
+    let kv = m + 1;
+    let cells = n * n;
+    let plane = n2 * n2;
+    let zero = Complex32::new(0.0, 0.0);
+    let i_unit = Complex32::new(0.0, 1.0);
+    let rows = resampling_rows(m);
+    let zp: Vec<f32> = (0..m)
+        .map(|i| ((i as f32 + 0.5) / m as f32).powi(zpow))
+        .collect();
+    let mut planner = FftPlanner::<f32>::new();
+    let (fwd_v, inv_v) = (planner.plan_fft_forward(m2), planner.plan_fft_inverse(m2));
+    let (fwd_l, inv_l) = (planner.plan_fft_forward(n2), planner.plan_fft_inverse(n2));
+    let scratch_len = [&fwd_v, &inv_v, &fwd_l, &inv_l]
+        .iter()
+        .map(|p| p.get_inplace_scratch_len())
+        .max()
+        .unwrap_or(0);
+
+    // τ·z^zpow, t → v, and the half spectrum along v: `half[cell][k]`, two cells per FFT.
+    let mut half = vec![zero; cells * kv];
+    half.par_chunks_mut(2 * kv)
+        .zip(cube.data.par_chunks(2 * m))
+        .for_each_init(
+            || (vec![zero; m2], vec![zero; scratch_len]),
+            |(buf, scratch), (out, src)| {
+                buf.fill(zero);
+                for (j, col) in src.chunks(m).enumerate() {
+                    for (v, row) in rows.iter().enumerate() {
+                        let s: f32 = row.iter().map(|&(c, w)| w * (col[c] * zp[c])).sum();
+                        if j == 0 {
+                            buf[v].re = s;
+                        } else {
+                            buf[v].im = s;
+                        }
+                    }
+                }
+                fwd_v.process_with_scratch(buf, scratch);
+                let (a, b) = out.split_at_mut(kv);
+                for k in 0..kv {
+                    let (z, zc) = (buf[k], buf[(m2 - k) % m2].conj());
+                    a[k] = (z + zc) * 0.5;
+                    if let Some(bk) = b.get_mut(k) {
+                        *bk = (z - zc) * Complex32::new(0.0, -0.5);
+                    }
+                }
+            },
+        );
+
+    // The light-cone kernel: lateral offset (i, j) pitches reaches v-index
+    // (i² + j²)·pitch²·m / R², R = m·bin/2 the depth range; normalised to unit energy.
+    let r = m as f64 * cube.bin_m / 2.0;
+    let kr = cube.pitch * cube.pitch * m as f64 / (r * r);
+    let signed = |i: usize| {
+        if i < n {
+            i as f64
+        } else {
+            i as f64 - n2 as f64
+        }
+    };
+    let mut shift = vec![usize::MAX; plane];
+    for ix in 0..n2 {
+        for iy in 0..n2 {
+            let (di, dj) = (signed(ix), signed(iy));
+            let s = ((di * di + dj * dj) * kr).round();
+            if s < m2 as f64 {
+                shift[ix * n2 + iy] = s as usize;
+            }
+        }
+    }
+    let ones = shift.iter().filter(|&&s| s != usize::MAX).count();
+    let norm = (ones as f64).sqrt();
+    // Its DFT along v: h(k) = e^{−2πi·k·s/2m} / norm.
+    let roots: Vec<Complex32> = (0..m2)
+        .map(|j| {
+            let a = -2.0 * std::f64::consts::PI * j as f64 / m2 as f64;
+            Complex32::new((a.cos() / norm) as f32, (a.sin() / norm) as f32)
+        })
+        .collect();
+
+    // Per k: lateral FFT of data and kernel, filter, inverse lateral FFT; keep the
+    // n × n region that the inverse needs: `lat[k][cell]`.
+    let scale = 1.0 / (n2 * n2 * m2) as f32;
+    let mut lat = vec![zero; kv * cells];
+    lat.par_chunks_mut(cells).enumerate().for_each_init(
+        || {
+            (
+                vec![zero; n * n2],
+                vec![zero; plane],
+                vec![zero; plane],
+                vec![zero; scratch_len],
+            )
+        },
+        |(d, h, tr, scratch), (k, out)| {
+            // Kernel: rows along y, transpose, rows along x → tr = H[k_y][k_x].
+            for (hv, &s) in h.iter_mut().zip(&shift) {
+                *hv = if s == usize::MAX {
+                    zero
+                } else {
+                    roots[(k * s) % m2]
+                };
+            }
+            fwd_l.process_with_scratch(h, scratch);
+            transpose_into(h, n2, n2, tr);
+            fwd_l.process_with_scratch(tr, scratch);
+            // Data: the n × n block zero-padded to 2n along y, rows along y (x < n only).
+            for ix in 0..n {
+                let row = &mut d[ix * n2..(ix + 1) * n2];
+                for (iy, v) in row.iter_mut().enumerate() {
+                    *v = if iy < n {
+                        half[(ix * n + iy) * kv + k]
+                    } else {
+                        zero
+                    };
+                }
+            }
+            fwd_l.process_with_scratch(d, scratch);
+            // h[k_y][x], zero-padded along x, then rows along x.
+            for (iy, row) in h.chunks_exact_mut(n2).enumerate() {
+                for (ix, v) in row.iter_mut().enumerate() {
+                    *v = if ix < n { d[ix * n2 + iy] } else { zero };
+                }
+            }
+            fwd_l.process_with_scratch(h, scratch);
+            for (x, &hk) in h.iter_mut().zip(tr.iter()) {
+                *x = *x * filter(hk) * scale;
+            }
+            inv_l.process_with_scratch(h, scratch);
+            // Back to rows along y for x < n, inverse along y, keep y < n.
+            for ix in 0..n {
+                for iy in 0..n2 {
+                    d[ix * n2 + iy] = h[iy * n2 + ix];
+                }
+            }
+            inv_l.process_with_scratch(d, scratch);
+            for ix in 0..n {
+                out[ix * n..(ix + 1) * n].copy_from_slice(&d[ix * n2..ix * n2 + n]);
+            }
+        },
+    );
+    drop(half);
+
+    // Inverse along v from the half spectrum (two cells per FFT), then v → t:
+    // vol[t] = Σ_v mtx[v][t] · tvol[v], clipped at 0.
+    let mut vol = vec![0.0f32; cells * m];
+    vol.par_chunks_mut(2 * m).enumerate().for_each_init(
+        || (vec![zero; m2], vec![zero; scratch_len]),
+        |(buf, scratch), (p, out)| {
+            let c0 = 2 * p;
+            let two = out.len() > m;
+            for k in 0..kv {
+                let a = lat[k * cells + c0];
+                let b = if two { lat[k * cells + c0 + 1] } else { zero };
+                buf[k] = a + i_unit * b;
+                if k > 0 && k < m {
+                    buf[m2 - k] = a.conj() + i_unit * b.conj();
+                }
+            }
+            inv_v.process_with_scratch(buf, scratch);
+            for (j, o) in out.chunks_mut(m).enumerate() {
+                for (v, row) in rows.iter().enumerate() {
+                    let a = if j == 0 { buf[v].re } else { buf[v].im };
+                    for &(c, w) in row {
+                        o[c] += w * a;
+                    }
+                }
+                o.iter_mut().for_each(|x| *x = x.max(0.0));
+            }
+        },
+    );
+    vol
+}
+
+/// `dst[j][i] = src[i][j]` for an `r × c` row-major `src`.
+fn transpose_into(src: &[Complex32], r: usize, c: usize, dst: &mut [Complex32]) {
+    for (i, row) in src.chunks_exact(c).take(r).enumerate() {
+        for (j, &v) in row.iter().enumerate() {
+            dst[j * r + i] = v;
+        }
+    }
+}
+
+/// [`light_cone`] the direct way (the implementation before the half-spectrum one):
+/// the padded cube and the kernel cube as full complex 3-D FFTs. The fast-vs-slow
+/// reference of the tests.
+#[cfg(test)]
+fn light_cone_reference(
+    cube: &ConfocalCube,
+    zpow: i32,
+    filter: impl Fn(Complex32) -> Complex32 + Sync,
+) -> Vec<f32> {
+    use crate::fft3::fft3;
+
     let (n, m) = (cube.n, cube.m);
     let (n2, m2) = (2 * n, 2 * m);
     let rows = resampling_rows(m);
@@ -207,6 +410,65 @@ pub fn fk(cube: &ConfocalCube) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A cube with a few bright columns and a smooth background, deterministic.
+    fn test_cube(n: usize, m: usize) -> ConfocalCube {
+        let data = (0..n * n * m)
+            .map(|i| {
+                let (cell, t) = (i / m, i % m);
+                let spike = if (cell * 7 + 3) % 5 == 0 && t == (cell * 3) % m {
+                    5.0
+                } else {
+                    0.0
+                };
+                spike + ((i as f32 * 0.37).sin() + 1.0) * 0.1
+            })
+            .collect();
+        ConfocalCube {
+            n,
+            m,
+            x0: -0.3,
+            pitch: 0.6 / (n - 1) as f64,
+            bin_m: 0.02,
+            data,
+        }
+    }
+
+    #[test]
+    fn half_spectrum_light_cone_matches_the_full_complex_one() {
+        // Odd and even cell counts (the last FFT carries one column), LCT's Wiener
+        // filter with z⁴ and backprojection's H* with z.
+        for (n, m) in [(6, 16), (5, 24), (8, 32)] {
+            let cube = test_cube(n, m);
+            let inv_snr = 1.0 / 0.8f32;
+            let wiener = move |h: Complex32| h.conj() / (h.norm_sqr() + inv_snr);
+            let adj = |h: Complex32| h.conj();
+            for (zpow, fast, slow) in [
+                (
+                    4,
+                    light_cone(&cube, 4, wiener),
+                    light_cone_reference(&cube, 4, wiener),
+                ),
+                (
+                    1,
+                    light_cone(&cube, 1, adj),
+                    light_cone_reference(&cube, 1, adj),
+                ),
+            ] {
+                assert_eq!(fast.len(), slow.len());
+                let peak = slow.iter().fold(0.0f32, |a, &b| a.max(b.abs()));
+                let worst = fast
+                    .iter()
+                    .zip(&slow)
+                    .fold(0.0f32, |a, (x, y)| a.max((x - y).abs()));
+                assert!(peak > 0.0, "n {n} m {m} z^{zpow}: empty reference");
+                assert!(
+                    worst <= 1e-5 * peak,
+                    "n {n} m {m} z^{zpow}: worst difference {worst:e} vs peak {peak:e}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn resampling_rows_are_their_halved_operator() {
