@@ -41,7 +41,7 @@ pub enum HFormat {
 }
 
 impl HFormat {
-    const NAMES: [(&'static str, i32); 5] = [
+    pub(crate) const NAMES: [(&'static str, i32); 5] = [
         ("UNKNOWN", 0),
         ("T_Sx_Sy", 1),
         ("T_Lx_Ly_Sx_Sy", 2),
@@ -69,7 +69,7 @@ pub enum GridFormat {
 }
 
 impl GridFormat {
-    const NAMES: [(&'static str, i32); 3] = [("UNKNOWN", 0), ("N_3", 1), ("X_Y_3", 2)];
+    pub(crate) const NAMES: [(&'static str, i32); 3] = [("UNKNOWN", 0), ("N_3", 1), ("X_Y_3", 2)];
 }
 
 fn enum_type(names: &[(&str, i32)]) -> Result<Datatype, String> {
@@ -97,11 +97,11 @@ fn h5err(path: &Path, name: &str, e: impl std::fmt::Display) -> IoError {
     }
 }
 
-struct PointsOut {
-    shape: Vec<u64>,
-    xyz: Vec<f64>,
-    normals: Vec<f64>,
-    format: GridFormat,
+pub(crate) struct PointsOut {
+    pub(crate) shape: Vec<u64>,
+    pub(crate) xyz: Vec<f64>,
+    pub(crate) normals: Vec<f64>,
+    pub(crate) format: GridFormat,
 }
 
 fn points_out(p: &ScanPoints, as_grid: bool) -> PointsOut {
@@ -127,6 +127,44 @@ fn points_out(p: &ScanPoints, as_grid: bool) -> PointsOut {
     }
 }
 
+/// H's format and shape and the grid datasets of y-tal's layout for a capture's geometry.
+pub(crate) fn ytal_layout(
+    mode: CaptureMode,
+    lasers: &ScanPoints,
+    sensors: &ScanPoints,
+    bins: usize,
+) -> (HFormat, Vec<u64>, PointsOut, PointsOut) {
+    match mode {
+        CaptureMode::Confocal | CaptureMode::SingleLaser => {
+            let s = points_out(sensors, true);
+            let l = points_out(lasers, true);
+            match sensors.grid {
+                Some([nx, ny]) => (
+                    HFormat::TSxSy,
+                    vec![bins as u64, nx as u64, ny as u64],
+                    l,
+                    s,
+                ),
+                None => (HFormat::TSi, vec![bins as u64, sensors.len() as u64], l, s),
+            }
+        }
+        CaptureMode::Exhaustive => match (lasers.grid, sensors.grid) {
+            (Some([lx, ly]), Some([sx, sy])) => (
+                HFormat::TLxLySxSy,
+                vec![bins as u64, lx as u64, ly as u64, sx as u64, sy as u64],
+                points_out(lasers, true),
+                points_out(sensors, true),
+            ),
+            _ => (
+                HFormat::TLiSi,
+                vec![bins as u64, lasers.len() as u64, sensors.len() as u64],
+                points_out(lasers, false),
+                points_out(sensors, false),
+            ),
+        },
+    }
+}
+
 /// Writes `cap` as a y-tal capture file (atomically).
 pub fn write_capture(path: impl AsRef<Path>, cap: &Capture) -> Result<(), IoError> {
     let path = path.as_ref();
@@ -141,39 +179,7 @@ pub fn write_capture(path: impl AsRef<Path>, cap: &Capture) -> Result<(), IoErro
             },
         ));
     }
-    let (hformat, hshape, lasers, sensors) = match cap.mode {
-        CaptureMode::Confocal | CaptureMode::SingleLaser => {
-            let s = points_out(&cap.sensors, true);
-            let l = points_out(&cap.lasers, true);
-            match cap.sensors.grid {
-                Some([nx, ny]) => (
-                    HFormat::TSxSy,
-                    vec![bins as u64, nx as u64, ny as u64],
-                    l,
-                    s,
-                ),
-                None => (HFormat::TSi, vec![bins as u64, n as u64], l, s),
-            }
-        }
-        CaptureMode::Exhaustive => match (cap.lasers.grid, cap.sensors.grid) {
-            (Some([lx, ly]), Some([sx, sy])) => (
-                HFormat::TLxLySxSy,
-                vec![bins as u64, lx as u64, ly as u64, sx as u64, sy as u64],
-                points_out(&cap.lasers, true),
-                points_out(&cap.sensors, true),
-            ),
-            _ => (
-                HFormat::TLiSi,
-                vec![
-                    bins as u64,
-                    cap.lasers.len() as u64,
-                    cap.sensors.len() as u64,
-                ],
-                points_out(&cap.lasers, false),
-                points_out(&cap.sensors, false),
-            ),
-        },
-    };
+    let (hformat, hshape, lasers, sensors) = ytal_layout(cap.mode, &cap.lasers, &cap.sensors, bins);
     // H is time-major: H[t, k] = data[k, t].
     let mut h = vec![0f32; n * bins];
     for (k, tr) in cap.data.chunks_exact(bins).enumerate() {

@@ -33,6 +33,7 @@
 
 mod describe;
 mod error;
+pub mod h5stream;
 pub mod hdf5;
 pub mod image;
 pub mod import;
