@@ -82,12 +82,18 @@ pub(crate) fn lct_from_mat(m: &MatFile) -> Result<Capture, IoError> {
     Capture::check_size(n, bins, crate::CAPTURE_LIMIT_BYTES)
         .map_err(|e| IoError::capture(path, e))?;
     let mut data = vec![0f32; n * bins];
-    for (k, tr) in data.chunks_exact_mut(bins).enumerate() {
-        let (ix, iy) = (k / n2, k % n2);
-        // MATLAB linear index of rect_data(i, j, t) with i = ix, j = n2 - 1 - iy.
-        let base = ix + n1 * (n2 - 1 - iy);
-        for (t, v) in tr.iter_mut().enumerate() {
-            *v = r.data[base + n * t] as f32;
+    // MATLAB linear index of rect_data(i, j, t) with i = ix, j = n2 - 1 - iy, for
+    // transient k = ix·n2 + iy. The transpose goes in blocks of bins, so that both the
+    // reads (one (N1, N2) slice per bin) and the writes stay in cache.
+    const BLOCK: usize = 16;
+    for t0 in (0..bins).step_by(BLOCK) {
+        let t1 = (t0 + BLOCK).min(bins);
+        for (k, tr) in data.chunks_exact_mut(bins).enumerate() {
+            let (ix, iy) = (k / n2, k % n2);
+            let base = ix + n1 * (n2 - 1 - iy);
+            for (t, v) in tr[t0..t1].iter_mut().enumerate() {
+                *v = r.data[base + n * (t0 + t)] as f32;
+            }
         }
     }
     let wall = ScanPoints::grid_on_plane(
