@@ -388,6 +388,172 @@ fn calibrate_recovers_the_wall_tilt_from_rendered_direct_returns() {
     assert!(info.contains("calibration.json"), "{info}");
 }
 
+/// The galvo frame's wall: 1 m in front of the scanner (z along the undeflected beam),
+/// tilted 5° about y; direct returns only.
+const GALVO_SCENE: &str = r#"{
+  "wall": {"center": [0, 0, 1], "normal": [0.0871557427, 0, -0.9961946981], "size_m": [2, 2], "albedo": 0.8},
+  "capture": {"mode": "confocal", "laser_origin": [0, 0, 0], "sensor_origin": [0, 0, 0],
+              "scan": {"type": "grid", "n": [8, 8], "size_m": [0.6, 0.6]}},
+  "time": {"bins": 1024, "bin_width": {"ps": 4}, "start": {"m": 1.6}, "path_timing": "include_device_legs"},
+  "gamma": {"photons_per_pulse": 5e8, "pulses": 1, "detector_area_m2": 5e-4, "spot_area_m2": 1e-5},
+  "hidden": [{"name": "patch", "shape": {"type": "rectangle", "size_m": [0.2, 0.2]}, "translation": [0, 0, 0.5]}],
+  "sensor": {"jitter": {"sigma_ps": 60}, "bias": 0.02, "poisson": true, "seed": 11},
+  "render": {"direct": true}
+}"#;
+
+/// The Onsite galvo_parameters.mat as JSON.
+const GALVO_JSON: &str = r#"{"beta": [[-0.0697190621, -5.80614414e-6], [3.78660531e-6, 0.0697576194]],
+  "epsilon": [-2.41074824e-5, -6.02407761e-6]}"#;
+
+/// Issue 5: `nlos calibrate --voltages v.csv --galvo galvo.{json,mat}`: the rays come from
+/// the galvo voltages (θ = ε + β·V), not the capture's scan points; bad voltage input is
+/// a clear error with no output.
+#[test]
+fn calibrate_from_galvo_voltages_and_rejects_bad_voltage_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("galvo.json");
+    std::fs::write(&scene, GALVO_SCENE).unwrap();
+    let st = render_scene(&scene, dir.path().join("g.h5"));
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let direct = dir.path().join("g.direct_counts.h5");
+    let cap = nlos_io::hdf5::read_capture(&direct).unwrap();
+    let galvo: nlos_calib::GalvoModel = serde_json::from_str(GALVO_JSON).unwrap();
+    let gpath = dir.path().join("galvo_model.json");
+    std::fs::write(&gpath, GALVO_JSON).unwrap();
+    // The voltages that aim the galvo at each rendered spot.
+    let volts: Vec<[f64; 2]> = cap
+        .lasers
+        .points
+        .iter()
+        .map(|&p| galvo.voltages(p - cap.laser_origin))
+        .collect();
+    assert_eq!(volts.len(), 64);
+    let write_csv = |name: &str, v: &[[f64; 2]]| {
+        let mut t = String::from("vx,vy\n");
+        for p in v {
+            t += &format!("{:.12},{:.12}\n", p[0], p[1]);
+        }
+        let path = dir.path().join(name);
+        std::fs::write(&path, t).unwrap();
+        path
+    };
+    let calibrate = |vpath: &Path, gpath: &Path, out: &Path| {
+        nlos()
+            .args(["--quiet", "calibrate"])
+            .arg(&direct)
+            .arg("--voltages")
+            .arg(vpath)
+            .arg("--galvo")
+            .arg(gpath)
+            .arg("-o")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    let normal_of = |out: &Path| -> ([f64; 3], f64) {
+        let cal: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap();
+        let n = &cal["wall"]["normal"];
+        let n = [0, 1, 2].map(|i| n[i].as_f64().unwrap());
+        (n, cal["wall"]["offset"].as_f64().unwrap())
+    };
+    let t = 5f64.to_radians();
+    let truth = [t.sin(), 0.0, -t.cos()];
+    let angle = |n: [f64; 3]| {
+        let c: f64 = n.iter().zip(truth).map(|(a, b)| a * b).sum();
+        c.clamp(-1.0, 1.0).acos().to_degrees()
+    };
+    let good = write_csv("volts.csv", &volts);
+    let mut gfiles = vec![gpath.clone()];
+    if let Some(m) = nlos_core::data::shared_data_file("onsite/galvo_parameters.mat") {
+        gfiles.push(m);
+    }
+    for g in &gfiles {
+        let out = dir.path().join("cal.json");
+        let st = calibrate(&good, g, &out);
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        let (n, w) = normal_of(&out);
+        // n·x + w = 0 through the centre (0, 0, 1): w = cos 5°.
+        assert!(
+            angle(n) < 0.1,
+            "{}: normal {n:?} off by {}°",
+            g.display(),
+            angle(n)
+        );
+        assert!((w - t.cos()).abs() < 1e-3, "{}: offset {w}", g.display());
+    }
+    // The voltages, not the scan points, carry the geometry: in reverse order they point
+    // every transient at the mirrored spot, and the wall comes out tilted the other way.
+    let rev: Vec<[f64; 2]> = volts.iter().rev().copied().collect();
+    let out = dir.path().join("rev.json");
+    let st = calibrate(&write_csv("rev.csv", &rev), &gpath, &out);
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let (n, _) = normal_of(&out);
+    assert!(angle(n) > 5.0, "reversed voltages gave {n:?}");
+
+    // Bad input: a clear error, a non-zero exit, no output.
+    let mut nan = volts.clone();
+    nan[9][0] = f64::NAN;
+    let bad_galvo = dir.path().join("bad_galvo.json");
+    std::fs::write(
+        &bad_galvo,
+        r#"{"beta": [[0.07, 0.07], [0.07, 0.07]], "epsilon": [0, 0]}"#,
+    )
+    .unwrap();
+    let missing = dir.path().join("nope.csv");
+    let cases: Vec<(PathBuf, PathBuf, &str)> = vec![
+        (
+            write_csv("short.csv", &volts[..63]),
+            gpath.clone(),
+            "63 voltage pairs for 64",
+        ),
+        (write_csv("nan.csv", &nan), gpath.clone(), "line 11"),
+        (missing, gpath.clone(), "cannot read voltages"),
+        (
+            good.clone(),
+            dir.path().join("nope.json"),
+            "cannot read galvo model",
+        ),
+        (good.clone(), bad_galvo, "singular"),
+    ];
+    for (v, g, want) in cases {
+        let out = dir.path().join("bad.json");
+        let st = calibrate(&v, &g, &out);
+        let err = String::from_utf8_lossy(&st.stderr);
+        assert!(!st.status.success(), "{}: succeeded", v.display());
+        assert!(
+            err.contains(want),
+            "{}: wanted `{want}` in: {err}",
+            v.display()
+        );
+        assert!(!out.exists(), "{}: wrote output", v.display());
+    }
+    // --voltages without --galvo is refused by the argument parser.
+    let st = nlos()
+        .args(["--quiet", "calibrate"])
+        .arg(&direct)
+        .arg("--voltages")
+        .arg(&good)
+        .arg("-o")
+        .arg(dir.path().join("x.json"))
+        .output()
+        .unwrap();
+    assert!(!st.status.success());
+    assert!(String::from_utf8_lossy(&st.stderr).contains("--galvo"));
+}
+
 #[test]
 fn validate_ablates_each_term_with_the_expected_symmetries() {
     let dir = tempfile::tempdir().unwrap();

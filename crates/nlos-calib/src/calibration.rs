@@ -5,7 +5,7 @@ use crate::error::{invalid, CalibError};
 use crate::gamma::{gamma_from_direct, z_max, ZMaxForm};
 use crate::jitter::{fit_jitter, JitterFitOptions};
 use crate::peak::{fit_peak, PeakFit, PeakOptions};
-use crate::wall::{fit_wall, RayObservation, WallFitOptions};
+use crate::wall::{fit_wall, GalvoModel, RayObservation, WallFitOptions};
 use glam::DVec3;
 use nlos_core::{Capture, JitterModel, PathTiming, TimeAxis, M_PER_PS};
 use rayon::prelude::*;
@@ -140,6 +140,41 @@ pub fn calibrate(
             (l - laser_origin).normalize_or_zero()
         })
         .collect();
+    let hists: Vec<&[f32]> = (0..n).map(|k| direct.transient(k)).collect();
+    calibrate_rays(
+        &rays,
+        &hists,
+        &direct.time,
+        laser_origin,
+        detector_origin,
+        opts,
+    )
+}
+
+/// [`calibrate`] with the beam directions from galvo voltages: scan point k (transient k
+/// of `direct`) was recorded with voltages `volts[k]` = (Vx, Vy), and its ray is
+/// [`GalvoModel::direction`] (θ = ε + β·V). The capture's scan points are not used; its
+/// laser and detector origins must be in the galvo's frame (z along the undeflected
+/// beam), which is then the frame of the calibration.
+pub fn calibrate_voltages(
+    direct: &Capture,
+    volts: &[[f64; 2]],
+    galvo: &GalvoModel,
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    opts: &CalibrateOptions,
+) -> Result<Calibration, CalibError> {
+    let n = direct.n_transients();
+    if volts.len() != n {
+        return Err(invalid(
+            "calibrate_voltages",
+            format!(
+                "{} voltage pairs for {n} direct-return transients: one pair per transient",
+                volts.len()
+            ),
+        ));
+    }
+    let rays = galvo.directions(volts)?;
     let hists: Vec<&[f32]> = (0..n).map(|k| direct.transient(k)).collect();
     calibrate_rays(
         &rays,

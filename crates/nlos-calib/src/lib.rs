@@ -63,8 +63,8 @@ pub mod synth;
 pub mod wall;
 
 pub use calibration::{
-    calibrate, calibrate_rays, CalibrateOptions, Calibration, PointCalibration, PointStatus,
-    WallPose,
+    calibrate, calibrate_rays, calibrate_voltages, CalibrateOptions, Calibration, PointCalibration,
+    PointStatus, WallPose,
 };
 pub use error::CalibError;
 pub use gamma::{gamma_from_direct, hemisphere_signal_per_gamma, z_max, ZMaxForm};

@@ -33,6 +33,64 @@ impl GalvoModel {
     pub fn direction(&self, v: [f64; 2]) -> DVec3 {
         galvo_direction(self.angles(v))
     }
+    /// Every coefficient finite and β invertible (two independent mirrors).
+    pub fn validate(&self) -> Result<(), CalibError> {
+        let b = self.beta;
+        let all = [
+            b[0][0],
+            b[0][1],
+            b[1][0],
+            b[1][1],
+            self.epsilon[0],
+            self.epsilon[1],
+        ];
+        if all.iter().any(|v| !v.is_finite()) {
+            return Err(invalid(
+                "GalvoModel",
+                format!("beta {b:?} and epsilon {:?} must be finite", self.epsilon),
+            ));
+        }
+        let det = b[0][0] * b[1][1] - b[0][1] * b[1][0];
+        if det.abs() < 1e-12 {
+            return Err(invalid(
+                "GalvoModel",
+                format!(
+                    "beta {b:?} is singular (det {det:e}): the two mirrors must move independently"
+                ),
+            ));
+        }
+        Ok(())
+    }
+    /// Voltages that aim the beam along `dir` (the inverse of [`GalvoModel::direction`]
+    /// for |θy| < π/2): θy = asin ω_y, θx = atan2(ω_x, ω_z), V = β⁻¹(θ − ε).
+    pub fn voltages(&self, dir: DVec3) -> [f64; 2] {
+        let w = dir.normalize();
+        let th = [
+            w.x.atan2(w.z) - self.epsilon[0],
+            w.y.clamp(-1.0, 1.0).asin() - self.epsilon[1],
+        ];
+        let b = self.beta;
+        let det = b[0][0] * b[1][1] - b[0][1] * b[1][0];
+        [
+            (b[1][1] * th[0] - b[0][1] * th[1]) / det,
+            (b[0][0] * th[1] - b[1][0] * th[0]) / det,
+        ]
+    }
+    /// Beam directions for voltages (Vx, Vy) per scan point, checked: the model valid
+    /// and every voltage finite (the error names the first bad point).
+    pub fn directions(&self, volts: &[[f64; 2]]) -> Result<Vec<DVec3>, CalibError> {
+        self.validate()?;
+        if let Some(k) = volts
+            .iter()
+            .position(|v| !(v[0].is_finite() && v[1].is_finite()))
+        {
+            return Err(invalid(
+                "galvo voltages",
+                format!("scan point {k}: voltages {:?} are not finite", volts[k]),
+            ));
+        }
+        Ok(volts.iter().map(|&v| self.direction(v)).collect())
+    }
 }
 
 /// Ray model of a two-mirror galvo in the scanner frame (z along the undeflected
@@ -570,5 +628,45 @@ mod tests {
             epsilon: [0.0, 0.0],
         };
         assert!((g.angles([-2.0, 1.0])[0] - 0.14).abs() < 1e-15);
+    }
+
+    #[test]
+    fn galvo_voltages_invert_the_direction_and_bad_input_is_an_error() {
+        // The Onsite galvo_parameters.mat values (cross-talk included).
+        let g = GalvoModel {
+            beta: [
+                [-0.0697190621, -5.80614414e-6],
+                [3.78660531e-6, 0.0697576194],
+            ],
+            epsilon: [-2.41074824e-5, -6.02407761e-6],
+        };
+        for v in [[0.0, 0.0], [-2.1, 0.1], [3.0, -4.0]] {
+            let back = g.voltages(g.direction(v));
+            assert!(
+                (back[0] - v[0]).abs() < 1e-12 && (back[1] - v[1]).abs() < 1e-12,
+                "{back:?} vs {v:?}"
+            );
+        }
+        let dirs = g.directions(&[[0.0, 1.0], [1.0, 0.0]]).expect("finite");
+        assert_eq!(dirs.len(), 2);
+        let err = g
+            .directions(&[[0.0, 1.0], [f64::NAN, 0.0]])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("scan point 1"), "{err}");
+        let singular = GalvoModel {
+            beta: [[0.07, 0.07], [0.07, 0.07]],
+            epsilon: [0.0; 2],
+        };
+        assert!(singular
+            .directions(&[[0.0, 0.0]])
+            .unwrap_err()
+            .to_string()
+            .contains("singular"));
+        let inf = GalvoModel {
+            beta: [[f64::INFINITY, 0.0], [0.0, 0.07]],
+            epsilon: [0.0; 2],
+        };
+        assert!(inf.validate().is_err());
     }
 }

@@ -4,9 +4,10 @@
 
 use nlos_calib::synth::{direct_return_capture, scan_rays, SynthOptions};
 use nlos_calib::{
-    calibrate, CalibrateOptions, Calibration, Plane, PointStatus, TimeZero, WallFitOptions,
+    calibrate, calibrate_voltages, CalibrateOptions, Calibration, GalvoModel, Plane, PointStatus,
+    TimeZero, WallFitOptions,
 };
-use nlos_core::{DVec3, JitterModel, PathTiming, TimeAxis};
+use nlos_core::{DVec3, JitterModel, PathTiming, ScanPoints, TimeAxis};
 
 const O: DVec3 = DVec3::ZERO;
 const D: DVec3 = DVec3::new(0.04, 0.02, 0.0);
@@ -66,6 +67,10 @@ fn run(
         ..Default::default()
     };
     let cal = calibrate(&cap, O, D, &opts).expect("calibrate");
+    outcome(plane, cal, truth)
+}
+
+fn outcome(plane: &Plane, cal: Calibration, truth: nlos_calib::synth::SynthTruth) -> Outcome {
     let angle_deg = cal
         .wall
         .normal
@@ -148,6 +153,97 @@ fn accuracy_versus_photon_count() {
     for l in lines {
         eprintln!("{l}");
     }
+}
+
+/// The Onsite galvo (`galvo_parameters.mat`, θ = ε + β·V in rad/V and rad).
+const ONSITE_GALVO: GalvoModel = GalvoModel {
+    beta: [
+        [-0.0697190621, -5.80614414e-6],
+        [3.78660531e-6, 0.0697576194],
+    ],
+    epsilon: [-2.41074824e-5, -6.02407761e-6],
+};
+
+/// Issue 5's voltage input: the direct returns are indexed by galvo voltages (an 8 × 8
+/// grid over ±4 V, i.e. ±0.28 rad), rendered along the rays the galvo model gives them,
+/// and calibrated from the voltages alone (the capture's own scan points are replaced by
+/// one meaningless point, so only the voltages can carry the geometry). Goal at 1,000
+/// photons per point on 64 points: < 0.05° and < 0.5 mm, with 10 % off-wall returns.
+#[test]
+fn wall_pose_from_galvo_voltages_meets_the_goal_at_1000_photons() {
+    let mut volts = Vec::new();
+    for i in 0..8 {
+        for j in 0..8 {
+            volts.push([-4.0 + 8.0 * i as f64 / 7.0, -4.0 + 8.0 * j as f64 / 7.0]);
+        }
+    }
+    let rays = ONSITE_GALVO.directions(&volts).expect("valid voltages");
+    let (mut sa, mut so, mut n) = (0.0, 0.0, 0.0);
+    for (r, &tilt) in [0.0, 5.0, 10.0].iter().enumerate() {
+        for s in 0..2u64 {
+            let plane = wall(tilt, 1.0 + 0.15 * s as f64, 40.0 * (r as f64 + s as f64));
+            let sopts = synth_opts(1000.0, 60.0 + 20.0 * s as f64, 7000 + 10 * r as u64 + s);
+            let (mut cap, truth) =
+                direct_return_capture(&plane, O, D, &rays, &sopts).expect("synthesise");
+            let junk = ScanPoints::new(
+                vec![DVec3::new(0.0, 0.0, 1.0); 64],
+                vec![-DVec3::Z; 64],
+                None,
+            )
+            .expect("points");
+            cap.lasers = junk.clone();
+            cap.sensors = junk;
+            let opts = CalibrateOptions {
+                jitter: Some(sopts.jitter),
+                ..Default::default()
+            };
+            let cal = calibrate_voltages(&cap, &volts, &ONSITE_GALVO, O, D, &opts)
+                .expect("calibrate from voltages");
+            let out = outcome(&plane, cal, truth);
+            eprintln!(
+                "tilt {tilt}° seed {s}: normal error {:.4}°, offset error {:.3} mm",
+                out.angle_deg,
+                1e3 * out.offset_m
+            );
+            assert!(
+                out.angle_deg < 0.07,
+                "tilt {tilt} seed {s}: {}°",
+                out.angle_deg
+            );
+            assert!(
+                out.offset_m < 0.5e-3,
+                "tilt {tilt} seed {s}: {} m",
+                out.offset_m
+            );
+            for (k, p) in out.cal.points.iter().enumerate() {
+                if out.truth.outlier[k] || out.truth.missed[k] {
+                    assert_ne!(p.status, PointStatus::Inlier, "tilt {tilt} point {k}");
+                }
+            }
+            sa += out.angle_deg.powi(2);
+            so += out.offset_m.powi(2);
+            n += 1.0;
+        }
+    }
+    let (rms_a, rms_o) = ((sa / n).sqrt(), (so / n).sqrt());
+    eprintln!(
+        "voltage input, 1000 photons, 6 poses: RMS {rms_a:.4}°, {:.3} mm",
+        1e3 * rms_o
+    );
+    assert!(rms_a < 0.05, "RMS normal error {rms_a}°");
+    assert!(rms_o < 0.5e-3, "RMS offset error {rms_o} m");
+
+    // One voltage pair too few, or a non-finite voltage: errors that say so.
+    let plane = wall(5.0, 1.0, 0.0);
+    let (cap, _) = direct_return_capture(&plane, O, D, &rays, &synth_opts(1000.0, 70.0, 3))
+        .expect("synthesise");
+    let opts = CalibrateOptions::default();
+    let e = calibrate_voltages(&cap, &volts[..63], &ONSITE_GALVO, O, D, &opts).unwrap_err();
+    assert!(e.to_string().contains("63 voltage pairs for 64"), "{e}");
+    let mut bad = volts.clone();
+    bad[17][1] = f64::INFINITY;
+    let e = calibrate_voltages(&cap, &bad, &ONSITE_GALVO, O, D, &opts).unwrap_err();
+    assert!(e.to_string().contains("scan point 17"), "{e}");
 }
 
 /// Without a given template, the jitter is fitted (Eq. S19–S21) to the brightest
