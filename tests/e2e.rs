@@ -410,9 +410,9 @@ const GALVO_JSON: &str = r#"{"beta": [[-0.0697190621, -5.80614414e-6], [3.786605
 /// a clear error with no output.
 #[test]
 fn calibrate_from_galvo_voltages_and_rejects_bad_voltage_files() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = tempfile::tempdir().expect("e2e");
     let scene = dir.path().join("galvo.json");
-    std::fs::write(&scene, GALVO_SCENE).unwrap();
+    std::fs::write(&scene, GALVO_SCENE).expect("e2e");
     let st = render_scene(&scene, dir.path().join("g.h5"));
     assert!(
         st.status.success(),
@@ -420,10 +420,10 @@ fn calibrate_from_galvo_voltages_and_rejects_bad_voltage_files() {
         String::from_utf8_lossy(&st.stderr)
     );
     let direct = dir.path().join("g.direct_counts.h5");
-    let cap = nlos_io::hdf5::read_capture(&direct).unwrap();
-    let galvo: nlos_calib::GalvoModel = serde_json::from_str(GALVO_JSON).unwrap();
+    let cap = nlos_io::hdf5::read_capture(&direct).expect("e2e");
+    let galvo: nlos_calib::GalvoModel = serde_json::from_str(GALVO_JSON).expect("e2e");
     let gpath = dir.path().join("galvo_model.json");
-    std::fs::write(&gpath, GALVO_JSON).unwrap();
+    std::fs::write(&gpath, GALVO_JSON).expect("e2e");
     // The voltages that aim the galvo at each rendered spot.
     let volts: Vec<[f64; 2]> = cap
         .lasers
@@ -438,7 +438,7 @@ fn calibrate_from_galvo_voltages_and_rejects_bad_voltage_files() {
             t += &format!("{:.12},{:.12}\n", p[0], p[1]);
         }
         let path = dir.path().join(name);
-        std::fs::write(&path, t).unwrap();
+        std::fs::write(&path, t).expect("e2e");
         path
     };
     let calibrate = |vpath: &Path, gpath: &Path, out: &Path| {
@@ -452,14 +452,14 @@ fn calibrate_from_galvo_voltages_and_rejects_bad_voltage_files() {
             .arg("-o")
             .arg(out)
             .output()
-            .unwrap()
+            .expect("e2e")
     };
     let normal_of = |out: &Path| -> ([f64; 3], f64) {
         let cal: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap();
+            serde_json::from_str(&std::fs::read_to_string(out).expect("e2e")).expect("e2e");
         let n = &cal["wall"]["normal"];
-        let n = [0, 1, 2].map(|i| n[i].as_f64().unwrap());
-        (n, cal["wall"]["offset"].as_f64().unwrap())
+        let n = [0, 1, 2].map(|i| n[i].as_f64().expect("number"));
+        (n, cal["wall"]["offset"].as_f64().expect("number"))
     };
     let t = 5f64.to_radians();
     let truth = [t.sin(), 0.0, -t.cos()];
@@ -511,7 +511,7 @@ fn calibrate_from_galvo_voltages_and_rejects_bad_voltage_files() {
         &bad_galvo,
         r#"{"beta": [[0.07, 0.07], [0.07, 0.07]], "epsilon": [0, 0]}"#,
     )
-    .unwrap();
+    .expect("e2e");
     let missing = dir.path().join("nope.csv");
     let cases: Vec<(PathBuf, PathBuf, &str)> = vec![
         (
@@ -549,7 +549,7 @@ fn calibrate_from_galvo_voltages_and_rejects_bad_voltage_files() {
         .arg("-o")
         .arg(dir.path().join("x.json"))
         .output()
-        .unwrap();
+        .expect("e2e");
     assert!(!st.status.success());
     assert!(String::from_utf8_lossy(&st.stderr).contains("--galvo"));
 }

@@ -651,7 +651,7 @@ mod tests {
         assert_eq!(dirs.len(), 2);
         let err = g
             .directions(&[[0.0, 1.0], [f64::NAN, 0.0]])
-            .unwrap_err()
+            .expect_err("must be rejected")
             .to_string();
         assert!(err.contains("scan point 1"), "{err}");
         let singular = GalvoModel {
@@ -660,7 +660,7 @@ mod tests {
         };
         assert!(singular
             .directions(&[[0.0, 0.0]])
-            .unwrap_err()
+            .expect_err("must be rejected")
             .to_string()
             .contains("singular"));
         let inf = GalvoModel {

@@ -238,11 +238,13 @@ fn wall_pose_from_galvo_voltages_meets_the_goal_at_1000_photons() {
     let (cap, _) = direct_return_capture(&plane, O, D, &rays, &synth_opts(1000.0, 70.0, 3))
         .expect("synthesise");
     let opts = CalibrateOptions::default();
-    let e = calibrate_voltages(&cap, &volts[..63], &ONSITE_GALVO, O, D, &opts).unwrap_err();
+    let e = calibrate_voltages(&cap, &volts[..63], &ONSITE_GALVO, O, D, &opts)
+        .expect_err("must be rejected");
     assert!(e.to_string().contains("63 voltage pairs for 64"), "{e}");
     let mut bad = volts.clone();
     bad[17][1] = f64::INFINITY;
-    let e = calibrate_voltages(&cap, &bad, &ONSITE_GALVO, O, D, &opts).unwrap_err();
+    let e =
+        calibrate_voltages(&cap, &bad, &ONSITE_GALVO, O, D, &opts).expect_err("must be rejected");
     assert!(e.to_string().contains("scan point 17"), "{e}");
 }
 
