@@ -1375,3 +1375,63 @@ fn sweep_rejects_bad_spec_fields_by_name() {
         assert!(!out.exists(), "case {i}: output folder created");
     }
 }
+
+#[test]
+fn an_exhaustive_render_over_its_memory_limit_streams_to_the_same_files() {
+    // scenes/exhaustive_small.json: 256 transients x 512 bins, a 512 KiB capture. At
+    // --memory-limit 64K the render takes blocks of 4 transients and the final HDF5 write
+    // slices of 16 (nlos_io::h5stream): the files must be those of a default render, and
+    // H must hold the rows of the render's row file bit for bit.
+    let dir = tempfile::tempdir().unwrap();
+    let scene = root().join("scenes/exhaustive_small.json");
+    let run = |sub: &str, extra: &[&str]| {
+        let out = dir.path().join(sub);
+        let mut args: Vec<std::ffi::OsString> = vec![
+            "render".into(),
+            scene.clone().into(),
+            "-o".into(),
+            out.join("ex.h5").into(),
+        ];
+        args.extend(extra.iter().map(Into::into));
+        let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+        nlos_ok(&refs);
+        out
+    };
+    let big = run("big", &[]);
+    let small = run("small", &["--memory-limit", "64K"]);
+    let a = output_bytes(&big);
+    let b = output_bytes(&small);
+    assert_eq!(
+        a.iter().map(|x| &x.0).collect::<Vec<_>>(),
+        b.iter().map(|x| &x.0).collect::<Vec<_>>()
+    );
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        assert!(x == y, "{name} differs between --memory-limit 64K and 1G");
+    }
+    // The rows themselves, from a one-shard render's row file, merged at 64K.
+    let shard = run("shard", &["--shard", "1/1", "--memory-limit", "64K"]);
+    let rows = nlos_io::rows::RowsFile::open(shard.join("ex.shard-1-of-1.rows")).unwrap();
+    let cap = nlos_io::load_any(big.join("ex.h5")).unwrap();
+    assert_eq!(cap.mode, nlos_core::CaptureMode::Exhaustive);
+    assert_eq!(cap.n_transients(), 256);
+    let mut want = vec![0f32; cap.data.len()];
+    rows.read_output_into(0, &mut want).unwrap();
+    assert!(cap.total() > 0.0);
+    assert!(cap
+        .data
+        .iter()
+        .zip(&want)
+        .all(|(x, y)| x.to_bits() == y.to_bits()));
+    nlos_ok(&[
+        "merge".as_ref(),
+        shard.join("ex.shard-1-of-1.rows").as_os_str(),
+        "-o".as_ref(),
+        shard.join("ex.h5").as_os_str(),
+        "--memory-limit".as_ref(),
+        "64K".as_ref(),
+    ]);
+    assert!(
+        std::fs::read(shard.join("ex.h5")).unwrap() == std::fs::read(big.join("ex.h5")).unwrap(),
+        "merged at 64K differs from the render"
+    );
+}

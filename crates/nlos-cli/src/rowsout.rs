@@ -5,6 +5,8 @@
 
 use crate::output::Staging;
 use anyhow::{bail, Context, Result};
+use nlos_io::h5stream::CaptureStream;
+use nlos_io::image::Previews;
 use nlos_io::rows::RowsFile;
 use nlos_render::partial::PointStats;
 use std::path::{Path, PathBuf};
@@ -102,36 +104,56 @@ pub fn check_complete(files: &[RowsFile]) -> Result<()> {
 }
 
 /// Writes the final outputs of complete row files beside `dest_dir/stem.ext`.
-/// Memory: one output capture at a time (plus what the HDF5 writer needs for it).
+/// Memory: the captures stream (`nlos_io::h5stream`) a slice of transients at a time, at
+/// most `memory_limit` bytes of rows (8 bytes a sample: the samples and the bytes read),
+/// plus the main capture's previews (`nlos_io::image::Previews`).
 pub fn write_final(
     files: &[RowsFile],
     dest_dir: &Path,
     stem: &str,
     ext: &str,
     mut record: serde_json::Value,
+    memory_limit: u64,
 ) -> Result<Vec<PathBuf>> {
     check_complete(files)?;
     let h0 = &files[0].header;
     let scene_text = h0.meta.get("scene_text").and_then(|v| v.as_str());
+    let mut order: Vec<&RowsFile> = files.iter().collect();
+    order.sort_by_key(|f| f.header.range[0]);
     let mut staging = Staging::new(dest_dir)?;
     for (o, spec) in h0.outputs.iter().enumerate() {
-        let mut data = vec![0f32; h0.n_transients * spec.time.bins];
-        for f in files {
-            f.read_output_into(o, &mut data)?;
-        }
-        let mut cap = spec
-            .capture(data)
-            .with_context(|| format!("assembling output `{}`", spec.tag))?;
         let name = if spec.tag.is_empty() {
             format!("{stem}.{ext}")
         } else {
             format!("{stem}.{}.{ext}", spec.tag)
         };
-        if spec.tag.is_empty() {
-            cap.scene_info = scene_text.map(str::to_string);
-            nlos_io::image::write_previews(&cap, staging.dir(), stem)?;
+        let bins = spec.time.bins;
+        let head = spec.head(scene_text.filter(|_| spec.tag.is_empty()));
+        let mut previews = spec
+            .tag
+            .is_empty()
+            .then(|| Previews::new(spec.mode, &spec.lasers, &spec.sensors, bins));
+        let step = (memory_limit / (8 * bins as u64)).max(1) as usize;
+        let mut out = CaptureStream::create(staging.path(&name), &head)?;
+        let mut rows = Vec::new();
+        for f in &order {
+            let [a, b] = f.header.range;
+            for k in (a..b).step_by(step) {
+                let e = (k + step).min(b);
+                rows.resize((e - k) * bins, 0.0);
+                f.read_output_range(o, k..e, &mut rows)?;
+                out.write_rows(k, &rows)?;
+                if let Some(p) = previews.as_mut() {
+                    p.add_rows(&rows);
+                }
+            }
         }
-        nlos_io::hdf5::write_capture(staging.path(&name), &cap)?;
+        drop(rows);
+        out.finish()
+            .with_context(|| format!("writing output `{}`", spec.tag))?;
+        if let Some(p) = previews {
+            p.write(staging.dir(), stem)?;
+        }
     }
     let mut points = Vec::with_capacity(h0.n_transients);
     for f in files {

@@ -261,7 +261,20 @@ pub struct CaptureHead<'a> {
     pub scene_info: Option<&'a str>,
 }
 
-impl CaptureHead<'_> {
+impl<'a> CaptureHead<'a> {
+    /// The head of a whole capture.
+    pub fn of(cap: &'a nlos_core::Capture) -> Self {
+        Self {
+            mode: cap.mode,
+            laser_origin: cap.laser_origin,
+            sensor_origin: cap.sensor_origin,
+            lasers: &cap.lasers,
+            sensors: &cap.sensors,
+            time: cap.time,
+            scene_info: cap.scene_info.as_deref(),
+        }
+    }
+
     pub fn n_transients(&self) -> usize {
         nlos_core::Capture::transient_count(self.mode, self.lasers, self.sensors)
     }
@@ -553,16 +566,7 @@ pub fn write_capture_streamed(
     cap: &nlos_core::Capture,
     rows_per_block: usize,
 ) -> Result<PathBuf, IoError> {
-    let head = CaptureHead {
-        mode: cap.mode,
-        laser_origin: cap.laser_origin,
-        sensor_origin: cap.sensor_origin,
-        lasers: &cap.lasers,
-        sensors: &cap.sensors,
-        time: cap.time,
-        scene_info: cap.scene_info.as_deref(),
-    };
-    let mut w = CaptureStream::create(path, &head)?;
+    let mut w = CaptureStream::create(path, &CaptureHead::of(cap))?;
     let step = rows_per_block.max(1) * cap.time.bins;
     for (i, rows) in cap.data.chunks(step).enumerate() {
         w.write_rows(i * rows_per_block.max(1), rows)?;

@@ -4,7 +4,7 @@
 //! Pixel arrays are row-major with row 0 at the top.
 
 use crate::IoError;
-use nlos_core::{Capture, CaptureMode, DVec3};
+use nlos_core::{Capture, CaptureMode, DVec3, ScanPoints};
 use std::path::{Path, PathBuf};
 
 /// How values are mapped to [0, 1] before colouring.
@@ -209,9 +209,8 @@ struct Layout {
 
 /// A frame in the wall plane: u to the right, v up, as seen from the side the normals
 /// point to.
-fn wall_frame(cap: &Capture) -> (DVec3, DVec3) {
-    let n = cap
-        .sensors
+fn wall_frame(sensors: &ScanPoints) -> (DVec3, DVec3) {
+    let n = sensors
         .normals
         .iter()
         .fold(DVec3::ZERO, |a, &b| a + b)
@@ -224,9 +223,8 @@ fn wall_frame(cap: &Capture) -> (DVec3, DVec3) {
     (u, n.cross(u))
 }
 
-fn layout(cap: &Capture) -> Layout {
-    let s = &cap.sensors;
-    let (u, v) = wall_frame(cap);
+fn layout(s: &ScanPoints) -> Layout {
+    let (u, v) = wall_frame(s);
     if let Some([nx, ny]) = s.grid {
         if nx >= 1 && ny >= 1 && nx.checked_mul(ny) == Some(s.len()) {
             let d0 = if nx > 1 {
@@ -306,21 +304,168 @@ fn layout(cap: &Capture) -> Layout {
     }
 }
 
-/// Transient of each sensor point (summed over lasers for an exhaustive capture).
-fn sensor_transient(cap: &Capture, s: usize, out: &mut [f64]) {
-    out.iter_mut().for_each(|v| *v = 0.0);
-    let mut add = |k: usize| {
-        for (o, &x) in out.iter_mut().zip(cap.transient(k)) {
-            *o += x as f64;
+/// What the previews need of a capture, accumulated from its transients in order
+/// ([`Previews::add_rows`]), so that a capture streamed block by block gets the previews
+/// of the whole capture without being held: per sensor point the time-summed signal, and
+/// the transients (summed over lasers for an exhaustive capture) of the sensor points on
+/// the middle row of the preview. Memory: `n_sensors + middle_row · bins` f64.
+pub struct Previews {
+    lay: Layout,
+    mode: CaptureMode,
+    n_sensors: usize,
+    bins: usize,
+    /// Σ_lasers Σ_t of each sensor point's transients.
+    total: Vec<f64>,
+    /// Column along the middle row of each sensor point, if it is on it.
+    col_of: Vec<Option<usize>>,
+    /// The middle row's transients, `col * bins + t`.
+    slice: Vec<f64>,
+    next: usize,
+    n: usize,
+}
+
+impl Previews {
+    pub fn new(mode: CaptureMode, lasers: &ScanPoints, sensors: &ScanPoints, bins: usize) -> Self {
+        let lay = layout(sensors);
+        let mut col_of = vec![None; sensors.len()];
+        for (c, &s) in lay.middle_row.iter().enumerate() {
+            col_of[s] = Some(c);
         }
-    };
-    match cap.mode {
-        CaptureMode::Confocal | CaptureMode::SingleLaser => add(s),
-        CaptureMode::Exhaustive => {
-            for l in 0..cap.lasers.len() {
-                add(l * cap.sensors.len() + s);
+        let slice = vec![0.0; lay.middle_row.len() * bins];
+        Self {
+            mode,
+            n_sensors: sensors.len(),
+            bins,
+            total: vec![0.0; sensors.len()],
+            col_of,
+            slice,
+            next: 0,
+            n: Capture::transient_count(mode, lasers, sensors),
+            lay,
+        }
+    }
+
+    /// The previews of a whole capture.
+    pub fn of(cap: &Capture) -> Self {
+        let mut p = Self::new(cap.mode, &cap.lasers, &cap.sensors, cap.time.bins);
+        p.add_rows(&cap.data);
+        p
+    }
+
+    /// Adds the next transients (transient-major, whole transients, in order).
+    pub fn add_rows(&mut self, rows: &[f32]) {
+        for tr in rows.chunks_exact(self.bins) {
+            let k = self.next;
+            self.next += 1;
+            let s = match self.mode {
+                CaptureMode::Exhaustive => k % self.n_sensors,
+                _ => k,
+            };
+            let Some(total) = self.total.get_mut(s) else {
+                continue;
+            };
+            *total += tr.iter().map(|&x| x as f64).sum::<f64>();
+            if let Some(c) = self.col_of[s] {
+                let dst = &mut self.slice[c * self.bins..(c + 1) * self.bins];
+                for (o, &x) in dst.iter_mut().zip(tr) {
+                    *o += x as f64;
+                }
             }
         }
+    }
+
+    /// Transients added so far, of the capture's [`Capture::n_transients`].
+    pub fn progress(&self) -> (usize, usize) {
+        (self.next, self.n)
+    }
+
+    /// Writes the previews of [`write_previews`] (the capture must be complete).
+    pub fn write(&self, dir: impl AsRef<Path>, stem: &str) -> Result<Vec<PathBuf>, IoError> {
+        let dir = dir.as_ref();
+        if self.next != self.n {
+            return Err(IoError::Image {
+                path: dir.join(stem),
+                detail: format!("previews of {} of {} transients", self.next, self.n),
+            });
+        }
+        let (w, h, steady) = self.steady();
+        let p_steady = dir.join(format!("{stem}_steady.png"));
+        // PNGs are for looking at: blow small grids up to at least 256 px (nearest
+        // neighbour, so each scan point stays a visible block); the EXR keeps the raw grid.
+        let f = 256usize.div_ceil(w.max(h)).max(1);
+        let (uw, uh, up) = upscale(w, h, &steady, f, f);
+        write_png(
+            &p_steady,
+            uw,
+            uh,
+            &up,
+            &PngOptions {
+                scale: Scale::Gamma(0.5),
+                range: None,
+            },
+        )?;
+        let p_exr = dir.join(format!("{stem}_steady.exr"));
+        let steady32: Vec<f32> = steady.iter().map(|&v| v as f32).collect();
+        write_exr(&p_exr, w, h, &steady32)?;
+        let (xw, xh, xt, _, _) = self.xt();
+        let p_xt = dir.join(format!("{stem}_xt.png"));
+        // Widen the columns so the slice is at least half as wide as it is tall.
+        let fx = (xh / 2).div_ceil(xw.max(1)).max(1);
+        let (xw, xh, xt) = upscale(xw, xh, &xt, fx, 1);
+        write_png(
+            &p_xt,
+            xw,
+            xh,
+            &xt,
+            &PngOptions {
+                scale: Scale::Log { floor: 1e-3 },
+                range: None,
+            },
+        )?;
+        Ok(vec![p_steady, p_xt, p_exr])
+    }
+
+    /// See [`steady_image`].
+    pub fn steady(&self) -> (usize, usize, Vec<f64>) {
+        let lay = &self.lay;
+        let mut sum = vec![0.0; lay.width * lay.height];
+        let mut cnt = vec![0u32; lay.width * lay.height];
+        for (s, p) in lay.pixel_of.iter().enumerate() {
+            if let Some(p) = *p {
+                sum[p] += self.total[s];
+                cnt[p] += 1;
+            }
+        }
+        let img = sum
+            .iter()
+            .zip(&cnt)
+            .map(|(&s, &c)| if c == 0 { f64::NAN } else { s / c as f64 })
+            .collect();
+        (lay.width, lay.height, img)
+    }
+
+    /// See [`xt_image`].
+    pub fn xt(&self) -> (usize, usize, Vec<f64>, usize, usize) {
+        let bins = self.bins;
+        let slice = &self.slice;
+        let width = self.lay.middle_row.len();
+        let mut per_bin = vec![0.0f64; bins];
+        for c in 0..width {
+            for (t, p) in per_bin.iter_mut().enumerate() {
+                *p += slice[c * bins + t].abs();
+            }
+        }
+        let (t0, t1) = signal_range(&per_bin);
+        let span = t1 - t0;
+        let per_row = span.div_ceil(1024).max(1);
+        let height = span.div_ceil(per_row);
+        let mut img = vec![0.0; width * height];
+        for c in 0..width {
+            for t in t0..t1 {
+                img[((t - t0) / per_row) * width + c] += slice[c * bins + t];
+            }
+        }
+        (width, height, img, t0, per_row)
     }
 }
 
@@ -328,23 +473,7 @@ fn sensor_transient(cap: &Capture, s: usize, out: &mut [f64]) {
 /// at the top, x to the right and y up as seen from the side the wall normals face.
 /// Pixels no scan point falls in are NaN.
 pub fn steady_image(cap: &Capture) -> (usize, usize, Vec<f64>) {
-    let lay = layout(cap);
-    let mut sum = vec![0.0; lay.width * lay.height];
-    let mut cnt = vec![0u32; lay.width * lay.height];
-    let mut tr = vec![0.0; cap.time.bins];
-    for (s, p) in lay.pixel_of.iter().enumerate() {
-        if let Some(p) = *p {
-            sensor_transient(cap, s, &mut tr);
-            sum[p] += tr.iter().sum::<f64>();
-            cnt[p] += 1;
-        }
-    }
-    let img = sum
-        .iter()
-        .zip(&cnt)
-        .map(|(&s, &c)| if c == 0 { f64::NAN } else { s / c as f64 })
-        .collect();
-    (lay.width, lay.height, img)
+    Previews::of(cap).steady()
 }
 
 /// The bins `[t0, t1)` that hold signal: the slice summed over its columns, smoothed over
@@ -387,31 +516,7 @@ fn signal_range(per_bin: &[f64]) -> (usize, usize) {
 /// `signal_range`) and binned to at most 1024 rows.
 /// Returns `(width, height, values, first_bin, bins_per_row)`.
 pub fn xt_image(cap: &Capture) -> (usize, usize, Vec<f64>, usize, usize) {
-    let lay = layout(cap);
-    let bins = cap.time.bins;
-    let cols = &lay.middle_row;
-    let mut slice = vec![0.0; cols.len() * bins];
-    for (c, &s) in cols.iter().enumerate() {
-        sensor_transient(cap, s, &mut slice[c * bins..(c + 1) * bins]);
-    }
-    let mut per_bin = vec![0.0f64; bins];
-    for c in 0..cols.len() {
-        for (t, p) in per_bin.iter_mut().enumerate() {
-            *p += slice[c * bins + t].abs();
-        }
-    }
-    let (t0, t1) = signal_range(&per_bin);
-    let span = t1 - t0;
-    let per_row = span.div_ceil(1024).max(1);
-    let height = span.div_ceil(per_row);
-    let width = cols.len();
-    let mut img = vec![0.0; width * height];
-    for c in 0..width {
-        for t in t0..t1 {
-            img[((t - t0) / per_row) * width + c] += slice[c * bins + t];
-        }
-    }
-    (width, height, img, t0, per_row)
+    Previews::of(cap).xt()
 }
 
 /// Nearest-neighbour enlargement of a row-major image by integer factors.
@@ -451,41 +556,7 @@ pub fn write_previews(
             ),
         });
     }
-    let (w, h, steady) = steady_image(cap);
-    let p_steady = dir.join(format!("{stem}_steady.png"));
-    // PNGs are for looking at: blow small grids up to at least 256 px (nearest
-    // neighbour, so each scan point stays a visible block); the EXR keeps the raw grid.
-    let f = 256usize.div_ceil(w.max(h)).max(1);
-    let (uw, uh, up) = upscale(w, h, &steady, f, f);
-    write_png(
-        &p_steady,
-        uw,
-        uh,
-        &up,
-        &PngOptions {
-            scale: Scale::Gamma(0.5),
-            range: None,
-        },
-    )?;
-    let p_exr = dir.join(format!("{stem}_steady.exr"));
-    let steady32: Vec<f32> = steady.iter().map(|&v| v as f32).collect();
-    write_exr(&p_exr, w, h, &steady32)?;
-    let (xw, xh, xt, _, _) = xt_image(cap);
-    let p_xt = dir.join(format!("{stem}_xt.png"));
-    // Widen the columns so the slice is at least half as wide as it is tall.
-    let fx = (xh / 2).div_ceil(xw.max(1)).max(1);
-    let (xw, xh, xt) = upscale(xw, xh, &xt, fx, 1);
-    write_png(
-        &p_xt,
-        xw,
-        xh,
-        &xt,
-        &PngOptions {
-            scale: Scale::Log { floor: 1e-3 },
-            range: None,
-        },
-    )?;
-    Ok(vec![p_steady, p_xt, p_exr])
+    Previews::of(cap).write(dir, stem)
 }
 
 #[cfg(test)]

@@ -97,6 +97,19 @@ impl OutputSpec {
     fn n_transients(&self) -> usize {
         Capture::transient_count(self.mode, &self.lasers, &self.sensors)
     }
+
+    /// The head of the streamed HDF5 file of this output.
+    pub fn head<'a>(&'a self, scene_info: Option<&'a str>) -> crate::h5stream::CaptureHead<'a> {
+        crate::h5stream::CaptureHead {
+            mode: self.mode,
+            laser_origin: self.laser_origin,
+            sensor_origin: self.sensor_origin,
+            lasers: &self.lasers,
+            sensors: &self.sensors,
+            time: self.time,
+            scene_info,
+        }
+    }
 }
 
 /// What a row file holds.
@@ -371,20 +384,62 @@ impl RowsFile {
                 "internal: destination of the wrong size",
             ));
         }
+        for blk in &self.blocks {
+            let r = blk.start..blk.start + blk.len;
+            self.read_output_range(o, r.clone(), &mut dest[r.start * bins..r.end * bins])?;
+        }
+        Ok(())
+    }
+
+    /// Copies output `o`'s rows of transients `range` into `dest` (`range.len() * bins`
+    /// samples); every transient of `range` must be in one of the file's blocks. Memory:
+    /// `dest` and as many bytes again.
+    pub fn read_output_range(
+        &self,
+        o: usize,
+        range: std::ops::Range<usize>,
+        dest: &mut [f32],
+    ) -> Result<(), IoError> {
+        let h = &self.header;
+        let bins = h.outputs[o].time.bins;
+        if dest.len() != range.len() * bins {
+            return Err(malformed(
+                &self.path,
+                "internal: destination of the wrong size",
+            ));
+        }
         let mut f = File::open(&self.path).map_err(|e| IoError::io(&self.path, e))?;
         let before: u64 = h.outputs[..o].iter().map(|x| x.time.bins as u64 * 4).sum();
         let mut buf = Vec::new();
+        let mut covered = 0;
         for blk in &self.blocks {
-            let off = blk.offset + before * blk.len as u64;
+            let (a, b) = (
+                blk.start.max(range.start),
+                (blk.start + blk.len).min(range.end),
+            );
+            if a >= b {
+                continue;
+            }
+            let off = blk.offset + before * blk.len as u64 + ((a - blk.start) * bins * 4) as u64;
             f.seek(SeekFrom::Start(off))
                 .map_err(|e| IoError::io(&self.path, e))?;
-            buf.resize(blk.len * bins * 4, 0);
+            buf.resize((b - a) * bins * 4, 0);
             f.read_exact(&mut buf)
                 .map_err(|e| IoError::io(&self.path, e))?;
-            let out = &mut dest[blk.start * bins..(blk.start + blk.len) * bins];
+            let out = &mut dest[(a - range.start) * bins..(b - range.start) * bins];
             for (v, b) in out.iter_mut().zip(buf.chunks_exact(4)) {
                 *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
             }
+            covered += b - a;
+        }
+        if covered != range.len() {
+            return Err(malformed(
+                &self.path,
+                format!(
+                    "transients {}..{} are not all in the file's blocks",
+                    range.start, range.end
+                ),
+            ));
         }
         Ok(())
     }

@@ -56,13 +56,8 @@ fn c_rows_out_of_order_or_missing_are_errors_and_leave_no_file() {
     let cap = build("exhaustive_grid");
     let bins = cap.time.bins;
     let head = CaptureHead {
-        mode: cap.mode,
-        laser_origin: cap.laser_origin,
-        sensor_origin: cap.sensor_origin,
-        lasers: &cap.lasers,
-        sensors: &cap.sensors,
-        time: cap.time,
         scene_info: None,
+        ..CaptureHead::of(&cap)
     };
     let p = dir.path().join("c.h5");
     let mut w = CaptureStream::create(&p, &head).expect("create");

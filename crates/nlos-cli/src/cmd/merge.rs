@@ -16,6 +16,10 @@ pub struct Args {
     /// Output capture (.h5); sidecars, previews and the JSON record go beside it.
     #[arg(short, long)]
     output: PathBuf,
+    /// Budget for the rows held while writing, e.g. 512M or 4G (default 1G): the
+    /// captures stream to HDF5 a slice of transients at a time (docs/scale.md).
+    #[arg(long, value_name = "BYTES")]
+    memory_limit: Option<String>,
     /// Delete the shard files once the merged output is in place.
     #[arg(long)]
     remove_shards: bool,
@@ -37,7 +41,11 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         .map(|p| p.display().to_string())
         .collect::<Vec<_>>()
         .into();
-    let written = crate::rowsout::write_final(&files, &dest_dir, &stem, &ext, record)?;
+    let budget = match &args.memory_limit {
+        Some(t) => crate::cmd::render::parse_bytes(t)?,
+        None => 1 << 30,
+    };
+    let written = crate::rowsout::write_final(&files, &dest_dir, &stem, &ext, record, budget)?;
     if args.remove_shards {
         for p in &args.shards {
             std::fs::remove_file(p)?;

@@ -39,8 +39,8 @@ pub struct Args {
     /// thread, within --memory-limit).
     #[arg(long, value_name = "N")]
     checkpoint_every: Option<usize>,
-    /// Budget for the render's working set of finished rows, e.g. 512M or 4G (default 1G).
-    /// The final HDF5 write holds one whole capture on top (see docs/scale.md).
+    /// Budget for the working set of finished rows, e.g. 512M or 4G (default 1G): the
+    /// render's blocks and the final HDF5 write, which streams (see docs/scale.md).
     #[arg(long, value_name = "BYTES")]
     memory_limit: Option<String>,
     /// Test hook: exit with status 3 after writing this many checkpoint blocks, as if the
@@ -292,7 +292,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let mut record = file.header.meta["record"].clone();
     record["threads"] = job.settings.threads.into();
     record["timings_s"] = serde_json::json!({ "load": load_s, "render": render_s });
-    let written = crate::rowsout::write_final(&[file], &dest_dir, &stem, &ext, record)?;
+    let written = crate::rowsout::write_final(&[file], &dest_dir, &stem, &ext, record, budget)?;
     std::fs::remove_file(&partial)
         .with_context(|| format!("cannot remove the checkpoint {}", partial.display()))?;
     if !quiet {
