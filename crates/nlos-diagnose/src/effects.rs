@@ -5,10 +5,11 @@
 //! Eq. S18 (rendered once), applied per transient in the order light meets them:
 //!
 //! ```text
-//! μ₀(t) ─ time zero + per-point delay ─ Γ gain ─ timing response ─ + bias ─ pile-up ─ afterpulsing ─ μ
+//! μ₀(t) ─ geometry (wall pose, occluder, Phong lobe) ─ time zero + per-point delay ─ Γ gain ─ timing response ─ + bias ─ pile-up ─ afterpulsing ─ μ
 //! ```
 //!
-//! so a catalogue fit costs convolutions, never re-renders.
+//! so a catalogue fit costs convolutions, never re-renders: the geometry effects
+//! recombine components of the nominal scene rendered once ([`crate::geometry`]).
 
 use crate::Problem;
 use rayon::prelude::*;
@@ -44,6 +45,16 @@ pub enum Effect {
     /// Afterpulsing: a fraction a of detections triggers a later false count, delayed
     /// by an exponential of mean κ_a.
     Afterpulsing,
+    /// The relay wall's pose differs from the simulated one: tilted about the scan
+    /// centre by α_u, α_v about the wall's u and v axes and offset by δ along its normal
+    /// (re-rendered on the cells of [`crate::geometry`]).
+    WallPose,
+    /// Missing visibility: the hidden surface inside a disk (centre on the wall's u, v
+    /// axes, radius) is blocked by an occluder the simulation did not model.
+    Occluder,
+    /// Non-Lambertian reflectance: a fraction w of the hidden surfaces' albedo is a
+    /// Phong lobe of exponent n (f = (1−w)ρ/π + wρ(n+2)/(2π)·cosⁿ).
+    NonLambertian,
 }
 
 /// How a parameter's natural value θ relates to the unconstrained fit variable u.
@@ -105,7 +116,7 @@ const fn spec(name: &'static str, unit: &'static str, transform: Transform) -> P
 }
 
 /// Every effect a diagnosis may add, in the order they are tried.
-pub const CATALOGUE: [Effect; 8] = [
+pub const CATALOGUE: [Effect; 11] = [
     Effect::TimeZero,
     Effect::PointDelay,
     Effect::Gain,
@@ -114,7 +125,14 @@ pub const CATALOGUE: [Effect; 8] = [
     Effect::Bias,
     Effect::PileUp,
     Effect::Afterpulsing,
+    Effect::WallPose,
+    Effect::Occluder,
+    Effect::NonLambertian,
 ];
+
+/// The effects that need the components of [`crate::geometry::GeometryBasis`].
+pub const GEOMETRY_EFFECTS: [Effect; 3] =
+    [Effect::WallPose, Effect::Occluder, Effect::NonLambertian];
 
 impl Effect {
     pub fn name(self) -> &'static str {
@@ -128,6 +146,9 @@ impl Effect {
             Effect::Bias => "bias",
             Effect::PileUp => "pile_up",
             Effect::Afterpulsing => "afterpulsing",
+            Effect::WallPose => "wall_pose",
+            Effect::Occluder => "occluder",
+            Effect::NonLambertian => "non_lambertian",
         }
     }
 
@@ -147,6 +168,9 @@ impl Effect {
             Effect::Bias => "background bias (dark counts and ambient light)",
             Effect::PileUp => "SPAD pile-up / dead time (Coates)",
             Effect::Afterpulsing => "SPAD afterpulsing",
+            Effect::WallPose => "relay-wall pose error (tilt about the scan centre, offset)",
+            Effect::Occluder => "missing visibility (an occluder the simulation left out)",
+            Effect::NonLambertian => "non-Lambertian hidden surfaces (a Phong lobe)",
         }
     }
 
@@ -173,6 +197,20 @@ impl Effect {
             spec("probability", "", Logit { hi: 0.5 }),
             spec("delay", "ps", Log),
         ];
+        const POSE: [ParamSpec; 3] = [
+            spec("tilt_u", "mrad", Raw),
+            spec("tilt_v", "mrad", Raw),
+            spec("offset", "mm", Raw),
+        ];
+        const OCCLUDER: [ParamSpec; 3] = [
+            spec("centre_u", "m", Raw),
+            spec("centre_v", "m", Raw),
+            spec("radius", "m", Log),
+        ];
+        const LOBE: [ParamSpec; 2] = [
+            spec("lobe_fraction", "", Logit { hi: 1.0 }),
+            spec("exponent", "", Log),
+        ];
         match self {
             Effect::Scale => &SCALE,
             Effect::TimeZero => &T0,
@@ -183,6 +221,9 @@ impl Effect {
             Effect::Bias => &BIAS,
             Effect::PileUp => &PILE,
             Effect::Afterpulsing => &AFTER,
+            Effect::WallPose => &POSE,
+            Effect::Occluder => &OCCLUDER,
+            Effect::NonLambertian => &LOBE,
         }
     }
 
@@ -207,6 +248,13 @@ impl Effect {
                 vec![vec![0.05 / m], vec![0.5 / m]]
             }
             Effect::Afterpulsing => vec![vec![0.01, 5.0 * b], vec![0.01, 40.0 * b]],
+            Effect::WallPose => vec![vec![0.0; 3]],
+            Effect::Occluder => occluder_starts(p),
+            Effect::NonLambertian => p
+                .geometry
+                .as_ref()
+                .map(|g| g.lobes.iter().map(|(e, _)| vec![0.1, *e]).collect())
+                .unwrap_or_default(),
         }
     }
 
@@ -216,6 +264,10 @@ impl Effect {
         match self {
             Effect::MeasuredResponse => p.response.is_some(),
             Effect::PointDelay | Effect::Gain => p.n >= 9,
+            Effect::WallPose | Effect::Occluder => {
+                p.geometry.as_ref().is_some_and(|g| !g.cells.is_empty())
+            }
+            Effect::NonLambertian => p.geometry.as_ref().is_some_and(|g| !g.lobes.is_empty()),
             _ => true,
         }
     }
@@ -235,6 +287,12 @@ struct Resolved {
     eta: Option<f64>,
     /// probability, mean delay (bins)
     after: Option<(f64, f64)>,
+    /// tilt_u, tilt_v (mrad), offset (mm)
+    pose: Option<[f64; 3]>,
+    /// centre u, v, radius (m)
+    occluder: Option<[f64; 3]>,
+    /// lobe fraction, exponent
+    lobe: Option<(f64, f64)>,
 }
 
 fn resolve(effects: &[Effect], theta: &[f64], bin_ps: f64) -> Resolved {
@@ -256,6 +314,9 @@ fn resolve(effects: &[Effect], theta: &[f64], bin_ps: f64) -> Resolved {
             Effect::Bias => r.bias = v[0],
             Effect::PileUp => r.eta = Some(v[0]),
             Effect::Afterpulsing => r.after = Some((v[0], v[1] / bin_ps)),
+            Effect::WallPose => r.pose = Some([v[0], v[1], v[2]]),
+            Effect::Occluder => r.occluder = Some([v[0], v[1], v[2]]),
+            Effect::NonLambertian => r.lobe = Some((v[0], v[1])),
         }
     }
     r
@@ -317,7 +378,7 @@ fn exp_filter(x: &[f64], decay: f64, lag: usize) -> Vec<f64> {
 }
 
 /// x(t − δ) by Catmull–Rom interpolation (edge values held), clamped at zero.
-fn shift(x: &[f64], delta: f64) -> Vec<f64> {
+pub fn shift(x: &[f64], delta: f64) -> Vec<f64> {
     let n = x.len() as i64;
     let at = |i: i64| x[i.clamp(0, n - 1) as usize];
     // Beyond the window every sample is an edge value; keeps the indices finite.
@@ -348,6 +409,44 @@ pub fn gain_at(g: &[f64; 5], [x, y]: [f64; 2]) -> f64 {
         + g[4] * x * y
 }
 
+/// Starting disks for [`Effect::Occluder`]: every cell centroid as the centre with a
+/// radius of one cell, scored by the deviance of the scale-matched model without the
+/// disk's cells; the two best distinct ones.
+fn occluder_starts(p: &Problem) -> Vec<Vec<f64>> {
+    let Some(g) = p.geometry.as_ref() else {
+        return vec![];
+    };
+    let r = g.cell_size_m;
+    let mut scored: Vec<(f64, [f64; 3])> = g
+        .cells
+        .iter()
+        .map(|c| {
+            let th = [c.wall_uv[0], c.wall_uv[1], r];
+            let mut mu = p.base.clone();
+            for (k, row) in mu.chunks_exact_mut(p.bins).enumerate() {
+                g.add_cell_changes(k, None, Some(th), row);
+            }
+            let s = p.y.iter().sum::<f64>() / mu.iter().sum::<f64>().max(1e-300);
+            mu.iter_mut().for_each(|v| *v = (*v * s).max(MU_FLOOR));
+            (nlos_core::compare::poisson_deviance(&p.y, &mu), th)
+        })
+        .collect();
+    scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut out: Vec<[f64; 3]> = Vec::new();
+    for (_, th) in scored {
+        if out
+            .iter()
+            .all(|o| (o[0] - th[0]).hypot(o[1] - th[1]) > 1.5 * r)
+        {
+            out.push(th);
+        }
+        if out.len() == 2 {
+            break;
+        }
+    }
+    out.into_iter().map(|t| t.to_vec()).collect()
+}
+
 /// Floor of every predicted bin, so the Poisson likelihood stays finite.
 pub const MU_FLOOR: f64 = 1e-9;
 
@@ -363,12 +462,24 @@ pub fn predict(p: &Problem, effects: &[Effect], theta: &[f64]) -> Vec<f64> {
         .for_each(|(k, row_out)| {
             let base = &p.base[k * bins..(k + 1) * bins];
             let xy = p.xy[k];
+            let mut row = base.to_vec();
+            if let Some(g) = &p.geometry {
+                if r.pose.is_some() || r.occluder.is_some() {
+                    g.add_cell_changes(k, r.pose, r.occluder, &mut row);
+                }
+                if let (Some((w, e)), false) = (r.lobe, g.lobes.is_empty()) {
+                    let lobe = g.lobe_row(k, e);
+                    let diffuse = &g.diffuse[k * bins..(k + 1) * bins];
+                    for ((v, l), d) in row.iter_mut().zip(&lobe).zip(diffuse) {
+                        *v += w * (l - d);
+                    }
+                }
+                row.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
             let delta = r.t0_bins + r.delay_bins[0] * xy[0] + r.delay_bins[1] * xy[1];
-            let mut row = if delta != 0.0 {
-                shift(base, delta)
-            } else {
-                base.to_vec()
-            };
+            if delta != 0.0 {
+                row = shift(&row, delta);
+            }
             let g = r.scale * gain_at(&r.gain, xy).max(0.01);
             row.iter_mut().for_each(|v| *v *= g);
             if let (Some((_, f, decay)), Some((lo, w))) = (r.timing, &timing_kernel) {

@@ -63,6 +63,11 @@ impl Fit {
     }
 }
 
+/// Smallest expectation at which a bin's Fisher weight 1/μ is taken at face value.
+/// A bin of μ = 0.01 holds a negligible share of the information of any smooth model
+/// (μ (∂ ln μ)² → 0 in the tails).
+const FISHER_MU_MIN: f64 = 1e-2;
+
 fn transforms(effects: &[Effect]) -> Vec<(Transform, &'static str)> {
     effects
         .iter()
@@ -117,6 +122,7 @@ pub fn fit(p: &Problem, effects: &[Effect], theta0: &[f64]) -> Result<Fit, Diagn
         match (t, unit) {
             (Transform::Raw, "ps") => 0.01 * p.bin_ps,
             (Transform::Raw, "counts/bin") => 1e-4 * (mean_y + 1e-3),
+            (Transform::Raw, "mrad") | (Transform::Raw, "mm") => 0.01,
             _ => 1e-4,
         }
     };
@@ -149,7 +155,10 @@ pub fn fit(p: &Problem, effects: &[Effect], theta0: &[f64]) -> Result<Fit, Diagn
             })
             .collect();
         // Fisher information J^T diag(1/μ) J and score J^T (y − μ)/μ.
-        let w: Vec<f64> = mu.iter().map(|m| 1.0 / m).collect();
+        // Bins the model expects (almost) nothing in carry almost no information, but
+        // there the interpolated shifts' ringing clamped at zero makes J²/μ arbitrary
+        // (the floor μ = 1e-9 next to 1e-6 after a step); their weight is capped.
+        let w: Vec<f64> = mu.iter().map(|m| 1.0 / m.max(FISHER_MU_MIN)).collect();
         let r: Vec<f64> = p.y.iter().zip(&mu).map(|(y, m)| (y - m) / m).collect();
         let mut g = vec![0.0; k];
         for a in 0..k {

@@ -84,6 +84,32 @@ pub fn random_params(effect: Effect, p: &Problem, scale: f64, seed: u64, id: u64
             vec![u(0.05, 0.3) / m.max(1e-12)]
         }
         Effect::Afterpulsing => vec![u(0.02, 0.08), u(5.0, 30.0) * b],
+        Effect::WallPose => {
+            let mut sign = || if u(0.0, 1.0) < 0.5 { -1.0 } else { 1.0 };
+            let (a, b2, c) = (sign(), sign(), sign());
+            vec![a * u(1.5, 6.0), b2 * u(1.5, 6.0), c * u(1.0, 4.0)]
+        }
+        Effect::Occluder => {
+            // A disk of about one cell on a cell that carries a tenth of the brightest
+            // cell's signal or more.
+            let Some(g) = p.geometry.as_ref() else {
+                return vec![0.0, 0.0, 0.1];
+            };
+            let total: Vec<f64> = g.cells.iter().map(|c| c.mu.iter().sum()).collect();
+            let top = total.iter().copied().fold(0.0, f64::max);
+            let bright: Vec<usize> = (0..total.len())
+                .filter(|&i| total[i] >= 0.1 * top)
+                .collect();
+            let i = bright[((u(0.0, 1.0) * bright.len() as f64) as usize).min(bright.len() - 1)];
+            let s = g.cell_size_m;
+            let c = g.cells[i].wall_uv;
+            vec![
+                c[0] + u(-0.3, 0.3) * s,
+                c[1] + u(-0.3, 0.3) * s,
+                u(0.8, 1.5) * s,
+            ]
+        }
+        Effect::NonLambertian => vec![u(0.1, 0.4), u(5f64.ln(), 50f64.ln()).exp()],
     }
 }
 

@@ -44,15 +44,17 @@ mod error;
 mod explain;
 mod fit;
 pub mod generate;
+pub mod geometry;
 mod locate;
 
-pub use effects::{predict, Effect, ParamSpec, Transform, CATALOGUE};
+pub use effects::{predict, Effect, ParamSpec, Transform, CATALOGUE, GEOMETRY_EFFECTS};
 pub use error::DiagnoseError;
 pub use explain::{
     diagnose, CandidateScore, DiagnoseOptions, Diagnosis, EffectReport, FitSummary, ParamValue,
     StepReport,
 };
 pub use fit::{fit, fit_from, Fit};
+pub use geometry::{BasisOptions, GeometryBasis};
 pub use locate::{locate, LocateOptions, Location, TimeWindow};
 
 use nlos_core::{Capture, ScanPoints, M_PER_PS};
@@ -76,6 +78,9 @@ pub struct Problem {
     /// A measured timing response `(first_delay_bins, weights)` for
     /// [`Effect::MeasuredResponse`].
     pub response: Option<(i64, Vec<f64>)>,
+    /// Components of the nominal scene for the geometry effects
+    /// ([`Effect::WallPose`], [`Effect::Occluder`], [`Effect::NonLambertian`]).
+    pub geometry: Option<std::sync::Arc<GeometryBasis>>,
 }
 
 impl Problem {
@@ -134,6 +139,7 @@ impl Problem {
             y,
             xy,
             response: None,
+            geometry: None,
         })
     }
 
@@ -180,6 +186,26 @@ impl Problem {
         Ok(self)
     }
 
+    /// Adds the rendered components of the nominal scene (on this problem's time axis).
+    pub fn with_geometry(mut self, g: GeometryBasis) -> Result<Self, DiagnoseError> {
+        let sizes_ok = g.n == self.n
+            && g.bins == self.bins
+            && g.diffuse.len() == self.n * self.bins
+            && g.cells.iter().all(|c| c.mu.len() == self.n * self.bins)
+            && g.lobes.iter().all(|(_, l)| l.len() == self.n * self.bins);
+        if !sizes_ok || (g.bin_ps - self.bin_ps).abs() > 1e-6 * self.bin_ps {
+            return Err(DiagnoseError::InvalidInput {
+                what: "geometry basis",
+                detail: format!(
+                    "components of {} transients x {} bins of {} ps for a problem of {} x {} of {} ps",
+                    g.n, g.bins, g.bin_ps, self.n, self.bins, self.bin_ps
+                ),
+            });
+        }
+        self.geometry = Some(std::sync::Arc::new(g));
+        Ok(self)
+    }
+
     /// Keeps bins `[t0, t1)` of every transient.
     pub fn crop(&self, t0: usize, t1: usize) -> Result<Self, DiagnoseError> {
         let t1 = t1.min(self.bins);
@@ -204,6 +230,9 @@ impl Problem {
             self.xy.clone(),
         )?;
         out.response = self.response.clone();
+        if let Some(g) = &self.geometry {
+            out = out.with_geometry(g.crop(t0, t1))?;
+        }
         Ok(out)
     }
 

@@ -65,8 +65,8 @@ fn same_model_counts_flag_nothing_in_95_percent_of_seeds() {
     assert!(flagged <= 2, "{flagged} of 40 same-model seeds flagged");
 }
 
-/// Each sensor-side effect alone: located, named (and nothing else accepted), its
-/// parameters within tolerance, and the refit at χ²/dof ≈ 1.
+/// Each effect of the catalogue alone (sensor-side and geometry): located, named (and
+/// nothing else accepted), its parameters within tolerance, and the refit at χ²/dof ≈ 1.
 #[test]
 fn each_effect_alone_is_located_named_fitted_and_explained() {
     let nom = nominal();
@@ -126,4 +126,77 @@ fn two_effects_at_once_are_separated() {
         check_params(&d, &inj);
         check_chi2(&d);
     }
+}
+
+/// A tilted relay wall used to be named as the sensor-side gradients it resembles to
+/// first order (point_delay, gain, time_zero). With the wall pose in the catalogue the
+/// tilt is named as itself, beating the best sensor-side explanation by far in BIC; and
+/// real per-point delays plus a Γ gradient are still named as those, not as a tilt.
+#[test]
+fn wall_tilt_and_sensor_gradients_separate() {
+    let nom = nominal();
+    let pose = [Effect::WallPose];
+    for seed in 0..1u64 {
+        let mut params = random_params(Effect::WallPose, &nom.problem, nom.scale, 60 + seed, 0);
+        params[2] = 0.0; // a pure tilt
+        let inj = [Injection {
+            effect: Effect::WallPose,
+            params,
+        }];
+        let p = with_counts(conceal(&nom.problem, nom.scale, &inj, 600 + seed));
+        let (d, _, _) = diagnose(&p, &common::opts(100), &|_, _| {}).expect("diagnose");
+        let named: Vec<Effect> = d.found.iter().map(|f| f.effect).collect();
+        assert_eq!(named, pose, "tilt seed {seed}");
+        check_params(&d, &inj);
+        check_chi2(&d);
+        // Without the wall pose the diagnoser falls back on the sensor-side gradients.
+        let mut o = common::opts(100);
+        o.candidates.retain(|&e| e != Effect::WallPose);
+        let (d2, _, _) = diagnose(&p, &o, &|_, _| {}).expect("diagnose");
+        let named2: Vec<Effect> = d2.found.iter().map(|f| f.effect).collect();
+        eprintln!(
+            "tilt {:?}: wall_pose BIC {:.1}, χ²/dof {:.4}; without it {named2:?} BIC {:.1}, χ²/dof {:.4}",
+            inj[0].params, d.final_fit.bic, d.final_fit.chi2_per_dof, d2.final_fit.bic,
+            d2.final_fit.chi2_per_dof
+        );
+        assert!(
+            named2
+                .iter()
+                .any(|e| [Effect::PointDelay, Effect::Gain, Effect::TimeZero].contains(e)),
+            "{named2:?}"
+        );
+        assert!(d2.final_fit.bic > d.final_fit.bic + 10.0);
+    }
+    // Per-point delays and a Γ gradient together: named as themselves.
+    let inj = random_injections(
+        &[Effect::PointDelay, Effect::Gain],
+        &nom.problem,
+        nom.scale,
+        62,
+        0,
+    );
+    let p = with_counts(conceal(&nom.problem, nom.scale, &inj, 620));
+    let (d, _, _) = diagnose(&p, &common::opts(100), &|_, _| {}).expect("diagnose");
+    let mut named: Vec<Effect> = d.found.iter().map(|f| f.effect).collect();
+    named.sort();
+    eprintln!("point_delay+gain: found {named:?}");
+    assert_eq!(named, vec![Effect::PointDelay, Effect::Gain]);
+    check_params(&d, &inj);
+    check_chi2(&d);
+    // A tilt and a real Γ gradient at once: both.
+    let inj = random_injections(
+        &[Effect::WallPose, Effect::Gain],
+        &nom.problem,
+        nom.scale,
+        63,
+        0,
+    );
+    let p = with_counts(conceal(&nom.problem, nom.scale, &inj, 630));
+    let (d, _, _) = diagnose(&p, &common::opts(100), &|_, _| {}).expect("diagnose");
+    let mut named: Vec<Effect> = d.found.iter().map(|f| f.effect).collect();
+    named.sort();
+    eprintln!("wall_pose+gain: found {named:?}");
+    assert_eq!(named, vec![Effect::Gain, Effect::WallPose]);
+    check_params(&d, &inj);
+    check_chi2(&d);
 }

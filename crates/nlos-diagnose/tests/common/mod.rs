@@ -1,7 +1,7 @@
 //! The nominal scene of the diagnosis tests, rendered once per test binary.
 #![allow(dead_code)]
 
-use nlos_diagnose::{DiagnoseOptions, LocateOptions, Problem};
+use nlos_diagnose::{BasisOptions, DiagnoseOptions, GeometryBasis, LocateOptions, Problem};
 use std::sync::OnceLock;
 
 /// Two Lambertian rectangles at 0.5 m and 0.7 m behind an 8 × 8 confocal scan, 256 bins
@@ -25,8 +25,10 @@ pub const SCENE: &str = r#"{
 pub const PHOTONS_MAX_POINT: f64 = 20_000.0;
 
 pub struct Nominal {
-    /// The problem with the rendered expectation as base (y is a placeholder).
+    /// The problem with the rendered expectation as base (y is a placeholder) and the
+    /// geometry components (cells of at most 10 cm, Phong lobes n = 4 … 64).
     pub problem: Problem,
+    pub job: nlos_render::RenderJob,
     /// Scale that puts PHOTONS_MAX_POINT counts into the brightest transient.
     pub scale: f64,
 }
@@ -37,7 +39,10 @@ pub fn nominal() -> &'static Nominal {
         let job = nlos_render::scene::parse_scene(SCENE, std::path::Path::new("."))
             .expect("test scene parses");
         let out = nlos_render::render(&job, &|_, _| {}).expect("render");
-        let problem = Problem::from_captures(&out.expected, &out.expected).expect("problem");
+        let basis = GeometryBasis::render(&job, &BasisOptions::default()).expect("basis");
+        let problem = Problem::from_captures(&out.expected, &out.expected)
+            .and_then(|p| p.with_geometry(basis))
+            .expect("problem");
         let max_row = problem
             .base
             .chunks_exact(problem.bins)
@@ -46,6 +51,7 @@ pub fn nominal() -> &'static Nominal {
         Nominal {
             scale: PHOTONS_MAX_POINT / max_row,
             problem,
+            job,
         }
     })
 }
