@@ -191,6 +191,17 @@ fn bad_output_name_and_missing_scene_are_errors() {
     assert!(!st.status.success());
     assert!(String::from_utf8_lossy(&st.stderr).contains("no/such/scene.json"));
     assert!(files_in(dir.path()).is_empty());
+    // --sampling is a Monte Carlo setting: refused for the deterministic patch scene.
+    let st = nlos()
+        .args(["--quiet", "render"])
+        .arg(root().join("scenes/patch.json"))
+        .args(["--sampling", "stratified", "-o"])
+        .arg(dir.path().join("x.h5"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(!st.status.success() && err.contains("monte_carlo"), "{err}");
+    assert!(files_in(dir.path()).is_empty());
 }
 
 #[test]

@@ -95,6 +95,7 @@ fn job(tris: &[[Vec3; 3]], method: Method, grid: usize) -> RenderJob {
             threads: 0,
             terms: Terms::default(),
             direct: false,
+            sampling: Sampling::Independent,
         },
     }
 }

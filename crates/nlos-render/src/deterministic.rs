@@ -17,15 +17,15 @@ use glam::DVec3;
 /// Subdivision depth cap: at most 4^MAX_DEPTH pieces per triangle and pair.
 pub const MAX_DEPTH: u32 = 9;
 
-struct Ctx<'p, 'a> {
+pub(crate) struct Ctx<'p, 'a> {
     prep: &'p Prepared<'a>,
-    pair: Pair,
+    pub pair: Pair,
     max_sa: f64,
     max_fp_m: f64,
     inv_bin: f64,
-    acc: Accumulator,
-    rays: u64,
-    pieces: u64,
+    pub acc: Accumulator,
+    pub rays: u64,
+    pub pieces: u64,
     map_hits: u64,
     /// Depth maps at l and at s (one when l = s), with the fast visibility path.
     maps: Option<(DepthMap, Option<DepthMap>)>,
@@ -38,21 +38,9 @@ pub(crate) fn render_transient(
     max_sa: f64,
     max_fp_bins: f64,
 ) -> TransientResult {
-    let pair = prep.pair(k);
-    let time = prep.time;
-    let mut ctx = Ctx {
-        prep,
-        pair,
-        max_sa,
-        max_fp_m: max_fp_bins * time.bin_width_m,
-        inv_bin: 1.0 / time.bin_width_m,
-        acc: Accumulator::new(time.bins),
-        rays: 0,
-        pieces: 0,
-        map_hits: 0,
-        maps: None,
-    };
+    let mut ctx = Ctx::new(prep, k, max_sa, max_fp_bins);
     if let (true, Visibility::DepthMap { resolution }) = (prep.terms.visibility, prep.visibility) {
+        let pair = ctx.pair;
         let mut ml = DepthMap::new(resolution);
         ml.build(pair.l, pair.nl, &prep.occluder_tris);
         let ms = (!pair.same_point).then(|| {
@@ -63,21 +51,50 @@ pub(crate) fn render_transient(
         ctx.maps = Some((ml, ms));
     }
     for tri in &prep.hidden {
-        let Some(n) = facing_normal(tri, &pair) else {
-            continue;
-        };
-        let pl = [0, 1, 2].map(|i| prep.path(&pair, tri.v[i]));
-        ctx.piece(tri, n, tri.v, pl, tri.area, 0);
+        ctx.triangle(tri);
     }
-    TransientResult {
-        acc: ctx.acc,
-        three_bounce: None,
-        std_error: None,
-        total_std_error: 0.0,
-        shadow_rays: ctx.rays,
-        continuation_rays: 0,
-        paths: ctx.pieces,
-        depth_map_decisions: ctx.map_hits,
+    ctx.finish()
+}
+
+impl<'p, 'a> Ctx<'p, 'a> {
+    /// The subdivision state of transient `k`, visibility by exact shadow rays.
+    pub fn new(prep: &'p Prepared<'a>, k: usize, max_sa: f64, max_fp_bins: f64) -> Self {
+        let time = prep.time;
+        Ctx {
+            prep,
+            pair: prep.pair(k),
+            max_sa,
+            max_fp_m: max_fp_bins * time.bin_width_m,
+            inv_bin: 1.0 / time.bin_width_m,
+            acc: Accumulator::new(time.bins),
+            rays: 0,
+            pieces: 0,
+            map_hits: 0,
+            maps: None,
+        }
+    }
+
+    /// One whole hidden triangle by adaptive subdivision.
+    #[inline]
+    pub fn triangle(&mut self, tri: &HiddenTri) {
+        let Some(n) = facing_normal(tri, &self.pair) else {
+            return;
+        };
+        let pl = [0, 1, 2].map(|i| self.prep.path(&self.pair, tri.v[i]));
+        self.piece(tri, n, tri.v, pl, tri.area, 0);
+    }
+
+    pub fn finish(self) -> TransientResult {
+        TransientResult {
+            acc: self.acc,
+            three_bounce: None,
+            std_error: None,
+            total_std_error: 0.0,
+            shadow_rays: self.rays,
+            continuation_rays: 0,
+            paths: self.pieces,
+            depth_map_decisions: self.map_hits,
+        }
     }
 }
 

@@ -7,6 +7,7 @@ pub mod scene;
 pub mod simplified;
 
 pub mod bvh;
+mod cluster;
 mod deterministic;
 mod direct;
 pub mod error;

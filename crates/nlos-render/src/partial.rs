@@ -127,7 +127,7 @@ impl<'a> Renderer<'a> {
             Method::MonteCarlo { max_bounces, .. } => {
                 (true, job.settings.terms.interreflection && max_bounces >= 2)
             }
-            Method::Deterministic { .. } => (false, false),
+            Method::Deterministic { .. } | Method::Hierarchical { .. } => (false, false),
         };
         let mut outputs = vec![(OutputKind::Expected, empty.clone())];
         if job.sensor.poisson {

@@ -94,7 +94,9 @@ pub enum Visibility {
 
 /// How the Monte Carlo integrator places its samples on the hidden surfaces (both are
 /// unbiased estimators of Eq. S13 with area sampling, pdf_A = 1/A_total).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// Set per scene as `render.method.sampling` (→ `RenderSettings::sampling`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Sampling {
     /// Independent samples; standard errors from the per-sample second moments.
     #[default]
@@ -110,6 +112,8 @@ pub enum Sampling {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RenderOptions {
     pub visibility: Visibility,
+    /// `Stratified` here overrides the job's `settings.sampling` (the scene's setting,
+    /// which is used otherwise).
     pub sampling: Sampling,
 }
 
@@ -257,6 +261,28 @@ pub(crate) fn render_point(prep: &Prepared, k: usize, options: &RenderOptions) -
         } => {
             crate::deterministic::render_transient(prep, k, max_solid_angle_sr, max_footprint_bins)
         }
+        Method::Hierarchical {
+            cluster_solid_angle_sr,
+            cluster_footprint_bins,
+            max_solid_angle_sr,
+            max_footprint_bins,
+        } => match &prep.clusters {
+            Some(tree) => crate::cluster::render_transient(
+                prep,
+                tree,
+                k,
+                cluster_solid_angle_sr,
+                cluster_footprint_bins,
+                max_solid_angle_sr,
+                max_footprint_bins,
+            ),
+            None => crate::deterministic::render_transient(
+                prep,
+                k,
+                max_solid_angle_sr,
+                max_footprint_bins,
+            ),
+        },
         Method::MonteCarlo {
             samples_per_point,
             max_bounces,
@@ -265,7 +291,10 @@ pub(crate) fn render_point(prep: &Prepared, k: usize, options: &RenderOptions) -
             k,
             samples_per_point,
             max_bounces,
-            options.sampling,
+            match options.sampling {
+                Sampling::Stratified => Sampling::Stratified,
+                Sampling::Independent => prep.job.settings.sampling,
+            },
         ),
     }
 }
@@ -314,6 +343,33 @@ pub(crate) fn validate(job: &RenderJob) -> Result<(), RenderError> {
             if job.settings.terms.interreflection {
                 return Err(RenderError::Settings(
                     "terms.interreflection needs the monte_carlo method (the deterministic method is single-bounce)"
+                        .into(),
+                ));
+            }
+        }
+        Method::Hierarchical {
+            cluster_solid_angle_sr,
+            cluster_footprint_bins,
+            max_solid_angle_sr,
+            max_footprint_bins,
+        } => {
+            let all = [
+                cluster_solid_angle_sr,
+                cluster_footprint_bins,
+                max_solid_angle_sr,
+                max_footprint_bins,
+            ];
+            if !all.iter().all(|v| v.is_finite() && *v > 0.0) {
+                return Err(RenderError::Settings(format!(
+                    "hierarchical cluster_solid_angle_sr ({cluster_solid_angle_sr}), \
+                     cluster_footprint_bins ({cluster_footprint_bins}), max_solid_angle_sr \
+                     ({max_solid_angle_sr}) and max_footprint_bins ({max_footprint_bins}) must be \
+                     finite and positive"
+                )));
+            }
+            if job.settings.terms.interreflection {
+                return Err(RenderError::Settings(
+                    "terms.interreflection needs the monte_carlo method (the hierarchical method is single-bounce)"
                         .into(),
                 ));
             }
@@ -373,6 +429,13 @@ pub(crate) struct HiddenTri {
     pub material: Material,
 }
 
+impl HiddenTri {
+    #[inline]
+    pub fn centroid(&self) -> DVec3 {
+        (self.v[0] + self.v[1] + self.v[2]) / 3.0
+    }
+}
+
 /// One (l, s) pair of a transient.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Pair {
@@ -403,6 +466,8 @@ pub(crate) struct Prepared<'a> {
     pairs: Vec<(usize, usize)>,
     gamma: Vec<f64>,
     pub(crate) job: &'a RenderJob,
+    /// The cluster hierarchy (method `Hierarchical` only).
+    pub(crate) clusters: Option<crate::cluster::ClusterTree>,
 }
 
 impl<'a> Prepared<'a> {
@@ -460,7 +525,10 @@ impl<'a> Prepared<'a> {
                 .map(|t| t.map(|v| v.as_dvec3()))
                 .collect(),
         };
+        let clusters = matches!(job.settings.method, Method::Hierarchical { .. })
+            .then(|| crate::cluster::ClusterTree::build(&hidden));
         Ok(Self {
+            clusters,
             visibility,
             occluder_tris,
             hidden,
@@ -547,10 +615,25 @@ fn sort_spatially(hidden: &mut Vec<HiddenTri>, hidden_of_input: &mut [u32]) {
     if hidden.len() < 2 {
         return;
     }
-    let c: Vec<DVec3> = hidden
-        .iter()
-        .map(|t| (t.v[0] + t.v[1] + t.v[2]) / 3.0)
-        .collect();
+    let c: Vec<DVec3> = hidden.iter().map(HiddenTri::centroid).collect();
+    let keys = morton_keys(&c);
+    let mut order: Vec<usize> = (0..hidden.len()).collect();
+    order.sort_by_key(|&i| (keys[i], i));
+    let mut new_index = vec![0u32; hidden.len()];
+    for (new, &old) in order.iter().enumerate() {
+        new_index[old] = new as u32;
+    }
+    *hidden = order.iter().map(|&i| hidden[i]).collect();
+    for h in hidden_of_input.iter_mut() {
+        if *h != u32::MAX {
+            *h = new_index[*h as usize];
+        }
+    }
+}
+
+/// 63-bit Morton (Z-order) keys of points, quantised to 21 bits per axis over their
+/// bounding box (the order of [`sort_spatially`] and of the cluster hierarchy).
+pub(crate) fn morton_keys(c: &[DVec3]) -> Vec<u64> {
     let (lo, hi) = c.iter().fold(
         (DVec3::splat(f64::MAX), DVec3::splat(f64::MIN)),
         |(a, b), &p| (a.min(p), b.max(p)),
@@ -569,18 +652,7 @@ fn sort_spatially(hidden: &mut Vec<HiddenTri>, hidden_of_input: &mut [u32]) {
         let q = ((p - lo) / ext * 2_097_151.0).clamp(DVec3::ZERO, DVec3::splat(2_097_151.0));
         spread(q.x as u64) | spread(q.y as u64) << 1 | spread(q.z as u64) << 2
     };
-    let mut order: Vec<usize> = (0..hidden.len()).collect();
-    order.sort_by_key(|&i| (key(c[i]), i));
-    let mut new_index = vec![0u32; hidden.len()];
-    for (new, &old) in order.iter().enumerate() {
-        new_index[old] = new as u32;
-    }
-    *hidden = order.iter().map(|&i| hidden[i]).collect();
-    for h in hidden_of_input.iter_mut() {
-        if *h != u32::MAX {
-            *h = new_index[*h as usize];
-        }
-    }
+    c.iter().map(|&p| key(p)).collect()
 }
 
 /// Γ(s) of Eq. S14 for every sensor point.

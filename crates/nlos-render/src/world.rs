@@ -186,6 +186,19 @@ pub enum Method {
         max_solid_angle_sr: f64,
         max_footprint_bins: f64,
     },
+    /// Hierarchical (clustered) deterministic integration (`cluster.rs`): clusters of
+    /// Lambertian triangles whose bounding sphere subtends less than
+    /// `cluster_solid_angle_sr` (from l and s), whose normal cone faces both points,
+    /// whose time footprint is at most `cluster_footprint_bins` and whose visibility
+    /// probes agree count as one element; the rest is subdivided as `Deterministic` with
+    /// `max_solid_angle_sr` and `max_footprint_bins`. Noise-free, approximate to the
+    /// cluster threshold.
+    Hierarchical {
+        cluster_solid_angle_sr: f64,
+        cluster_footprint_bins: f64,
+        max_solid_angle_sr: f64,
+        max_footprint_bins: f64,
+    },
     /// Area sampling of hidden surfaces with next-event connections to l and s.
     MonteCarlo {
         samples_per_point: u64,
@@ -202,6 +215,8 @@ pub struct RenderSettings {
     pub terms: Terms,
     /// Also render the direct (first-bounce) return o → l → d.
     pub direct: bool,
+    /// Monte Carlo sample placement (scene: `render.method.sampling`).
+    pub sampling: crate::render::Sampling,
 }
 
 /// What a capture is made of, before it is rendered.

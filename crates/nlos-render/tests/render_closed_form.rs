@@ -91,7 +91,7 @@ fn confocal_patch_on_axis_matches_eq_s13_closed_form() {
             "peak bin of t = 2z/c"
         );
         match method {
-            Method::Deterministic { .. } => {
+            Method::Deterministic { .. } | Method::Hierarchical { .. } => {
                 assert!(
                     rel(total, expect) < 5e-3,
                     "deterministic {total} vs closed form {expect}"

@@ -227,6 +227,7 @@ fn mesh_job(mesh: &str, centre: DVec3) -> Option<impl Fn(Method) -> RenderJob> {
             threads: 2,
             terms: Terms::default(),
             direct: false,
+            sampling: Sampling::Independent,
         },
     })
 }
@@ -402,6 +403,7 @@ fn depth_map_visibility_matches_exact_shadow_rays() {
                 threads: 2,
                 terms: Terms::default(),
                 direct: false,
+                sampling: Sampling::Independent,
             },
         };
         let exact = render_with(

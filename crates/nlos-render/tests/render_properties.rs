@@ -143,7 +143,7 @@ fn reciprocity_swapping_laser_and_sensor_leaves_s13_unchanged() {
         let y = render(&ba, &quiet).expect("render").transient;
         assert!(x.total() > 0.0);
         match method {
-            Method::Deterministic { .. } => {
+            Method::Deterministic { .. } | Method::Hierarchical { .. } => {
                 let max = x.data.iter().fold(0.0f32, |m, &v| m.max(v));
                 for (i, (p, q)) in x.data.iter().zip(&y.data).enumerate() {
                     assert!((p - q).abs() <= 1e-5 * max, "bin {i}: {p} vs {q}");

@@ -69,6 +69,7 @@ pub fn bunny_job(method: Method, grid: usize) -> Option<RenderJob> {
             threads: 0,
             terms: Terms::default(),
             direct: false,
+            sampling: Sampling::Independent,
         },
     })
 }
@@ -85,6 +86,12 @@ fn time_bunny_64x64() {
             max_solid_angle_sr: sa,
             max_footprint_bins: fp,
         },
+        Method::Hierarchical {
+            cluster_solid_angle_sr: env_or("NLOS_CSA", 2e-3f64),
+            cluster_footprint_bins: env_or("NLOS_CFP", 16.0f64),
+            max_solid_angle_sr: sa,
+            max_footprint_bins: fp,
+        },
         Method::MonteCarlo {
             samples_per_point: spp,
             max_bounces: 1,
@@ -94,6 +101,7 @@ fn time_bunny_64x64() {
     for m in methods {
         let name = match m {
             Method::Deterministic { .. } => "deterministic",
+            Method::Hierarchical { .. } => "hierarchical",
             Method::MonteCarlo { .. } => "monte_carlo",
         };
         if !only.is_empty() && only != name {
@@ -176,18 +184,7 @@ fn equal_error_study() {
         reference.stats.seconds,
         cpu_seconds() - cpu0
     );
-    let bins = reference.transient.time.bins;
-    let rebin = |c: &nlos_core::Capture| -> Vec<f64> {
-        c.data
-            .chunks_exact(bins)
-            .flat_map(|t| {
-                t.chunks(8)
-                    .map(|b| b.iter().map(|&v| v as f64).sum::<f64>())
-            })
-            .collect()
-    };
     let ref_tot = reference.transient.steady_state();
-    let ref_rb = rebin(&reference.transient);
     let peak = ref_tot.iter().cloned().fold(0.0f64, f64::max);
     for spp in list.split(',').filter_map(|v| v.trim().parse::<u64>().ok()) {
         for sampling in [Sampling::Independent, Sampling::Stratified] {
@@ -217,19 +214,105 @@ fn equal_error_study() {
                     n += 1.0;
                 }
             }
-            let rb = rebin(&out.transient);
-            let num: f64 = rb.iter().zip(&ref_rb).map(|(a, b)| (a - b).powi(2)).sum();
-            let den: f64 = ref_rb.iter().map(|b| b * b).sum();
+            let rel_l2 = rel_l2_rebinned(&out.transient, &reference.transient);
             eprintln!(
                 "{sampling:?} {spp} spp: per-point RMS error {:.3} % (predicted by the se {:.3} %), \
                  rel. L2 (8-bin rebin) {:.4}; {:.2} s wall, {cpu:.2} s CPU, {:.2} M paths/CPU-s",
                 100.0 * (e2 / n).sqrt(),
                 100.0 * (s2 / n).sqrt(),
-                (num / den).sqrt(),
+                rel_l2,
                 out.stats.seconds,
                 (spp * tot.len() as u64) as f64 / cpu / 1e6
             );
         }
+    }
+}
+
+/// rel. L2 of `a` against `reference` after summing 8 bins (docs/mitransient.md's metric).
+fn rel_l2_rebinned(a: &nlos_core::Capture, reference: &nlos_core::Capture) -> f64 {
+    let bins = reference.time.bins;
+    let rebin = |c: &nlos_core::Capture| -> Vec<f64> {
+        c.data
+            .chunks_exact(bins)
+            .flat_map(|t| {
+                t.chunks(8)
+                    .map(|b| b.iter().map(|&v| v as f64).sum::<f64>())
+            })
+            .collect()
+    };
+    let (ra, rr) = (rebin(a), rebin(reference));
+    let num: f64 = ra.iter().zip(&rr).map(|(x, y)| (x - y).powi(2)).sum();
+    let den: f64 = rr.iter().map(|y| y * y).sum();
+    (num / den).sqrt()
+}
+
+/// The hierarchical integrator's equal-error table (BENCHMARKS.md): per-point RMS and
+/// worst error, rel. L2 (8-bin rebin) and CPU seconds for several cluster thresholds
+/// against the deterministic reference of `equal_error_study`, on the bunny at
+/// `NLOS_GRID` × `NLOS_GRID` (default 16). `NLOS_CLUSTER_LIST=sa:fp,...` sets the
+/// (cluster_solid_angle_sr, cluster_footprint_bins) pairs. Run with
+/// `cargo test --release -p nlos-render --test render_timing hierarchical_equal_error --
+/// --ignored --nocapture`.
+#[test]
+#[ignore = "a study of minutes, not a test: run it as BENCHMARKS.md says (cargo test --release ... -- --ignored)"]
+fn hierarchical_equal_error_study() {
+    let grid = env_or("NLOS_GRID", 16usize);
+    let list = std::env::var("NLOS_CLUSTER_LIST")
+        .unwrap_or_else(|_| "5e-4:8,1e-3:16,2e-3:16,4e-3:32,8e-3:32,1.6e-2:64".into());
+    let det = Method::Deterministic {
+        max_solid_angle_sr: 1e-3,
+        max_footprint_bins: 8.0,
+    };
+    let Some(job) = bunny_job(det, grid) else {
+        return;
+    };
+    let cpu0 = cpu_seconds();
+    let reference = render(&job, &|_, _| {}).expect("reference");
+    eprintln!(
+        "reference: deterministic {grid}x{grid}, {:.2} s wall, {:.2} s CPU",
+        reference.stats.seconds,
+        cpu_seconds() - cpu0
+    );
+    let ref_tot = reference.transient.steady_state();
+    let peak = ref_tot.iter().cloned().fold(0.0f64, f64::max);
+    for item in list.split(',') {
+        let mut it = item.split(':').map(|v| v.trim().parse::<f64>());
+        let (Some(Ok(csa)), Some(Ok(cfp))) = (it.next(), it.next()) else {
+            continue;
+        };
+        let mut j = job.clone();
+        j.settings.method = Method::Hierarchical {
+            cluster_solid_angle_sr: csa,
+            cluster_footprint_bins: cfp,
+            max_solid_angle_sr: 1e-3,
+            max_footprint_bins: 8.0,
+        };
+        let cpu0 = cpu_seconds();
+        let out = render(&j, &|_, _| {}).expect("hierarchical");
+        let cpu = cpu_seconds() - cpu0;
+        let tot = out.transient.steady_state();
+        let (mut e2, mut worst, mut n) = (0.0, 0.0f64, 0.0);
+        for k in 0..tot.len() {
+            if ref_tot[k] > 1e-3 * peak {
+                let e = tot[k] / ref_tot[k] - 1.0;
+                e2 += e * e;
+                worst = worst.max(e.abs());
+                n += 1.0;
+            }
+        }
+        eprintln!(
+            "hierarchical {csa:e} sr, {cfp} bins: per-point RMS error {:.3} % (worst {:.3} %), total {:+.3} %, \
+             rel. L2 (8-bin rebin) {:.4}; {:.2} s wall, {cpu:.2} s CPU (BVH + clusters {:.2} s), \
+             {} shadow rays, {} elements",
+            100.0 * (e2 / n).sqrt(),
+            100.0 * worst,
+            100.0 * (out.transient.total() / reference.transient.total() - 1.0),
+            rel_l2_rebinned(&out.transient, &reference.transient),
+            out.stats.seconds,
+            out.stats.bvh_seconds,
+            out.stats.shadow_rays,
+            out.stats.paths
+        );
     }
 }
 

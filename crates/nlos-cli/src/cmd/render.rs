@@ -21,6 +21,10 @@ pub struct Args {
     /// Seed of path sampling and sensor noise (overrides the scene).
     #[arg(long)]
     seed: Option<u64>,
+    /// Monte Carlo sample placement (overrides the scene's `render.method.sampling`):
+    /// independent or stratified (docs/scene-format.md).
+    #[arg(long, value_enum)]
+    sampling: Option<SamplingArg>,
     /// A calibration (from `nlos calibrate`): the wall takes the calibrated pose, the
     /// sensor the fitted jitter and background, the time axis the time zero, and Γ the
     /// calibrated map when it covers every sensor point.
@@ -49,6 +53,12 @@ pub struct Args {
     stop_after_blocks: Option<usize>,
 }
 
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum SamplingArg {
+    Independent,
+    Stratified,
+}
+
 /// `nlos render SCENE -o OUTPUT --resume` from other subcommands (`nlos dataset`).
 pub fn render_file(
     scene: &Path,
@@ -62,6 +72,7 @@ pub fn render_file(
             output: output.to_path_buf(),
             threads,
             seed: None,
+            sampling: None,
             calibration: None,
             shard: None,
             resume: true,
@@ -129,6 +140,19 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         job.settings.seed = s;
         job.sensor.seed = s;
     }
+    if let Some(s) = args.sampling {
+        if !matches!(job.settings.method, nlos_render::Method::MonteCarlo { .. }) {
+            bail!(
+                "--sampling applies to the monte_carlo method; {} renders with {:?}",
+                args.scene.display(),
+                job.settings.method
+            );
+        }
+        job.settings.sampling = match s {
+            SamplingArg::Independent => nlos_render::Sampling::Independent,
+            SamplingArg::Stratified => nlos_render::Sampling::Stratified,
+        };
+    }
     let load_s = t0.elapsed().as_secs_f64();
 
     let renderer = nlos_render::partial::Renderer::new(&job, &Default::default())
@@ -172,6 +196,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                 "seed": job.settings.seed,
                 "sensor_seed": job.sensor.seed,
                 "method": format!("{:?}", job.settings.method),
+                "sampling": format!("{:?}", job.settings.sampling),
             },
         }),
     };

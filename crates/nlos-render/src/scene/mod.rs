@@ -602,6 +602,9 @@ fn compile_sensor(s: &SensorSpec, ctx: &Ctx) -> Result<SensorModel, SceneError> 
 /// Default tolerances of the deterministic integrator.
 pub const DEFAULT_MAX_SOLID_ANGLE_SR: f64 = 1e-3;
 pub const DEFAULT_MAX_FOOTPRINT_BINS: f64 = 0.5;
+/// Default cluster thresholds of the hierarchical integrator (BENCHMARKS.md).
+pub const DEFAULT_CLUSTER_SOLID_ANGLE_SR: f64 = 2e-3;
+pub const DEFAULT_CLUSTER_FOOTPRINT_BINS: f64 = 16.0;
 /// Default Monte Carlo settings.
 pub const DEFAULT_SAMPLES_PER_POINT: u64 = 4096;
 pub const DEFAULT_MAX_BOUNCES: u32 = 3;
@@ -619,6 +622,17 @@ fn compile_render(r: &RenderSpec, ctx: &Ctx) -> Result<RenderSettings, SceneErro
                     &[
                         ("samples_per_point", m.samples_per_point.is_some()),
                         ("max_bounces", m.max_bounces.is_some()),
+                        ("sampling", m.sampling.is_some()),
+                        ("cluster_solid_angle_sr", m.cluster_solid_angle_sr.is_some()),
+                        ("cluster_footprint_bins", m.cluster_footprint_bins.is_some()),
+                    ],
+                ),
+                MethodKind::Hierarchical => (
+                    "hierarchical",
+                    &[
+                        ("samples_per_point", m.samples_per_point.is_some()),
+                        ("max_bounces", m.max_bounces.is_some()),
+                        ("sampling", m.sampling.is_some()),
                     ],
                 ),
                 MethodKind::MonteCarlo => (
@@ -626,6 +640,8 @@ fn compile_render(r: &RenderSpec, ctx: &Ctx) -> Result<RenderSettings, SceneErro
                     &[
                         ("max_solid_angle_sr", m.max_solid_angle_sr.is_some()),
                         ("max_footprint_bins", m.max_footprint_bins.is_some()),
+                        ("cluster_solid_angle_sr", m.cluster_solid_angle_sr.is_some()),
+                        ("cluster_footprint_bins", m.cluster_footprint_bins.is_some()),
                     ],
                 ),
             };
@@ -646,6 +662,34 @@ fn compile_render(r: &RenderSpec, ctx: &Ctx) -> Result<RenderSettings, SceneErro
                         None => DEFAULT_MAX_FOOTPRINT_BINS,
                     },
                 },
+                MethodKind::Hierarchical => {
+                    let get = |f: &str, v: Option<f64>, d: f64| match v {
+                        Some(v) => ctx.positive(&format!("render.method.{f}"), v),
+                        None => Ok(d),
+                    };
+                    Method::Hierarchical {
+                        cluster_solid_angle_sr: get(
+                            "cluster_solid_angle_sr",
+                            m.cluster_solid_angle_sr,
+                            DEFAULT_CLUSTER_SOLID_ANGLE_SR,
+                        )?,
+                        cluster_footprint_bins: get(
+                            "cluster_footprint_bins",
+                            m.cluster_footprint_bins,
+                            DEFAULT_CLUSTER_FOOTPRINT_BINS,
+                        )?,
+                        max_solid_angle_sr: get(
+                            "max_solid_angle_sr",
+                            m.max_solid_angle_sr,
+                            DEFAULT_MAX_SOLID_ANGLE_SR,
+                        )?,
+                        max_footprint_bins: get(
+                            "max_footprint_bins",
+                            m.max_footprint_bins,
+                            DEFAULT_MAX_FOOTPRINT_BINS,
+                        )?,
+                    }
+                }
                 MethodKind::MonteCarlo => {
                     let samples = m.samples_per_point.unwrap_or(DEFAULT_SAMPLES_PER_POINT);
                     if samples == 0 {
@@ -671,5 +715,10 @@ fn compile_render(r: &RenderSpec, ctx: &Ctx) -> Result<RenderSettings, SceneErro
         threads: r.threads,
         terms: r.terms,
         direct: r.direct,
+        sampling: r
+            .method
+            .as_ref()
+            .and_then(|m| m.sampling)
+            .unwrap_or_default(),
     })
 }

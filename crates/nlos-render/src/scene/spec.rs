@@ -399,6 +399,7 @@ pub struct RenderSpec {
 #[serde(rename_all = "snake_case")]
 pub enum MethodKind {
     Deterministic,
+    Hierarchical,
     MonteCarlo,
 }
 
@@ -413,10 +414,18 @@ pub struct MethodSpec {
     pub max_solid_angle_sr: Option<f64>,
     #[serde(default)]
     pub max_footprint_bins: Option<f64>,
+    /// Hierarchical only.
+    #[serde(default)]
+    pub cluster_solid_angle_sr: Option<f64>,
+    #[serde(default)]
+    pub cluster_footprint_bins: Option<f64>,
     #[serde(default)]
     pub samples_per_point: Option<u64>,
     #[serde(default)]
     pub max_bounces: Option<u32>,
+    /// Monte Carlo only: `"independent"` (default) or `"stratified"`.
+    #[serde(default)]
+    pub sampling: Option<crate::render::Sampling>,
 }
 
 fn one() -> f64 {

@@ -84,6 +84,7 @@ pub fn job(
             threads: 2,
             terms: Terms::default(),
             direct: false,
+            sampling: Sampling::Independent,
         },
     }
 }

@@ -1,0 +1,395 @@
+//! The hierarchical (clustered) deterministic integrator of Eq. S13: the opposite of the
+//! adaptive subdivision of [`crate::deterministic`]. Once per scene, the Lambertian hidden
+//! triangles (in their Morton order, see `render::sort_spatially`) are grouped into a
+//! binary hierarchy of surface clusters (a linear BVH: each node splits its range where
+//! the highest differing bit of the Morton keys changes). Per node it keeps
+//!
+//! * the area A, the area-weighted centroid c and a bounding sphere (c, R);
+//! * the oriented area-weighted mean normal and a normal cone of half-angle θ about it;
+//! * the albedo-weighted sums a = Σ (ρ/π) A, m = Σ (ρ/π) A n and the second moment
+//!   M = Σ (ρ/π) A n nᵀ;
+//! * the area-weighted covariance C of the points of its triangles about c;
+//! * a probe point on the surface (the centroid of the triangle nearest c).
+//!
+//! Per transient (l, s) the hierarchy is traversed top-down; a node is accepted when
+//!
+//! 1. its bounding sphere subtends less than `cluster_solid_angle_sr` from l and from s
+//!    (π R² / |x − c|²), and lies wholly in front of the wall at l and at s;
+//! 2. its normal cone, widened by the directions to l and s over the sphere, is wholly
+//!    front-facing (or wholly back-facing) toward both l and s: then every triangle of it
+//!    faces both points, and with ω_p→l, ω_p→s taken constant over the node the object
+//!    cosines of Eq. S13 sum exactly: Σ (ρ/π) A (n·ω_l)(n·ω_s) = ω_lᵀ M ω_s;
+//! 3. its time footprint (below) is at most `cluster_footprint_bins` bins wide;
+//! 4. its visibility is uniform as far as the probes tell: the shadow rays to its own
+//!    probe point and to both children's probe points agree (all visible or all hidden).
+//!
+//! An accepted node contributes Γ(s) · (ω_lᵀ M ω_s) · cos_l cos_s / (|l−c|² |s−c|²),
+//! everything but M evaluated at c, times the common visibility (Eq. S13, S15). Its time
+//! footprint: the path length |p−l| + |s−p| is linear over the node to first order, with
+//! gradient g = −(ω_p→l + ω_p→s) at c; its area-weighted variance over the node is
+//! σ² = gᵀ C g. The weight is spread with `Accumulator::deposit_triangular` as the
+//! symmetric triangle of that variance (half-width h = √6 σ) centred on the path at c — a
+//! continuous kernel, so no temporal aliasing. Everything else (non-Lambertian triangles,
+//! grazing or wall-straddling nodes, single triangles that fail the tests) goes down the
+//! exact per-triangle subdivision of [`crate::deterministic`] with exact shadow rays.
+//!
+//! The approximation errors are second order in R/|x − c| (the 1/r² and cosine factors
+//! about the centroid, the curvature of the path over the node), so they shrink with the
+//! threshold; visibility errors come from occlusion boundaries the probes miss inside an
+//! accepted node. `tests/render_cluster.rs` measures both against the subdivision
+//! reference; BENCHMARKS.md has the error-versus-time table on the bunny.
+
+use crate::deterministic::Ctx;
+use crate::render::{morton_keys, HiddenTri, Prepared, TransientResult};
+use crate::world::Material;
+use glam::DVec3;
+use std::f64::consts::{FRAC_PI_2, PI};
+
+const NONE: u32 = u32::MAX;
+
+/// A symmetric 3 × 3 matrix: xx, yy, zz, xy, xz, yz.
+type Sym = [f64; 6];
+
+fn sym_outer(a: DVec3, w: f64) -> Sym {
+    [
+        w * a.x * a.x,
+        w * a.y * a.y,
+        w * a.z * a.z,
+        w * a.x * a.y,
+        w * a.x * a.z,
+        w * a.y * a.z,
+    ]
+}
+
+fn sym_add(a: Sym, b: Sym) -> Sym {
+    std::array::from_fn(|i| a[i] + b[i])
+}
+
+/// aᵀ S b.
+#[inline]
+fn sym_form(s: &Sym, a: DVec3, b: DVec3) -> f64 {
+    a.x * (s[0] * b.x + s[3] * b.y + s[4] * b.z)
+        + a.y * (s[3] * b.x + s[1] * b.y + s[5] * b.z)
+        + a.z * (s[4] * b.x + s[5] * b.y + s[2] * b.z)
+}
+
+#[derive(Debug, Clone)]
+struct Node {
+    /// The first triangle of the node's range of `Prepared::hidden` (a leaf's triangle).
+    first: u32,
+    /// Children (`NONE` for a leaf: one triangle).
+    left: u32,
+    right: u32,
+    centroid: DVec3,
+    radius: f64,
+    area: f64,
+    /// Unit cone axis (oriented mean normal) and the cone's half-angle (π when unknown).
+    axis: DVec3,
+    cone: f64,
+    /// All triangles Lambertian (the only material clustered).
+    lambertian: bool,
+    a: f64,
+    m: DVec3,
+    mm: Sym,
+    /// Second moment of the points about the origin, Σ A E[x xᵀ] (turned into the
+    /// covariance about `centroid` at the end of the build).
+    cov: Sym,
+    probe: DVec3,
+}
+
+/// The cluster hierarchy over a scene's hidden triangles (built once per render).
+pub(crate) struct ClusterTree {
+    nodes: Vec<Node>,
+}
+
+impl ClusterTree {
+    pub fn build(hidden: &[HiddenTri]) -> Self {
+        let mut tree = ClusterTree { nodes: Vec::new() };
+        if hidden.is_empty() {
+            return tree;
+        }
+        let c: Vec<DVec3> = hidden.iter().map(HiddenTri::centroid).collect();
+        let keys = morton_keys(&c);
+        tree.nodes.reserve(2 * hidden.len());
+        tree.build_range(hidden, &keys, 0, hidden.len());
+        for n in &mut tree.nodes {
+            // Covariance about the centroid: E[x xᵀ] − c cᵀ, area-weighted.
+            let cc = sym_outer(n.centroid, n.area);
+            n.cov = std::array::from_fn(|i| (n.cov[i] - cc[i]) / n.area);
+        }
+        tree
+    }
+
+    /// Builds the node of triangles `a..b` (and below it); returns its index.
+    fn build_range(&mut self, hidden: &[HiddenTri], keys: &[u64], a: usize, b: usize) -> u32 {
+        let id = self.nodes.len() as u32;
+        if b - a == 1 {
+            let t = &hidden[a];
+            let c = t.centroid();
+            let w = match t.material {
+                Material::Lambertian { albedo } => albedo / PI,
+                _ => 0.0,
+            };
+            // E[x xᵀ] over a triangle = (Σ v vᵀ + (Σ v)(Σ v)ᵀ) / 12.
+            let sum = t.v[0] + t.v[1] + t.v[2];
+            let mut second = sym_outer(sum, 1.0);
+            for v in t.v {
+                second = sym_add(second, sym_outer(v, 1.0));
+            }
+            let second = second.map(|x| x * t.area / 12.0);
+            self.nodes.push(Node {
+                first: a as u32,
+                left: NONE,
+                right: NONE,
+                centroid: c,
+                radius: t.v.iter().map(|&v| (v - c).length()).fold(0.0, f64::max),
+                area: t.area,
+                axis: t.n,
+                cone: 0.0,
+                lambertian: matches!(t.material, Material::Lambertian { .. }),
+                a: w * t.area,
+                m: w * t.area * t.n,
+                mm: sym_outer(t.n, w * t.area),
+                cov: second,
+                probe: c,
+            });
+            return id;
+        }
+        let (ka, kb) = (keys[a], keys[b - 1]);
+        let split = if ka == kb {
+            (a + b) / 2
+        } else {
+            let bit = 63 - (ka ^ kb).leading_zeros();
+            let mask = !0u64 << bit;
+            let prefix = ka & mask;
+            a + keys[a..b].partition_point(|&k| k & mask == prefix)
+        };
+        let split = split.clamp(a + 1, b - 1);
+        self.nodes.push(Node {
+            first: a as u32,
+            left: NONE,
+            right: NONE,
+            centroid: DVec3::ZERO,
+            radius: 0.0,
+            area: 0.0,
+            axis: DVec3::Z,
+            cone: PI,
+            lambertian: false,
+            a: 0.0,
+            m: DVec3::ZERO,
+            mm: [0.0; 6],
+            cov: [0.0; 6],
+            probe: DVec3::ZERO,
+        });
+        let l = self.build_range(hidden, keys, a, split);
+        let r = self.build_range(hidden, keys, split, b);
+        let (nl, nr) = (&self.nodes[l as usize], &self.nodes[r as usize]);
+        let area = nl.area + nr.area;
+        let centroid = (nl.centroid * nl.area + nr.centroid * nr.area) / area;
+        let radius = ((nl.centroid - centroid).length() + nl.radius)
+            .max((nr.centroid - centroid).length() + nr.radius);
+        let sum_n = nl.axis * nl.area + nr.axis * nr.area;
+        let (axis, cone) = if sum_n.length() > 1e-9 * area {
+            let axis = sum_n.normalize();
+            let ang = |n: &Node| axis.dot(n.axis).clamp(-1.0, 1.0).acos() + n.cone;
+            (axis, ang(nl).max(ang(nr)).min(PI))
+        } else {
+            (DVec3::Z, PI)
+        };
+        let probe =
+            if (nl.probe - centroid).length_squared() <= (nr.probe - centroid).length_squared() {
+                nl.probe
+            } else {
+                nr.probe
+            };
+        let node = Node {
+            first: a as u32,
+            left: l,
+            right: r,
+            centroid,
+            radius,
+            area,
+            axis,
+            cone,
+            lambertian: nl.lambertian && nr.lambertian,
+            a: nl.a + nr.a,
+            m: nl.m + nr.m,
+            mm: sym_add(nl.mm, nr.mm),
+            cov: sym_add(nl.cov, nr.cov),
+            probe,
+        };
+        self.nodes[id as usize] = node;
+        id
+    }
+}
+
+/// One transient's traversal: the subdivision state for the exact fallback, plus the
+/// accepted clusters.
+struct Walk<'c, 'p, 'a> {
+    ctx: Ctx<'p, 'a>,
+    prep: &'p Prepared<'a>,
+    tree: &'c ClusterTree,
+    max_sa: f64,
+    max_fp_m: f64,
+    inv_bin: f64,
+    clusters: u64,
+}
+
+/// Eq. S13 for transient `k` over the cluster hierarchy.
+pub(crate) fn render_transient(
+    prep: &Prepared,
+    tree: &ClusterTree,
+    k: usize,
+    cluster_sa: f64,
+    cluster_fp_bins: f64,
+    max_sa: f64,
+    max_fp_bins: f64,
+) -> TransientResult {
+    let mut w = Walk {
+        ctx: Ctx::new(prep, k, max_sa, max_fp_bins),
+        prep,
+        tree,
+        max_sa: cluster_sa,
+        max_fp_m: cluster_fp_bins * prep.time.bin_width_m,
+        inv_bin: 1.0 / prep.time.bin_width_m,
+        clusters: 0,
+    };
+    if !tree.nodes.is_empty() {
+        w.node(0, None);
+    }
+    let clusters = w.clusters;
+    let mut r = w.ctx.finish();
+    r.paths += clusters;
+    r
+}
+
+impl Walk<'_, '_, '_> {
+    fn node(&mut self, id: u32, probe_visible: Option<bool>) {
+        let (tree, prep) = (self.tree, self.prep);
+        let n = &tree.nodes[id as usize];
+        if let Some(weight) = self.accept(n) {
+            let vis = prep.terms.visibility;
+            let v = if !vis {
+                Some(true)
+            } else {
+                let own = probe_visible.unwrap_or_else(|| self.probe(n.probe));
+                if n.left == NONE {
+                    Some(own)
+                } else {
+                    let (cl, cr) = (&tree.nodes[n.left as usize], &tree.nodes[n.right as usize]);
+                    let (pl, pr) = (cl.probe, cr.probe);
+                    // A child's probe may be the node's own (the nearer one is inherited).
+                    let vl = if pl == n.probe { own } else { self.probe(pl) };
+                    let vr = if pr == n.probe { own } else { self.probe(pr) };
+                    if vl == own && vr == own {
+                        Some(own)
+                    } else {
+                        // Mixed: descend, passing the children their known probes.
+                        self.node(n.left, Some(vl));
+                        self.node(n.right, Some(vr));
+                        return;
+                    }
+                }
+            };
+            if v == Some(true) && weight.0 > 0.0 {
+                self.clusters += 1;
+                let t0 = prep.time.t_start_m;
+                let (mu, h) = (weight.1, weight.2);
+                let u = [mu - h, mu, mu + h].map(|x| (x - t0) * self.inv_bin);
+                self.ctx.acc.deposit_triangular(u, weight.0);
+            }
+            return;
+        }
+        if n.left == NONE {
+            self.ctx.triangle(&prep.hidden[n.first as usize]);
+            return;
+        }
+        let (l, r) = (n.left, n.right);
+        // A child whose probe is this node's inherits its known visibility.
+        let pass = |c: u32| {
+            (tree.nodes[c as usize].probe == n.probe)
+                .then_some(probe_visible)
+                .flatten()
+        };
+        let (pl, pr) = (pass(l), pass(r));
+        self.node(l, pl);
+        self.node(r, pr);
+    }
+
+    /// v for a probe point (one shadow ray when l = s).
+    #[inline]
+    fn probe(&mut self, p: DVec3) -> bool {
+        let pair = self.ctx.pair;
+        let occ = &self.prep.occ;
+        self.ctx.rays += 1;
+        let vl = occ.visible(pair.l, p);
+        if !vl || pair.same_point {
+            return vl;
+        }
+        self.ctx.rays += 1;
+        occ.visible(pair.s, p)
+    }
+
+    /// The node's (weight, mean path, kernel half-width) when it passes the geometric
+    /// tests 1–3 of the module docs, else `None`.
+    #[inline]
+    fn accept(&self, n: &Node) -> Option<(f64, f64, f64)> {
+        let prep = self.prep;
+        if !n.lambertian || n.cone >= FRAC_PI_2 {
+            return None;
+        }
+        let pair = &self.ctx.pair;
+        let c = n.centroid;
+        let dl = pair.l - c;
+        let rl2 = dl.length_squared();
+        let ds = pair.s - c;
+        let rs2 = ds.length_squared();
+        let r2 = n.radius * n.radius;
+        if PI * r2 > self.max_sa * rl2 || PI * r2 > self.max_sa * rs2 {
+            return None;
+        }
+        let (rl, rs) = (rl2.sqrt(), rs2.sqrt());
+        // Wholly in front of the wall at l and at s.
+        if -pair.nl.dot(dl) <= n.radius || -pair.ns.dot(ds) <= n.radius {
+            return None;
+        }
+        let (wl, ws) = (dl / rl, ds / rs);
+        // Cone test: the angle between the axis and ω toward x, widened by the cone and
+        // by the spread of directions to x over the bounding sphere.
+        let spread = |r: f64| (n.radius / r).min(1.0).asin();
+        let al = n.axis.dot(wl).clamp(-1.0, 1.0).acos();
+        let as_ = n.axis.dot(ws).clamp(-1.0, 1.0).acos();
+        let (el, es) = (n.cone + spread(rl), n.cone + spread(rs));
+        let sign = if al + el < FRAC_PI_2 && as_ + es < FRAC_PI_2 {
+            1.0
+        } else if al - el > FRAC_PI_2 && as_ - es > FRAC_PI_2 {
+            -1.0
+        } else {
+            return None;
+        };
+        // Time footprint: path gradient g = −(ω_l + ω_s), variance gᵀ C g.
+        let g = -(wl + ws);
+        let var = sym_form(&n.cov, g, g).max(0.0);
+        let h = (6.0 * var).sqrt();
+        if 2.0 * h > self.max_fp_m {
+            return None;
+        }
+        let t = &prep.terms;
+        let obj = match (t.object_cos_laser, t.object_cos_sensor) {
+            (true, true) => sym_form(&n.mm, wl, ws),
+            (true, false) => sign * n.m.dot(wl),
+            (false, true) => sign * n.m.dot(ws),
+            (false, false) => n.a,
+        };
+        let pick = |on: bool, v: f64| if on { v } else { 1.0 };
+        let cos_l = -wl.dot(pair.nl);
+        let cos_s = -ws.dot(pair.ns);
+        let w = pair.gamma
+            * obj
+            * pick(t.wall_cos_laser, cos_l)
+            * pick(t.wall_cos_sensor, cos_s)
+            * pick(t.falloff_laser, 1.0 / rl2)
+            * pick(t.falloff_sensor, 1.0 / rs2);
+        Some((w, prep.path(pair, c), h))
+    }
+}

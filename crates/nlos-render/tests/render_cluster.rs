@@ -1,0 +1,268 @@
+//! The hierarchical (clustered) integrator (`Method::Hierarchical`, src/cluster.rs) against
+//! the closed form of Eq. S13–S15 and against the adaptive subdivision (fast vs slow).
+//!
+//! Its approximations are second order in the cluster's angular radius ρ_c = R/r
+//! (π ρ_c² ≤ `cluster_solid_angle_sr` = Ω): the 1/r² and cosine factors about the centroid
+//! and the curvature of the path over a cluster, i.e. relative errors of order Ω/π for a
+//! fully visible surface; inside accepted clusters, occlusion boundaries that the probes
+//! miss add visibility errors of the order of the clusters' share of the signal.
+
+use glam::{DVec3, Vec3};
+use nlos_core::{CaptureMode, ScanPoints};
+use nlos_render::*;
+use std::f64::consts::PI;
+
+mod common;
+use common::*;
+
+fn hier(cluster_sa: f64, cluster_fp: f64) -> Method {
+    Method::Hierarchical {
+        cluster_solid_angle_sr: cluster_sa,
+        cluster_footprint_bins: cluster_fp,
+        max_solid_angle_sr: 1e-5,
+        max_footprint_bins: 0.5,
+    }
+}
+
+/// A square of side `a` at `c` facing `n`, as k × k cells of two triangles each.
+fn tessellated_square(c: DVec3, n: DVec3, a: f64, k: usize) -> Vec<[Vec3; 3]> {
+    let n = n.normalize();
+    let u = if n.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
+    let u = (u - n * u.dot(n)).normalize();
+    let v = n.cross(u);
+    let p = |i: usize, j: usize| {
+        let (x, y) = (
+            a * (i as f64 / k as f64 - 0.5),
+            a * (j as f64 / k as f64 - 0.5),
+        );
+        (c + u * x + v * y).as_vec3()
+    };
+    let mut t = Vec::new();
+    for i in 0..k {
+        for j in 0..k {
+            t.push([p(i, j), p(i + 1, j), p(i + 1, j + 1)]);
+            t.push([p(i, j), p(i + 1, j + 1), p(i, j + 1)]);
+        }
+    }
+    t
+}
+
+fn per_point_errors(a: &nlos_core::Capture, reference: &nlos_core::Capture) -> (f64, f64) {
+    let (ta, tr) = (a.steady_state(), reference.steady_state());
+    let peak = tr.iter().cloned().fold(0.0f64, f64::max);
+    let (mut e2, mut worst, mut n) = (0.0, 0.0f64, 0.0);
+    for (x, r) in ta.iter().zip(&tr) {
+        if *r > 1e-3 * peak {
+            let e = x / r - 1.0;
+            e2 += e * e;
+            worst = worst.max(e.abs());
+            n += 1.0;
+        }
+    }
+    ((e2 / n).sqrt(), worst)
+}
+
+/// rel. L2 after summing 8 bins (the equal-error metric of BENCHMARKS.md).
+fn rel_l2_rebinned(a: &nlos_core::Capture, reference: &nlos_core::Capture) -> f64 {
+    let bins = reference.time.bins;
+    let rebin = |c: &nlos_core::Capture| -> Vec<f64> {
+        c.data
+            .chunks_exact(bins)
+            .flat_map(|t| {
+                t.chunks(8)
+                    .map(|b| b.iter().map(|&v| v as f64).sum::<f64>())
+            })
+            .collect()
+    };
+    let (ra, rr) = (rebin(a), rebin(reference));
+    let num: f64 = ra.iter().zip(&rr).map(|(x, y)| (x - y).powi(2)).sum();
+    let den: f64 = rr.iter().map(|y| y * y).sum();
+    (num / den).sqrt()
+}
+
+#[test]
+fn flat_patch_matches_the_closed_form_with_few_rays() {
+    // Eq. S13/S15 confocal, Γ = 1: ρ/π A z⁴ / r⁸ at path 2r (r² = x² + z²), for a 2 cm
+    // patch of 512 triangles at z = 0.5 m (its finite size departs from the point form
+    // by ≈ 4⟨ρ²⟩/z² = 0.1 %), on axis and at 0.2 m lateral offset.
+    let (z, a, k) = (0.5f64, 0.02f64, 16usize);
+    for x in [0.0, 0.2] {
+        let s = DVec3::new(x, 0.0, 0.0);
+        let r = (x * x + z * z).sqrt();
+        let expect = RHO / PI * a * a * z.powi(4) / r.powi(8);
+        let mut j = job(
+            lambert(tessellated_square(DVec3::new(0.0, 0.0, z), DVec3::Z, a, k)),
+            CaptureMode::Confocal,
+            &[s],
+            &[s],
+            axis_at(2.0 * r),
+            hier(1e-3, 16.0),
+        );
+        j.gamma = Gamma::Map(vec![1.0]);
+        let out = render(&j, &quiet).expect("render");
+        let total = out.transient.total();
+        assert!(
+            (total / expect - 1.0).abs() < 5e-3,
+            "x = {x}: {total:e} vs closed form {expect:e}"
+        );
+        // Clusters did the work: the subdivision would trace one ray per piece, at least
+        // one per triangle (2k² = 512).
+        assert!(
+            out.stats.shadow_rays < 64,
+            "x = {x}: {} shadow rays",
+            out.stats.shadow_rays
+        );
+        // The transient sits at t = 2r/c (bin coordinate 500.3 of axis_at) with no comb:
+        // its mean within a bin of it.
+        let t = out.transient.transient(0);
+        let mean = t
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| (i as f64 + 0.5) * v as f64)
+            .sum::<f64>()
+            / total;
+        assert!((mean - 500.3).abs() < 1.0, "x = {x}: mean bin {mean}");
+        eprintln!(
+            "x = {x}: {total:.6e} vs closed form {expect:.6e} ({:+.4} %), {} rays, {} elements",
+            100.0 * (total / expect - 1.0),
+            out.stats.shadow_rays,
+            out.stats.paths
+        );
+    }
+}
+
+#[test]
+fn occluded_patch_matches_the_subdivision() {
+    // A 20 cm patch at 0.6 m behind a 20 × 10 cm occluder at 0.3 m shifted 10 cm in x
+    // (scenes/occluder.json), 5 × 5 confocal grid: visibility boundaries inside clusters.
+    let mut g = Geometry::default();
+    g.push_mesh(
+        tessellated_square(DVec3::new(0.0, 0.0, 0.6), DVec3::Z, 0.2, 24),
+        Material::Lambertian { albedo: RHO },
+        Role::Hidden,
+    );
+    let occ: Vec<[Vec3; 3]> = tessellated_square(DVec3::new(0.1, 0.0, 0.3), DVec3::Z, 0.1, 4)
+        .into_iter()
+        .chain(tessellated_square(
+            DVec3::new(0.1, 0.05, 0.3),
+            DVec3::Z,
+            0.1,
+            4,
+        ))
+        .collect();
+    g.push_mesh(occ, Material::Lambertian { albedo: 0.5 }, Role::Hidden);
+    let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.6, 0.6], [5, 5]);
+    let time = nlos_core::TimeAxis::new(
+        512,
+        2.0 * 4.0 * nlos_core::M_PER_PS,
+        0.5,
+        nlos_core::PathTiming::ExcludeDeviceLegs,
+    )
+    .expect("axis");
+    let o = [DVec3::ZERO];
+    let mut reference_job = job(g, CaptureMode::Confocal, &o, &o, time, det());
+    reference_job.setup.lasers = pts.clone();
+    reference_job.setup.sensors = pts;
+    reference_job.settings.method = Method::Deterministic {
+        max_solid_angle_sr: 1e-4,
+        max_footprint_bins: 1.0,
+    };
+    let reference = render(&reference_job, &quiet).expect("reference");
+    let mut j = reference_job.clone();
+    j.settings.method = Method::Hierarchical {
+        cluster_solid_angle_sr: 2e-3,
+        cluster_footprint_bins: 16.0,
+        max_solid_angle_sr: 1e-4,
+        max_footprint_bins: 1.0,
+    };
+    let out = render(&j, &quiet).expect("hierarchical");
+    let (rms, worst) = per_point_errors(&out.transient, &reference.transient);
+    let l2 = rel_l2_rebinned(&out.transient, &reference.transient);
+    eprintln!(
+        "occluder: per-point RMS {:.3} %, worst {:.3} %, rel. L2 (8-bin) {l2:.4}; rays {}, \
+         elements {} vs {}",
+        100.0 * rms,
+        100.0 * worst,
+        out.stats.shadow_rays,
+        out.stats.paths,
+        reference.stats.paths
+    );
+    // Measured: RMS 0.42 %, worst 1.3 %, rel. L2 0.007 (the occluder's shadow edges cross
+    // accepted clusters; the flat parts are exact to O(Ω)).
+    assert!(rms < 0.01, "RMS per-point error {rms}");
+    assert!(worst < 0.03, "worst per-point error {worst}");
+    assert!(l2 < 0.03, "rel. L2 {l2}");
+    assert!(out.stats.paths * 4 < reference.stats.paths);
+}
+
+/// The bunny of scenes/bunny.json (69 451 triangles), `grid` × `grid` of the 64 × 64
+/// layout's 0.8 m aperture.
+fn bunny_job(method: Method, grid: usize, threads: usize) -> Option<RenderJob> {
+    let tris = load(
+        &mesh_file("stanford-bunny.obj")?,
+        0.6,
+        DVec3::new(0.0, 0.0, 0.5),
+    );
+    let mut g = Geometry::default();
+    g.push_mesh(tris, Material::Lambertian { albedo: 1.0 }, Role::Hidden);
+    let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.8, 0.8], [grid, grid]);
+    let o = [DVec3::ZERO];
+    let mut j = job(
+        g,
+        CaptureMode::Confocal,
+        &o,
+        &o,
+        nlos_core::TimeAxis::from_ps(2048, 4.0, 0.0, nlos_core::PathTiming::ExcludeDeviceLegs),
+        method,
+    );
+    j.setup.lasers = pts.clone();
+    j.setup.sensors = pts;
+    j.gamma = Gamma::Map(vec![1.0; grid * grid]);
+    j.settings.threads = threads;
+    Some(j)
+}
+
+#[test]
+fn bunny_matches_the_subdivision_and_is_thread_count_independent() {
+    let det = Method::Deterministic {
+        max_solid_angle_sr: 1e-3,
+        max_footprint_bins: 8.0,
+    };
+    let Some(reference_job) = bunny_job(det, 4, 2) else {
+        eprintln!("stanford-bunny.obj not found: skipped");
+        return;
+    };
+    let reference = render(&reference_job, &quiet).expect("reference");
+    let method = Method::Hierarchical {
+        cluster_solid_angle_sr: 2e-3,
+        cluster_footprint_bins: 16.0,
+        max_solid_angle_sr: 1e-3,
+        max_footprint_bins: 8.0,
+    };
+    let mut j = reference_job.clone();
+    j.settings.method = method;
+    let out = render(&j, &quiet).expect("hierarchical");
+    let (rms, worst) = per_point_errors(&out.transient, &reference.transient);
+    let l2 = rel_l2_rebinned(&out.transient, &reference.transient);
+    eprintln!(
+        "bunny 4x4: per-point RMS {:.3} %, worst {:.3} %, rel. L2 (8-bin) {l2:.4}; rays {} vs {}, \
+         elements {} vs {}",
+        100.0 * rms,
+        100.0 * worst,
+        out.stats.shadow_rays,
+        reference.stats.shadow_rays,
+        out.stats.paths,
+        reference.stats.paths
+    );
+    // Measured: RMS 0.11 %, worst 0.26 %, rel. L2 0.008 — of the order of Ω/π = 6e-4 for
+    // the geometry, plus the visibility probes' misses; the tolerances leave 4×.
+    assert!(rms < 0.005, "RMS per-point error {rms}");
+    assert!(worst < 0.01, "worst per-point error {worst}");
+    assert!(l2 < 0.03, "rel. L2 {l2}");
+    // 9.7× fewer elements than the subdivision (measured).
+    assert!(out.stats.paths * 8 < reference.stats.paths);
+    // Same bits at 1 thread.
+    j.settings.threads = 1;
+    let one = render(&j, &quiet).expect("1 thread");
+    assert!(one.transient.data == out.transient.data);
+}
