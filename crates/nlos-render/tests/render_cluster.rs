@@ -47,39 +47,6 @@ fn tessellated_square(c: DVec3, n: DVec3, a: f64, k: usize) -> Vec<[Vec3; 3]> {
     t
 }
 
-fn per_point_errors(a: &nlos_core::Capture, reference: &nlos_core::Capture) -> (f64, f64) {
-    let (ta, tr) = (a.steady_state(), reference.steady_state());
-    let peak = tr.iter().cloned().fold(0.0f64, f64::max);
-    let (mut e2, mut worst, mut n) = (0.0, 0.0f64, 0.0);
-    for (x, r) in ta.iter().zip(&tr) {
-        if *r > 1e-3 * peak {
-            let e = x / r - 1.0;
-            e2 += e * e;
-            worst = worst.max(e.abs());
-            n += 1.0;
-        }
-    }
-    ((e2 / n).sqrt(), worst)
-}
-
-/// rel. L2 after summing 8 bins (the equal-error metric of BENCHMARKS.md).
-fn rel_l2_rebinned(a: &nlos_core::Capture, reference: &nlos_core::Capture) -> f64 {
-    let bins = reference.time.bins;
-    let rebin = |c: &nlos_core::Capture| -> Vec<f64> {
-        c.data
-            .chunks_exact(bins)
-            .flat_map(|t| {
-                t.chunks(8)
-                    .map(|b| b.iter().map(|&v| v as f64).sum::<f64>())
-            })
-            .collect()
-    };
-    let (ra, rr) = (rebin(a), rebin(reference));
-    let num: f64 = ra.iter().zip(&rr).map(|(x, y)| (x - y).powi(2)).sum();
-    let den: f64 = rr.iter().map(|y| y * y).sum();
-    (num / den).sqrt()
-}
-
 #[test]
 fn flat_patch_matches_the_closed_form_with_few_rays() {
     // Eq. S13/S15 confocal, Γ = 1: ρ/π A z⁴ / r⁸ at path 2r (r² = x² + z²), for a 2 cm
@@ -133,7 +100,7 @@ fn flat_patch_matches_the_closed_form_with_few_rays() {
 
 #[test]
 fn occluded_patch_matches_the_subdivision() {
-    // A 20 cm patch at 0.6 m behind a 20 × 10 cm occluder at 0.3 m shifted 10 cm in x
+    // A 20 cm patch at 0.6 m behind a 10 × 20 cm occluder at 0.3 m shifted 10 cm in x
     // (scenes/occluder.json), 5 × 5 confocal grid: visibility boundaries inside clusters.
     let mut g = Geometry::default();
     g.push_mesh(
@@ -141,15 +108,8 @@ fn occluded_patch_matches_the_subdivision() {
         Material::Lambertian { albedo: RHO },
         Role::Hidden,
     );
-    let occ: Vec<[Vec3; 3]> = tessellated_square(DVec3::new(0.1, 0.0, 0.3), DVec3::Z, 0.1, 4)
-        .into_iter()
-        .chain(tessellated_square(
-            DVec3::new(0.1, 0.05, 0.3),
-            DVec3::Z,
-            0.1,
-            4,
-        ))
-        .collect();
+    let half = |y: f64| tessellated_square(DVec3::new(0.1, y, 0.3), DVec3::Z, 0.1, 12);
+    let occ: Vec<[Vec3; 3]> = half(-0.05).into_iter().chain(half(0.05)).collect();
     g.push_mesh(occ, Material::Lambertian { albedo: 0.5 }, Role::Hidden);
     let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.6, 0.6], [5, 5]);
     let time = nlos_core::TimeAxis::new(
@@ -187,12 +147,12 @@ fn occluded_patch_matches_the_subdivision() {
         out.stats.paths,
         reference.stats.paths
     );
-    // Measured: RMS 0.42 %, worst 1.3 %, rel. L2 0.007 (the occluder's shadow edges cross
-    // accepted clusters; the flat parts are exact to O(Ω)).
-    assert!(rms < 0.01, "RMS per-point error {rms}");
-    assert!(worst < 0.03, "worst per-point error {worst}");
-    assert!(l2 < 0.03, "rel. L2 {l2}");
-    assert!(out.stats.paths * 4 < reference.stats.paths);
+    // Measured: RMS 0.18 %, worst 0.48 %, rel. L2 0.004 (the occluder's shadow edges cross
+    // accepted clusters; the flat parts are exact to O(Ω)); 84× fewer elements.
+    assert!(rms < 0.005, "RMS per-point error {rms}");
+    assert!(worst < 0.015, "worst per-point error {worst}");
+    assert!(l2 < 0.02, "rel. L2 {l2}");
+    assert!(out.stats.paths * 20 < reference.stats.paths);
 }
 
 /// The bunny of scenes/bunny.json (69 451 triangles), `grid` × `grid` of the 64 × 64

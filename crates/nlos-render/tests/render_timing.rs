@@ -170,20 +170,9 @@ fn sampling_from_env() -> Sampling {
 fn equal_error_study() {
     let grid = env_or("NLOS_GRID", 16usize);
     let list = std::env::var("NLOS_SPP_LIST").unwrap_or_else(|_| "256,1024,4096".into());
-    let det = Method::Deterministic {
-        max_solid_angle_sr: 1e-3,
-        max_footprint_bins: 8.0,
-    };
-    let Some(job) = bunny_job(det, grid) else {
+    let Some((job, reference)) = bunny_reference(grid) else {
         return;
     };
-    let cpu0 = cpu_seconds();
-    let reference = render(&job, &|_, _| {}).expect("reference");
-    eprintln!(
-        "reference: deterministic {grid}x{grid}, {:.2} s wall, {:.2} s CPU",
-        reference.stats.seconds,
-        cpu_seconds() - cpu0
-    );
     let ref_tot = reference.transient.steady_state();
     let peak = ref_tot.iter().cloned().fold(0.0f64, f64::max);
     for spp in list.split(',').filter_map(|v| v.trim().parse::<u64>().ok()) {
@@ -214,7 +203,7 @@ fn equal_error_study() {
                     n += 1.0;
                 }
             }
-            let rel_l2 = rel_l2_rebinned(&out.transient, &reference.transient);
+            let rel_l2 = common::rel_l2_rebinned(&out.transient, &reference.transient);
             eprintln!(
                 "{sampling:?} {spp} spp: per-point RMS error {:.3} % (predicted by the se {:.3} %), \
                  rel. L2 (8-bin rebin) {:.4}; {:.2} s wall, {cpu:.2} s CPU, {:.2} M paths/CPU-s",
@@ -228,22 +217,22 @@ fn equal_error_study() {
     }
 }
 
-/// rel. L2 of `a` against `reference` after summing 8 bins (docs/mitransient.md's metric).
-fn rel_l2_rebinned(a: &nlos_core::Capture, reference: &nlos_core::Capture) -> f64 {
-    let bins = reference.time.bins;
-    let rebin = |c: &nlos_core::Capture| -> Vec<f64> {
-        c.data
-            .chunks_exact(bins)
-            .flat_map(|t| {
-                t.chunks(8)
-                    .map(|b| b.iter().map(|&v| v as f64).sum::<f64>())
-            })
-            .collect()
+/// The bunny job at `grid` × `grid` and its deterministic reference render (1e-3 sr,
+/// 8 bins, depth maps) of the equal-error studies.
+fn bunny_reference(grid: usize) -> Option<(RenderJob, RenderOutput)> {
+    let det = Method::Deterministic {
+        max_solid_angle_sr: 1e-3,
+        max_footprint_bins: 8.0,
     };
-    let (ra, rr) = (rebin(a), rebin(reference));
-    let num: f64 = ra.iter().zip(&rr).map(|(x, y)| (x - y).powi(2)).sum();
-    let den: f64 = rr.iter().map(|y| y * y).sum();
-    (num / den).sqrt()
+    let job = bunny_job(det, grid)?;
+    let cpu0 = cpu_seconds();
+    let reference = render(&job, &|_, _| {}).expect("reference");
+    eprintln!(
+        "reference: deterministic {grid}x{grid}, {:.2} s wall, {:.2} s CPU",
+        reference.stats.seconds,
+        cpu_seconds() - cpu0
+    );
+    Some((job, reference))
 }
 
 /// The hierarchical integrator's equal-error table (BENCHMARKS.md): per-point RMS and
@@ -259,22 +248,9 @@ fn hierarchical_equal_error_study() {
     let grid = env_or("NLOS_GRID", 16usize);
     let list = std::env::var("NLOS_CLUSTER_LIST")
         .unwrap_or_else(|_| "5e-4:8,1e-3:16,2e-3:16,4e-3:32,8e-3:32,1.6e-2:64".into());
-    let det = Method::Deterministic {
-        max_solid_angle_sr: 1e-3,
-        max_footprint_bins: 8.0,
-    };
-    let Some(job) = bunny_job(det, grid) else {
+    let Some((job, reference)) = bunny_reference(grid) else {
         return;
     };
-    let cpu0 = cpu_seconds();
-    let reference = render(&job, &|_, _| {}).expect("reference");
-    eprintln!(
-        "reference: deterministic {grid}x{grid}, {:.2} s wall, {:.2} s CPU",
-        reference.stats.seconds,
-        cpu_seconds() - cpu0
-    );
-    let ref_tot = reference.transient.steady_state();
-    let peak = ref_tot.iter().cloned().fold(0.0f64, f64::max);
     for item in list.split(',') {
         let mut it = item.split(':').map(|v| v.trim().parse::<f64>());
         let (Some(Ok(csa)), Some(Ok(cfp))) = (it.next(), it.next()) else {
@@ -290,24 +266,15 @@ fn hierarchical_equal_error_study() {
         let cpu0 = cpu_seconds();
         let out = render(&j, &|_, _| {}).expect("hierarchical");
         let cpu = cpu_seconds() - cpu0;
-        let tot = out.transient.steady_state();
-        let (mut e2, mut worst, mut n) = (0.0, 0.0f64, 0.0);
-        for k in 0..tot.len() {
-            if ref_tot[k] > 1e-3 * peak {
-                let e = tot[k] / ref_tot[k] - 1.0;
-                e2 += e * e;
-                worst = worst.max(e.abs());
-                n += 1.0;
-            }
-        }
+        let (rms, worst) = common::per_point_errors(&out.transient, &reference.transient);
         eprintln!(
             "hierarchical {csa:e} sr, {cfp} bins: per-point RMS error {:.3} % (worst {:.3} %), total {:+.3} %, \
              rel. L2 (8-bin rebin) {:.4}; {:.2} s wall, {cpu:.2} s CPU (BVH + clusters {:.2} s), \
              {} shadow rays, {} elements",
-            100.0 * (e2 / n).sqrt(),
+            100.0 * rms,
             100.0 * worst,
             100.0 * (out.transient.total() / reference.transient.total() - 1.0),
-            rel_l2_rebinned(&out.transient, &reference.transient),
+            common::rel_l2_rebinned(&out.transient, &reference.transient),
             out.stats.seconds,
             out.stats.bvh_seconds,
             out.stats.shadow_rays,

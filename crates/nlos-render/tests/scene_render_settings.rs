@@ -73,3 +73,56 @@ fn bad_sampling_values_name_the_field() {
         &["render.method.sampling: does not apply to the deterministic method"],
     );
 }
+
+#[test]
+fn hierarchical_method_parses_with_defaults_and_names_bad_fields() {
+    let mut v = base();
+    set(
+        &mut v,
+        "/render",
+        json!({"method": {"type": "hierarchical", "cluster_solid_angle_sr": 8e-3}}),
+    );
+    let job = parse(&v).unwrap();
+    assert_eq!(
+        job.settings.method,
+        nlos_render::Method::Hierarchical {
+            cluster_solid_angle_sr: 8e-3,
+            cluster_footprint_bins: nlos_render::scene::DEFAULT_CLUSTER_FOOTPRINT_BINS,
+            max_solid_angle_sr: nlos_render::scene::DEFAULT_MAX_SOLID_ANGLE_SR,
+            max_footprint_bins: nlos_render::scene::DEFAULT_MAX_FOOTPRINT_BINS,
+        }
+    );
+    for (field, x, want) in [
+        (
+            "cluster_solid_angle_sr",
+            json!(0),
+            "render.method.cluster_solid_angle_sr: expected a positive number",
+        ),
+        (
+            "cluster_footprint_bins",
+            json!(-1),
+            "render.method.cluster_footprint_bins: expected a positive number",
+        ),
+        (
+            "samples_per_point",
+            json!(4),
+            "render.method.samples_per_point: does not apply to the hierarchical method",
+        ),
+    ] {
+        let mut v = base();
+        let mut m = json!({"type": "hierarchical"});
+        m[field] = x;
+        set(&mut v, "/render", json!({ "method": m }));
+        assert_has(&err(&v), &[want]);
+    }
+    let mut v = base();
+    set(
+        &mut v,
+        "/render",
+        json!({"method": {"type": "deterministic", "cluster_solid_angle_sr": 1e-3}}),
+    );
+    assert_has(
+        &err(&v),
+        &["render.method.cluster_solid_angle_sr: does not apply to the deterministic method"],
+    );
+}

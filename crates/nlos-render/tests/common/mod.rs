@@ -169,3 +169,39 @@ pub fn two_squares_and_a_row(n: usize) -> (Geometry, Vec<DVec3>) {
         .collect();
     (g, s)
 }
+
+/// RMS and worst relative error of the per-point totals of `a` against `reference`, over
+/// the points holding more than 1e-3 of the brightest point's total.
+pub fn per_point_errors(a: &nlos_core::Capture, reference: &nlos_core::Capture) -> (f64, f64) {
+    let (ta, tr) = (a.steady_state(), reference.steady_state());
+    let peak = tr.iter().cloned().fold(0.0f64, f64::max);
+    let (mut e2, mut worst, mut n) = (0.0, 0.0f64, 0.0);
+    for (x, r) in ta.iter().zip(&tr) {
+        if *r > 1e-3 * peak {
+            let e = x / r - 1.0;
+            e2 += e * e;
+            worst = worst.max(e.abs());
+            n += 1.0;
+        }
+    }
+    ((e2 / n).sqrt(), worst)
+}
+
+/// rel. L2 of `a` against `reference` after summing 8 bins (docs/mitransient.md's metric,
+/// the equal-error tables of BENCHMARKS.md).
+pub fn rel_l2_rebinned(a: &nlos_core::Capture, reference: &nlos_core::Capture) -> f64 {
+    let bins = reference.time.bins;
+    let rebin = |c: &nlos_core::Capture| -> Vec<f64> {
+        c.data
+            .chunks_exact(bins)
+            .flat_map(|t| {
+                t.chunks(8)
+                    .map(|b| b.iter().map(|&v| v as f64).sum::<f64>())
+            })
+            .collect()
+    };
+    let (ra, rr) = (rebin(a), rebin(reference));
+    let num: f64 = ra.iter().zip(&rr).map(|(x, y)| (x - y).powi(2)).sum();
+    let den: f64 = rr.iter().map(|y| y * y).sum();
+    (num / den).sqrt()
+}
