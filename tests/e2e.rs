@@ -397,6 +397,36 @@ fn calibrate_recovers_the_wall_tilt_from_rendered_direct_returns() {
     );
     let info = nlos_io::hdf5::read_volume(&vol).unwrap().info;
     assert!(info.contains("calibration.json"), "{info}");
+
+    // diagnose reads it: the measured and the nominal scan move onto the calibrated wall
+    // together, and the report states the calibration's own uncertainty.
+    let rep = dir.path().join("report");
+    let st = nlos()
+        .args(["--quiet", "diagnose", "--bootstrap", "40", "--nominal"])
+        .arg(&cap)
+        .arg("--measured")
+        .arg(dir.path().join("tilt.counts.h5"))
+        .arg("--calibration")
+        .arg(&cal_path)
+        .arg("-o")
+        .arg(&rep)
+        .output()
+        .expect("run diagnose");
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let text = std::fs::read_to_string(rep.join("diagnosis.txt")).expect("report");
+    let sigma = cal["wall"]["normal_sigma_deg"].as_f64().expect("σ");
+    assert!(
+        text.contains(&format!("calibration: wall normal σ {sigma:.4}°")),
+        "{text}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rep.join("diagnosis.json")).expect("json"))
+            .expect("parse");
+    assert!(json["calibration_uncertainty"].is_object(), "{json}");
 }
 
 /// The galvo frame's wall: 1 m in front of the scanner (z along the undeflected beam),

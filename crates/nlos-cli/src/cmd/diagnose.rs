@@ -289,6 +289,74 @@ pub fn text_report(d: &Diagnosis, simulation: &str, measured: &str) -> String {
     s
 }
 
+/// What the calibration's own uncertainty allows (wall-pose covariance, time zero), and
+/// whether each fitted delay effect lies within it: text lines and JSON.
+fn calibration_report(
+    cal: &nlos_calib::Calibration,
+    measured: &Capture,
+    p: &Problem,
+    d: &Diagnosis,
+) -> (String, serde_json::Value) {
+    let w = &cal.wall;
+    let mut s = format!(
+        "calibration: wall normal σ {:.4}° per axis, offset σ {:.3} mm, time zero σ {:.2} ps (pose χ²/dof {:.2})\n",
+        w.normal_sigma_deg,
+        w.offset_sigma_m * 1e3,
+        cal.time_zero_sigma_m / M_PER_PS,
+        w.chi2_per_dof
+    );
+    let Some(u) = crate::calibration::delay_uncertainty(cal, measured, &p.xy) else {
+        s.push_str(
+            "    (the measured time axis excludes the device legs: a pose error moves scan points, not arrival times)\n",
+        );
+        return (
+            s,
+            serde_json::json!({ "delay_sigma_ps": null, "effects": [] }),
+        );
+    };
+    let _ = writeln!(
+        s,
+        "    allows 1σ delays of t0 {:.3} ps, d_x {:.3} ps, d_y {:.3} ps (RMS per point {:.3} ps)",
+        u.time_zero_ps, u.d_x_ps, u.d_y_ps, u.rms_ps
+    );
+    let mut effects = Vec::new();
+    for (e, sig) in [
+        (Effect::TimeZero, vec![u.time_zero_ps]),
+        (Effect::PointDelay, vec![u.d_x_ps, u.d_y_ps]),
+    ] {
+        let Some((_, ps)) = d.final_fit.params.iter().find(|(x, _)| *x == e) else {
+            continue;
+        };
+        for (pv, sc) in ps.iter().zip(sig) {
+            // Both uncertainties: the fit's own and the calibration's.
+            let z = pv.value / (sc * sc + pv.std_err * pv.std_err).sqrt().max(1e-300);
+            let within = z.abs() < 3.0;
+            let _ = writeln!(
+                s,
+                "    {} {} = {:.3} ps is {:.1} σ of the calibration + fit uncertainty: {}",
+                e.name(),
+                pv.name,
+                pv.value,
+                z.abs(),
+                if within {
+                    "explained by calibration uncertainty"
+                } else {
+                    "beyond what the calibration's uncertainty explains"
+                }
+            );
+            effects.push(serde_json::json!({
+                "effect": e.name(), "parameter": pv.name, "value_ps": pv.value,
+                "fit_sigma_ps": pv.std_err, "calibration_sigma_ps": sc, "z": z,
+                "explained_by_calibration_uncertainty": within,
+            }));
+        }
+    }
+    (
+        s,
+        serde_json::json!({ "delay_sigma_ps": u, "effects": effects }),
+    )
+}
+
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     if args.output.exists() && !args.output.is_dir() {
         bail!("report folder {} is a file", args.output.display());
@@ -303,11 +371,14 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         );
     }
     let mut measured = nlos_io::load_any(&args.measured)?;
+    let raw = measured.clone();
+    let mut cal = None;
     if let Some(c) = &args.calibration {
-        let cal = crate::calibration::load(c)?;
-        crate::calibration::apply_to_capture(&cal, &mut measured).with_context(|| {
+        let loaded = crate::calibration::load(c)?;
+        crate::calibration::apply_to_capture(&loaded, &mut measured).with_context(|| {
             format!("calibration {} on {}", c.display(), args.measured.display())
         })?;
+        cal = Some(loaded);
     }
     let (nominal, sim_name) = match (&args.scene, &args.nominal) {
         (Some(scene), _) => {
@@ -319,7 +390,20 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             bar.finish();
             (out.expected, scene.display().to_string())
         }
-        (None, Some(n)) => (nlos_io::load_any(n)?, n.display().to_string()),
+        (None, Some(n)) => {
+            let mut nominal = nlos_io::load_any(n)?;
+            if let Some(c) = &cal {
+                // The nominal is of the same scan: its points move with the measured ones
+                // (its time labels stay: a render's bins are in true path already).
+                nlos_core::compare::check_same_geometry(&nominal, &raw, 1e-3).map_err(|e| {
+                    anyhow::anyhow!("{} against {}: {e}", n.display(), args.measured.display())
+                })?;
+                let time = nominal.time;
+                crate::calibration::apply_to_capture(c, &mut nominal)?;
+                nominal.time = time;
+            }
+            (nominal, n.display().to_string())
+        }
         (None, None) => bail!("give --scene or --nominal"),
     };
     let mut p = Problem::from_captures(&nominal, &measured)
@@ -360,7 +444,13 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let cb = bar.callback();
     let (d, before, after) = diagnose(&p, &opts, &cb)?;
     bar.finish();
-    let text = text_report(&d, &sim_name, &args.measured.display().to_string());
+    let mut text = text_report(&d, &sim_name, &args.measured.display().to_string());
+    let cal_report = cal
+        .as_ref()
+        .map(|c| calibration_report(c, &measured, &p, &d));
+    if let Some((t, _)) = &cal_report {
+        text.push_str(t);
+    }
 
     let mut st = Staging::new(&args.output)?;
     write_xt(
@@ -396,6 +486,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         "simulation": sim_name,
         "measured": args.measured.display().to_string(),
         "calibration": args.calibration.as_ref().map(|c| c.display().to_string()),
+        "calibration_uncertainty": cal_report.map(|(_, j)| j),
         "worst_points": worst,
         "diagnosis": d,
     });
