@@ -18,7 +18,14 @@
 //! 2. its normal cone, widened by the directions to l and s over the sphere, is wholly
 //!    front-facing (or wholly back-facing) toward both l and s: then every triangle of it
 //!    faces both points, and with ω_p→l, ω_p→s taken constant over the node the object
-//!    cosines of Eq. S13 sum exactly: Σ (ρ/π) A (n·ω_l)(n·ω_s) = ω_lᵀ M ω_s;
+//!    cosines of Eq. S13 sum exactly: Σ (ρ/π) A (n·ω_l)(n·ω_s) = ω_lᵀ M ω_s. When only
+//!    the cone's *axis* passes this test (a scanned mesh's noisy normals make even small
+//!    cones straddle) and the node's triangles lie inside a closed, consistently wound
+//!    surface (every edge shared with one neighbour traversing it the other way), the
+//!    triangles turned away from l or s — relative
+//!    to the axis' side — are the surface's far side, occluded by its near side as the
+//!    exact method's shadow rays find: their share of the M-form is subtracted by a walk
+//!    of the node's subtree that descends only where cones straddle (no rays);
 //! 3. its time footprint (below) is at most `cluster_footprint_bins` bins wide;
 //! 4. its visibility is uniform as far as the probes tell: the shadow rays to its own
 //!    probe point and to both children's probe points agree (all visible or all hidden).
@@ -46,6 +53,13 @@ use glam::DVec3;
 use std::f64::consts::{FRAC_PI_2, PI};
 
 const NONE: u32 = u32::MAX;
+
+/// Whether every direction within the cone of half-angle e (cos `ce`, sin `se`) about an
+/// axis lies less than 90° from a unit vector at cos `c` to that axis: α + e < 90°.
+#[inline]
+fn within(c: f64, ce: f64, se: f64) -> bool {
+    ce > 0.0 && c > 0.0 && c * ce > (1.0 - c * c).max(0.0).sqrt() * se
+}
 
 /// A symmetric 3 × 3 matrix: xx, yy, zz, xy, xz, yz.
 type Sym = [f64; 6];
@@ -86,8 +100,14 @@ struct Node {
     /// Unit cone axis (oriented mean normal) and the cone's half-angle (π when unknown).
     axis: DVec3,
     cone: f64,
+    /// cos and sin of `cone` (the walk's tests without acos).
+    cos_cone: f64,
+    sin_cone: f64,
     /// All triangles Lambertian (the only material clustered).
     lambertian: bool,
+    /// Every triangle lies inside a closed, consistently wound surface
+    /// ([`winding_consistent`]).
+    oriented: bool,
     a: f64,
     m: DVec3,
     mm: Sym,
@@ -95,6 +115,33 @@ struct Node {
     /// covariance about `centroid` at the end of the build).
     cov: Sym,
     probe: DVec3,
+    /// The normal of the probe's triangle.
+    probe_n: DVec3,
+}
+
+/// Per triangle: each of its edges is shared with exactly one other triangle, which
+/// traverses it the other way — the triangle lies inside a closed, consistently wound
+/// surface (its normal's side is the outer, or throughout the inner, side). Vertices are
+/// matched by their exact coordinates, as a mesh's shared vertices are.
+fn winding_consistent(hidden: &[HiddenTri]) -> Vec<bool> {
+    use std::collections::HashMap;
+    let key = |v: DVec3| [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()];
+    let edge = |t: &HiddenTri, e: usize| (key(t.v[e]), key(t.v[(e + 1) % 3]));
+    let mut count: HashMap<([u64; 3], [u64; 3]), u32> = HashMap::with_capacity(3 * hidden.len());
+    for t in hidden {
+        for e in 0..3 {
+            *count.entry(edge(t, e)).or_default() += 1;
+        }
+    }
+    hidden
+        .iter()
+        .map(|t| {
+            (0..3).all(|e| {
+                let (a, b) = edge(t, e);
+                count.get(&(a, b)) == Some(&1) && count.get(&(b, a)) == Some(&1)
+            })
+        })
+        .collect()
 }
 
 /// The cluster hierarchy over a scene's hidden triangles (built once per render).
@@ -110,8 +157,9 @@ impl ClusterTree {
         }
         let c: Vec<DVec3> = hidden.iter().map(HiddenTri::centroid).collect();
         let keys = morton_keys(&c);
+        let oriented = winding_consistent(hidden);
         tree.nodes.reserve(2 * hidden.len());
-        tree.build_range(hidden, &keys, 0, hidden.len());
+        tree.build_range(hidden, &keys, &oriented, 0, hidden.len());
         for n in &mut tree.nodes {
             // Covariance about the centroid: E[x xᵀ] − c cᵀ, area-weighted.
             let cc = sym_outer(n.centroid, n.area);
@@ -121,7 +169,14 @@ impl ClusterTree {
     }
 
     /// Builds the node of triangles `a..b` (and below it); returns its index.
-    fn build_range(&mut self, hidden: &[HiddenTri], keys: &[u64], a: usize, b: usize) -> u32 {
+    fn build_range(
+        &mut self,
+        hidden: &[HiddenTri],
+        keys: &[u64],
+        oriented: &[bool],
+        a: usize,
+        b: usize,
+    ) -> u32 {
         let id = self.nodes.len() as u32;
         if b - a == 1 {
             let t = &hidden[a];
@@ -146,12 +201,16 @@ impl ClusterTree {
                 area: t.area,
                 axis: t.n,
                 cone: 0.0,
+                cos_cone: 1.0,
+                sin_cone: 0.0,
                 lambertian: matches!(t.material, Material::Lambertian { .. }),
+                oriented: oriented[a],
                 a: w * t.area,
                 m: w * t.area * t.n,
                 mm: sym_outer(t.n, w * t.area),
                 cov: second,
                 probe: c,
+                probe_n: t.n,
             });
             return id;
         }
@@ -174,15 +233,19 @@ impl ClusterTree {
             area: 0.0,
             axis: DVec3::Z,
             cone: PI,
+            cos_cone: -1.0,
+            sin_cone: 0.0,
             lambertian: false,
+            oriented: false,
             a: 0.0,
             m: DVec3::ZERO,
             mm: [0.0; 6],
             cov: [0.0; 6],
             probe: DVec3::ZERO,
+            probe_n: DVec3::Z,
         });
-        let l = self.build_range(hidden, keys, a, split);
-        let r = self.build_range(hidden, keys, split, b);
+        let l = self.build_range(hidden, keys, oriented, a, split);
+        let r = self.build_range(hidden, keys, oriented, split, b);
         let (nl, nr) = (&self.nodes[l as usize], &self.nodes[r as usize]);
         let area = nl.area + nr.area;
         let centroid = (nl.centroid * nl.area + nr.centroid * nr.area) / area;
@@ -196,12 +259,19 @@ impl ClusterTree {
         } else {
             (DVec3::Z, PI)
         };
-        let probe =
-            if (nl.probe - centroid).length_squared() <= (nr.probe - centroid).length_squared() {
-                nl.probe
-            } else {
-                nr.probe
-            };
+        // The children's probe nearer the centroid among those whose normal is within
+        // 45° of the axis (else the better aligned): a probe on a micro-facet turned away
+        // would be shadowed by its own neighbours.
+        let score = |n: &Node| {
+            let d2 = (n.probe - centroid).length_squared();
+            let aligned = n.probe_n.dot(axis) > std::f64::consts::FRAC_1_SQRT_2;
+            (!aligned, if aligned { d2 } else { -n.probe_n.dot(axis) })
+        };
+        let (probe, probe_n) = if score(nl) <= score(nr) {
+            (nl.probe, nl.probe_n)
+        } else {
+            (nr.probe, nr.probe_n)
+        };
         let node = Node {
             first: a as u32,
             left: l,
@@ -211,12 +281,16 @@ impl ClusterTree {
             area,
             axis,
             cone,
+            cos_cone: cone.cos(),
+            sin_cone: cone.sin(),
             lambertian: nl.lambertian && nr.lambertian,
+            oriented: nl.oriented && nr.oriented,
             a: nl.a + nr.a,
             m: nl.m + nr.m,
             mm: sym_add(nl.mm, nr.mm),
             cov: sym_add(nl.cov, nr.cov),
             probe,
+            probe_n,
         };
         self.nodes[id as usize] = node;
         id
@@ -267,7 +341,7 @@ impl Walk<'_, '_, '_> {
     fn node(&mut self, id: u32, probe_visible: Option<bool>) {
         let (tree, prep) = (self.tree, self.prep);
         let n = &tree.nodes[id as usize];
-        if let Some(weight) = self.accept(n) {
+        if let Some(weight) = self.accept(id, n) {
             let vis = prep.terms.visibility;
             let v = if !vis {
                 Some(true)
@@ -333,9 +407,9 @@ impl Walk<'_, '_, '_> {
     /// The node's (weight, mean path, kernel half-width) when it passes the geometric
     /// tests 1–3 of the module docs, else `None`.
     #[inline]
-    fn accept(&self, n: &Node) -> Option<(f64, f64, f64)> {
+    fn accept(&self, id: u32, n: &Node) -> Option<(f64, f64, f64)> {
         let prep = self.prep;
-        if !n.lambertian || n.cone >= FRAC_PI_2 {
+        if !n.lambertian {
             return None;
         }
         let pair = &self.ctx.pair;
@@ -359,13 +433,30 @@ impl Walk<'_, '_, '_> {
         let spread = |r: f64| (n.radius / r).min(1.0).asin();
         let al = n.axis.dot(wl).clamp(-1.0, 1.0).acos();
         let as_ = n.axis.dot(ws).clamp(-1.0, 1.0).acos();
-        let (el, es) = (n.cone + spread(rl), n.cone + spread(rs));
-        let sign = if al + el < FRAC_PI_2 && as_ + es < FRAC_PI_2 {
-            1.0
-        } else if al - el > FRAC_PI_2 && as_ - es > FRAC_PI_2 {
-            -1.0
-        } else {
-            return None;
+        let side = |el: f64, es: f64| {
+            if al + el < FRAC_PI_2 && as_ + es < FRAC_PI_2 {
+                Some(1.0)
+            } else if al - el > FRAC_PI_2 && as_ - es > FRAC_PI_2 {
+                Some(-1.0)
+            } else {
+                None
+            }
+        };
+        let t = &prep.terms;
+        let (sign, cull) = match side(n.cone + spread(rl), n.cone + spread(rs)) {
+            Some(sign) => (sign, false),
+            // The cone straddles but the axis does not: with a consistent winding the
+            // triangles turned away from l or s (relative to the axis' side) are the
+            // surface's far side, occluded by the near side; they are culled below.
+            None if n.oriented
+                && n.cone < PI
+                && t.object_cos_laser
+                && t.object_cos_sensor
+                && t.visibility =>
+            {
+                (side(spread(rl), spread(rs))?, true)
+            }
+            None => return None,
         };
         // Time footprint: path gradient g = −(ω_l + ω_s), variance gᵀ C g.
         let g = -(wl + ws);
@@ -374,8 +465,10 @@ impl Walk<'_, '_, '_> {
         if 2.0 * h > self.max_fp_m {
             return None;
         }
-        let t = &prep.terms;
         let obj = match (t.object_cos_laser, t.object_cos_sensor) {
+            (true, true) if cull => {
+                sym_form(&n.mm, wl, ws) - self.turned_away(id, sign * wl, sign * ws)
+            }
             (true, true) => sym_form(&n.mm, wl, ws),
             (true, false) => sign * n.m.dot(wl),
             (false, true) => sign * n.m.dot(ws),
@@ -391,5 +484,28 @@ impl Walk<'_, '_, '_> {
             * pick(t.falloff_laser, 1.0 / rl2)
             * pick(t.falloff_sensor, 1.0 / rs2);
         Some((w, prep.path(pair, c), h))
+    }
+
+    /// Σ (ρ/π) A (n·ω_l)(n·ω_s) over the triangles of node `id` that do not face both
+    /// ω_l and ω_s (n·ω ≤ 0 for either), found by descending only where a normal cone
+    /// straddles; the directions are the node's (constant), as in its M-form.
+    fn turned_away(&self, id: u32, wl: DVec3, ws: DVec3) -> f64 {
+        let n = &self.tree.nodes[id as usize];
+        let (cl, cs) = (n.axis.dot(wl), n.axis.dot(ws));
+        if n.left == NONE {
+            return if cl > 0.0 && cs > 0.0 {
+                0.0
+            } else {
+                sym_form(&n.mm, wl, ws)
+            };
+        }
+        let (cc, sc) = (n.cos_cone, n.sin_cone);
+        if within(cl, cc, sc) && within(cs, cc, sc) {
+            return 0.0;
+        }
+        if within(-cl, cc, sc) || within(-cs, cc, sc) {
+            return sym_form(&n.mm, wl, ws);
+        }
+        self.turned_away(n.left, wl, ws) + self.turned_away(n.right, wl, ws)
     }
 }

@@ -193,34 +193,50 @@ fn bunny_matches_the_subdivision_and_is_thread_count_independent() {
         return;
     };
     let reference = render(&reference_job, &quiet).expect("reference");
-    let method = Method::Hierarchical {
-        cluster_solid_angle_sr: 2e-3,
-        cluster_footprint_bins: 16.0,
-        max_solid_angle_sr: 1e-3,
-        max_footprint_bins: 8.0,
-    };
+    // (threshold, footprint, RMS, worst, rel. L2 tolerances, element reduction): the
+    // tight threshold's errors are geometric, O(Ω/π); the coarse one's are dominated by
+    // clusters straddling self-shadow edges, whose probes decide them whole
+    // (BENCHMARKS.md: 1.1 % RMS, 5.4 % worst, rel. L2 0.085 on 16 × 16).
+    let cases = [
+        (2e-3, 16.0, 0.005, 0.01, 0.03, 8),
+        (3e-2, 256.0, 0.03, 0.08, 0.15, 100),
+    ];
     let mut j = reference_job.clone();
-    j.settings.method = method;
-    let out = render(&j, &quiet).expect("hierarchical");
-    let (rms, worst) = per_point_errors(&out.transient, &reference.transient);
-    let l2 = rel_l2_rebinned(&out.transient, &reference.transient);
-    eprintln!(
-        "bunny 4x4: per-point RMS {:.3} %, worst {:.3} %, rel. L2 (8-bin) {l2:.4}; rays {} vs {}, \
-         elements {} vs {}",
-        100.0 * rms,
-        100.0 * worst,
-        out.stats.shadow_rays,
-        reference.stats.shadow_rays,
-        out.stats.paths,
-        reference.stats.paths
-    );
-    // Measured: RMS 0.11 %, worst 0.26 %, rel. L2 0.008 — of the order of Ω/π = 6e-4 for
-    // the geometry, plus the visibility probes' misses; the tolerances leave 4×.
-    assert!(rms < 0.005, "RMS per-point error {rms}");
-    assert!(worst < 0.01, "worst per-point error {worst}");
-    assert!(l2 < 0.03, "rel. L2 {l2}");
-    // 9.7× fewer elements than the subdivision (measured).
-    assert!(out.stats.paths * 8 < reference.stats.paths);
+    let mut out = None;
+    for (sa, fp, tol_rms, tol_worst, tol_l2, fewer) in cases {
+        j.settings.method = Method::Hierarchical {
+            cluster_solid_angle_sr: sa,
+            cluster_footprint_bins: fp,
+            max_solid_angle_sr: 1e-3,
+            max_footprint_bins: 8.0,
+        };
+        let o = render(&j, &quiet).expect("hierarchical");
+        let (rms, worst) = per_point_errors(&o.transient, &reference.transient);
+        let l2 = rel_l2_rebinned(&o.transient, &reference.transient);
+        eprintln!(
+            "bunny 4x4, {sa:e} sr: per-point RMS {:.3} %, worst {:.3} %, rel. L2 (8-bin) {l2:.4}; \
+             rays {} vs {}, elements {} vs {}",
+            100.0 * rms,
+            100.0 * worst,
+            o.stats.shadow_rays,
+            reference.stats.shadow_rays,
+            o.stats.paths,
+            reference.stats.paths
+        );
+        assert!(rms < tol_rms, "{sa:e} sr: RMS per-point error {rms}");
+        assert!(
+            worst < tol_worst,
+            "{sa:e} sr: worst per-point error {worst}"
+        );
+        assert!(l2 < tol_l2, "{sa:e} sr: rel. L2 {l2}");
+        assert!(
+            o.stats.paths * fewer < reference.stats.paths,
+            "{sa:e} sr: {} elements",
+            o.stats.paths
+        );
+        out = Some(o);
+    }
+    let out = out.expect("rendered");
     // Same bits at 1 thread.
     j.settings.threads = 1;
     let one = render(&j, &quiet).expect("1 thread");

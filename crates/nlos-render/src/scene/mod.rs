@@ -604,7 +604,7 @@ pub const DEFAULT_MAX_SOLID_ANGLE_SR: f64 = 1e-3;
 pub const DEFAULT_MAX_FOOTPRINT_BINS: f64 = 0.5;
 /// Default cluster thresholds of the hierarchical integrator (BENCHMARKS.md).
 pub const DEFAULT_CLUSTER_SOLID_ANGLE_SR: f64 = 2e-3;
-pub const DEFAULT_CLUSTER_FOOTPRINT_BINS: f64 = 16.0;
+pub const DEFAULT_CLUSTER_FOOTPRINT_BINS: f64 = 64.0;
 /// Default Monte Carlo settings.
 pub const DEFAULT_SAMPLES_PER_POINT: u64 = 4096;
 pub const DEFAULT_MAX_BOUNCES: u32 = 3;
