@@ -1,6 +1,7 @@
 //! The many-seed study of docs/diagnosis.md: every effect of the catalogue concealed
-//! with random parameters in the test scene (tests/common), pairs of effects, the
-//! measured CMU response, and same-model data; prints Markdown tables.
+//! with random parameters in the test scene (tests/common), pairs of effects, a pure
+//! wall tilt diagnosed with and without the geometry effects, and same-model data;
+//! prints Markdown tables.
 //!
 //! cargo run --release -p nlos-diagnose --example confusion -- [SEEDS]
 
@@ -9,7 +10,7 @@ mod common;
 
 use common::{nominal, with_counts};
 use nlos_diagnose::generate::{conceal, random_injections, random_params, Injection};
-use nlos_diagnose::{diagnose, Diagnosis, Effect, CATALOGUE};
+use nlos_diagnose::{diagnose, DiagnoseOptions, Diagnosis, Effect, CATALOGUE, GEOMETRY_EFFECTS};
 
 struct Row {
     label: String,
@@ -22,9 +23,18 @@ struct Row {
 }
 
 fn run(label: &str, inj: &[Injection], y: Vec<f64>, rows: &mut Vec<Row>) {
+    run_with(label, inj, y, &common::opts(200), rows)
+}
+
+fn run_with(
+    label: &str,
+    inj: &[Injection],
+    y: Vec<f64>,
+    opts: &DiagnoseOptions,
+    rows: &mut Vec<Row>,
+) {
     let p = with_counts(y);
-    let (d, _, _): (Diagnosis, _, _) =
-        diagnose(&p, &common::opts(200), &|_, _| {}).expect("diagnose");
+    let (d, _, _): (Diagnosis, _, _) = diagnose(&p, opts, &|_, _| {}).expect("diagnose");
     let row = match rows.iter_mut().position(|r| r.label == label) {
         Some(i) => &mut rows[i],
         None => {
@@ -70,7 +80,7 @@ fn main() {
         );
         for (i, &e) in CATALOGUE
             .iter()
-            .filter(|&&e| e != Effect::MeasuredResponse)
+            .filter(|&&e| e != Effect::MeasuredResponse && e.applicable(&nom.problem))
             .enumerate()
         {
             let inj = [Injection {
@@ -86,6 +96,11 @@ fn main() {
             (Effect::PileUp, Effect::PointDelay),
             (Effect::Afterpulsing, Effect::Gain),
             (Effect::TimingResponse, Effect::Afterpulsing),
+            (Effect::WallPose, Effect::Gain),
+            (Effect::WallPose, Effect::TimeZero),
+            (Effect::Occluder, Effect::Bias),
+            (Effect::NonLambertian, Effect::Gain),
+            (Effect::NonLambertian, Effect::TimingResponse),
         ];
         for (j, (a, b)) in pairs.into_iter().enumerate() {
             let inj =
@@ -93,12 +108,33 @@ fn main() {
             let y = conceal(&nom.problem, nom.scale, &inj, 4000 + seed);
             run(&format!("{}+{}", a.name(), b.name()), &inj, y, &mut rows);
         }
+        // A pure tilt (no offset), with the whole catalogue and with the sensor side only
+        // (what the diagnoser could name before the geometry effects).
+        let mut params = random_params(Effect::WallPose, &nom.problem, nom.scale, 5000 + seed, 0);
+        params[2] = 0.0;
+        let inj = [Injection {
+            effect: Effect::WallPose,
+            params,
+        }];
+        let y = conceal(&nom.problem, nom.scale, &inj, 6000 + seed);
+        run("wall_pose (tilt only)", &inj, y.clone(), &mut rows);
+        let mut sensor_side = common::opts(200);
+        sensor_side
+            .candidates
+            .retain(|e| !GEOMETRY_EFFECTS.contains(e));
+        run_with(
+            "wall_pose (tilt only), sensor-side catalogue",
+            &[],
+            y,
+            &sensor_side,
+            &mut rows,
+        );
         eprintln!("seed {seed} done, {:.0} s", t0.elapsed().as_secs_f64());
     }
     let cols: Vec<Effect> = CATALOGUE
         .iter()
         .copied()
-        .filter(|&e| e != Effect::MeasuredResponse)
+        .filter(|&e| e != Effect::MeasuredResponse && e.applicable(&nom.problem))
         .collect();
     println!("Seeds per row: {seeds}. Entries: how often each effect was accepted.\n");
     print!("| injected | exact | located | clean after |");
@@ -115,7 +151,7 @@ fn main() {
         let want: Vec<&str> = if r.label == "none" {
             vec![]
         } else {
-            r.label.split('+').collect()
+            r.label.split(' ').next().unwrap_or("").split('+').collect()
         };
         let exact = r
             .found
@@ -148,7 +184,7 @@ fn main() {
     println!("|---|---|---|---|---|---|");
     for r in rows
         .iter()
-        .filter(|r| !r.label.contains('+') && r.label != "none")
+        .filter(|r| !r.label.contains('+') && r.label != "none" && !r.label.contains(','))
     {
         let mut names: Vec<&str> = Vec::new();
         for e in &r.errs {

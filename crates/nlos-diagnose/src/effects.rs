@@ -5,7 +5,7 @@
 //! Eq. S18 (rendered once), applied per transient in the order light meets them:
 //!
 //! ```text
-//! μ₀(t) ─ geometry (wall pose, occluder, Phong lobe) ─ time zero + per-point delay ─ Γ gain ─ timing response ─ + bias ─ pile-up ─ afterpulsing ─ μ
+//! μ₀(t) ─ geometry (wall pose, occluder, Phong lobe, inter-reflection) ─ time zero + per-point delay ─ Γ gain ─ timing response ─ + bias ─ pile-up ─ afterpulsing ─ μ
 //! ```
 //!
 //! so a catalogue fit costs convolutions, never re-renders: the geometry effects
@@ -55,6 +55,9 @@ pub enum Effect {
     /// Non-Lambertian reflectance: a fraction w of the hidden surfaces' albedo is a
     /// Phong lobe of exponent n (f = (1−w)ρ/π + wρ(n+2)/(2π)·cosⁿ).
     NonLambertian,
+    /// Inter-reflection the simulation left out: the paths with two or more
+    /// hidden-surface bounces, a·(rendered higher-bounce part); a = 1 as rendered.
+    InterReflection,
 }
 
 /// How a parameter's natural value θ relates to the unconstrained fit variable u.
@@ -116,7 +119,7 @@ const fn spec(name: &'static str, unit: &'static str, transform: Transform) -> P
 }
 
 /// Every effect a diagnosis may add, in the order they are tried.
-pub const CATALOGUE: [Effect; 11] = [
+pub const CATALOGUE: [Effect; 12] = [
     Effect::TimeZero,
     Effect::PointDelay,
     Effect::Gain,
@@ -128,11 +131,16 @@ pub const CATALOGUE: [Effect; 11] = [
     Effect::WallPose,
     Effect::Occluder,
     Effect::NonLambertian,
+    Effect::InterReflection,
 ];
 
 /// The effects that need the components of [`crate::geometry::GeometryBasis`].
-pub const GEOMETRY_EFFECTS: [Effect; 3] =
-    [Effect::WallPose, Effect::Occluder, Effect::NonLambertian];
+pub const GEOMETRY_EFFECTS: [Effect; 4] = [
+    Effect::WallPose,
+    Effect::Occluder,
+    Effect::NonLambertian,
+    Effect::InterReflection,
+];
 
 impl Effect {
     pub fn name(self) -> &'static str {
@@ -149,6 +157,7 @@ impl Effect {
             Effect::WallPose => "wall_pose",
             Effect::Occluder => "occluder",
             Effect::NonLambertian => "non_lambertian",
+            Effect::InterReflection => "inter_reflection",
         }
     }
 
@@ -171,6 +180,7 @@ impl Effect {
             Effect::WallPose => "relay-wall pose error (tilt about the scan centre, offset)",
             Effect::Occluder => "missing visibility (an occluder the simulation left out)",
             Effect::NonLambertian => "non-Lambertian hidden surfaces (a Phong lobe)",
+            Effect::InterReflection => "inter-reflection (two or more hidden-surface bounces)",
         }
     }
 
@@ -211,6 +221,7 @@ impl Effect {
             spec("lobe_fraction", "", Logit { hi: 1.0 }),
             spec("exponent", "", Log),
         ];
+        const HIGHER: [ParamSpec; 1] = [spec("amplitude", "", Raw)];
         match self {
             Effect::Scale => &SCALE,
             Effect::TimeZero => &T0,
@@ -224,6 +235,7 @@ impl Effect {
             Effect::WallPose => &POSE,
             Effect::Occluder => &OCCLUDER,
             Effect::NonLambertian => &LOBE,
+            Effect::InterReflection => &HIGHER,
         }
     }
 
@@ -255,6 +267,7 @@ impl Effect {
                 .as_ref()
                 .map(|g| g.lobes.iter().map(|(e, _)| vec![0.1, *e]).collect())
                 .unwrap_or_default(),
+            Effect::InterReflection => vec![vec![0.0]],
         }
     }
 
@@ -268,6 +281,7 @@ impl Effect {
                 p.geometry.as_ref().is_some_and(|g| !g.cells.is_empty())
             }
             Effect::NonLambertian => p.geometry.as_ref().is_some_and(|g| !g.lobes.is_empty()),
+            Effect::InterReflection => p.geometry.as_ref().is_some_and(|g| g.higher.is_some()),
             _ => true,
         }
     }
@@ -293,6 +307,8 @@ struct Resolved {
     occluder: Option<[f64; 3]>,
     /// lobe fraction, exponent
     lobe: Option<(f64, f64)>,
+    /// amplitude of the higher bounces
+    higher: Option<f64>,
 }
 
 fn resolve(effects: &[Effect], theta: &[f64], bin_ps: f64) -> Resolved {
@@ -317,6 +333,7 @@ fn resolve(effects: &[Effect], theta: &[f64], bin_ps: f64) -> Resolved {
             Effect::WallPose => r.pose = Some([v[0], v[1], v[2]]),
             Effect::Occluder => r.occluder = Some([v[0], v[1], v[2]]),
             Effect::NonLambertian => r.lobe = Some((v[0], v[1])),
+            Effect::InterReflection => r.higher = Some(v[0]),
         }
     }
     r
@@ -473,6 +490,10 @@ pub fn predict(p: &Problem, effects: &[Effect], theta: &[f64]) -> Vec<f64> {
                     for ((v, l), d) in row.iter_mut().zip(&lobe).zip(diffuse) {
                         *v += w * (l - d);
                     }
+                }
+                if let (Some(a), Some(h)) = (r.higher, &g.higher) {
+                    let h = &h[k * bins..(k + 1) * bins];
+                    row.iter_mut().zip(h).for_each(|(v, h)| *v += a * h);
                 }
                 row.iter_mut().for_each(|v| *v = v.max(0.0));
             }

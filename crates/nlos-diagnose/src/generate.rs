@@ -110,6 +110,7 @@ pub fn random_params(effect: Effect, p: &Problem, scale: f64, seed: u64, id: u64
             ]
         }
         Effect::NonLambertian => vec![u(0.1, 0.4), u(5f64.ln(), 50f64.ln()).exp()],
+        Effect::InterReflection => vec![u(0.5, 1.5)],
     }
 }
 

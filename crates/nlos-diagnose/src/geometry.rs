@@ -12,6 +12,10 @@
 //!   is linear in (kd, ks), so a hidden surface of lobe fraction w renders exactly as
 //!   (1 − w)·diffuse + w·lobe(n); between the rendered exponents the lobe is interpolated
 //!   linearly in ln n.
+//! * **higher bounces** (optional): the Monte Carlo renderer with inter-reflection on
+//!   reports the single-hidden-bounce (three-bounce) part separately; the rest, paths
+//!   with two or more hidden-surface bounces, is a component of its own, rendered once
+//!   with a fixed seed and put through the nominal sensor.
 //!
 //! On the cells:
 //!
@@ -105,6 +109,9 @@ pub struct BasisOptions {
     pub cell_size_m: f64,
     /// Phong exponents at which the lobe component is rendered (ascending; empty: none).
     pub lobe_exponents: Vec<f64>,
+    /// Monte Carlo samples per scan point for the higher-bounce component (`None`: not
+    /// rendered); up to three hidden-surface bounces.
+    pub interreflection_samples: Option<u64>,
 }
 
 impl Default for BasisOptions {
@@ -112,6 +119,7 @@ impl Default for BasisOptions {
         Self {
             cell_size_m: 0.1,
             lobe_exponents: vec![4.0, 8.0, 16.0, 32.0, 64.0],
+            interreflection_samples: None,
         }
     }
 }
@@ -141,6 +149,8 @@ pub struct GeometryBasis {
     pub diffuse: Vec<f64>,
     /// (Phong exponent, lobe-only expectation) in ascending exponent.
     pub lobes: Vec<(f64, Vec<f64>)>,
+    /// Expected counts of the paths with two or more hidden-surface bounces.
+    pub higher: Option<Vec<f64>>,
 }
 
 fn render_rows(job: &RenderJob) -> Result<Vec<f64>, DiagnoseError> {
@@ -274,6 +284,31 @@ impl GeometryBasis {
             }
             lobes.push((e, render_rows(&lj)?));
         }
+        let higher = match opts.interreflection_samples {
+            Some(spp) => {
+                let mut mj = quiet.clone();
+                mj.settings.method = nlos_render::Method::MonteCarlo {
+                    samples_per_point: spp.max(1),
+                    max_bounces: 3,
+                };
+                mj.settings.terms.interreflection = true;
+                let out = nlos_render::render(&mj, &|_, _| {})
+                    .map_err(|e| bad(format!("the inter-reflection render failed: {e}")))?;
+                let three = out
+                    .three_bounce
+                    .ok_or_else(|| bad("the renderer reported no three-bounce part".into()))?;
+                let mut rows: Vec<f32> = out
+                    .transient
+                    .data
+                    .iter()
+                    .zip(&three.data)
+                    .map(|(a, b)| a - b)
+                    .collect();
+                quiet.sensor.apply_expected_rows(&mut rows, &time);
+                Some(rows.iter().map(|&v| v as f64).collect())
+            }
+            None => None,
+        };
         let gamma_from_geometry =
             matches!(job.gamma, Gamma::FromGeometry { .. }) && job.settings.terms.gamma_variation;
         Ok(Self {
@@ -293,6 +328,7 @@ impl GeometryBasis {
             cells,
             diffuse,
             lobes,
+            higher,
         })
     }
 
@@ -419,6 +455,7 @@ impl GeometryBasis {
         });
         out.diffuse = take(&self.diffuse);
         out.lobes.iter_mut().for_each(|(_, v)| *v = take(v));
+        out.higher = self.higher.as_deref().map(take);
         out
     }
 
@@ -444,6 +481,7 @@ impl GeometryBasis {
         });
         out.diffuse = re(&self.diffuse);
         out.lobes.iter_mut().for_each(|(_, v)| *v = re(v));
+        out.higher = self.higher.as_deref().map(re);
         out
     }
 }

@@ -79,7 +79,8 @@ pub struct Problem {
     /// [`Effect::MeasuredResponse`].
     pub response: Option<(i64, Vec<f64>)>,
     /// Components of the nominal scene for the geometry effects
-    /// ([`Effect::WallPose`], [`Effect::Occluder`], [`Effect::NonLambertian`]).
+    /// ([`Effect::WallPose`], [`Effect::Occluder`], [`Effect::NonLambertian`],
+    /// [`Effect::InterReflection`]).
     pub geometry: Option<std::sync::Arc<GeometryBasis>>,
 }
 
@@ -192,7 +193,10 @@ impl Problem {
             && g.bins == self.bins
             && g.diffuse.len() == self.n * self.bins
             && g.cells.iter().all(|c| c.mu.len() == self.n * self.bins)
-            && g.lobes.iter().all(|(_, l)| l.len() == self.n * self.bins);
+            && g.lobes.iter().all(|(_, l)| l.len() == self.n * self.bins)
+            && g.higher
+                .as_ref()
+                .is_none_or(|h| h.len() == self.n * self.bins);
         if !sizes_ok || (g.bin_ps - self.bin_ps).abs() > 1e-6 * self.bin_ps {
             return Err(DiagnoseError::InvalidInput {
                 what: "geometry basis",

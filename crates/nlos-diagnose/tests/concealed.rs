@@ -72,7 +72,7 @@ fn each_effect_alone_is_located_named_fitted_and_explained() {
     let nom = nominal();
     for (i, &e) in CATALOGUE
         .iter()
-        .filter(|&&e| e != Effect::MeasuredResponse)
+        .filter(|&&e| e != Effect::MeasuredResponse && e.applicable(&nom.problem))
         .enumerate()
     {
         for seed in 0..2u64 {
@@ -199,4 +199,43 @@ fn wall_tilt_and_sensor_gradients_separate() {
     assert_eq!(named, vec![Effect::Gain, Effect::WallPose]);
     check_params(&d, &inj);
     check_chi2(&d);
+}
+
+/// Inter-reflection on the corner scene (the two-square scene of the other tests has
+/// almost none: 2·10⁻⁵ of its signal): the higher-bounce part the single-bounce
+/// simulation left out is named and its amplitude fitted, over seeds.
+#[test]
+fn inter_reflection_in_a_corner_is_named_and_fitted() {
+    let nom = common::corner();
+    let g = nom.problem.geometry.as_ref().expect("basis");
+    let higher: f64 = g.higher.as_ref().expect("higher bounces").iter().sum();
+    let single: f64 = g.diffuse.iter().sum();
+    eprintln!(
+        "corner: higher bounces {:.2} % of the single bounce",
+        100.0 * higher / single
+    );
+    for seed in 0..2u64 {
+        let e = Effect::InterReflection;
+        let inj = [Injection {
+            effect: e,
+            params: random_params(e, &nom.problem, nom.scale, 70 + seed, 0),
+        }];
+        let mut p = nom.problem.clone();
+        p.y = conceal(&nom.problem, nom.scale, &inj, 700 + seed);
+        let (d, _, _) = diagnose(&p, &common::opts(100), &|_, _| {}).expect("diagnose");
+        let named: Vec<Effect> = d.found.iter().map(|f| f.effect).collect();
+        eprintln!(
+            "inter_reflection {:?} seed {seed}: found {named:?} {:?}, χ²/dof {:.4} → {:.4}",
+            inj[0].params,
+            d.found
+                .iter()
+                .map(|f| f.params[0].value)
+                .collect::<Vec<_>>(),
+            d.nuisance.chi2_per_dof,
+            d.final_fit.chi2_per_dof
+        );
+        assert_eq!(named, vec![e], "seed {seed}");
+        check_params(&d, &inj);
+        check_chi2(&d);
+    }
 }

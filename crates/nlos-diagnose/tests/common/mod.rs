@@ -21,6 +21,26 @@ pub const SCENE: &str = r#"{
   "render": {"threads": 2}
 }"#;
 
+/// A corner for inter-reflection: a 30 cm Lambertian square 0.6 m in front of the wall
+/// facing it and a second one at right angles along its +x edge, open towards the wall
+/// (the paths wall → one square → the other → wall); the same scan, time axis and
+/// sensor as [`SCENE`].
+pub const CORNER_SCENE: &str = r#"{
+  "wall": {"center": [0, 0, 0], "normal": [0, 0, 1], "u_axis": [1, 0, 0], "size_m": [2, 2], "albedo": 1},
+  "capture": {"mode": "confocal", "laser_origin": [1.5, 0, 0.5], "sensor_origin": [1.5, 0, 0.5],
+              "scan": {"type": "grid", "n": [8, 8], "size_m": [0.8, 0.8]}},
+  "time": {"bins": 256, "bin_width": {"ps": 16}, "start": {"ps": 2800}, "path_timing": "exclude_device_legs"},
+  "hidden": [
+    {"name": "back", "shape": {"type": "rectangle", "size_m": [0.3, 0.3]}, "translation": [0, 0, 0.6],
+     "material": {"type": "lambertian", "albedo": 1}},
+    {"name": "side", "shape": {"type": "rectangle", "size_m": [0.3, 0.3]},
+     "rotation": {"axis": [0, 1, 0], "angle_deg": 90}, "translation": [0.15, 0, 0.45],
+     "material": {"type": "lambertian", "albedo": 1}}
+  ],
+  "sensor": {"jitter": {"sigma_ps": 24}},
+  "render": {"threads": 2}
+}"#;
+
 /// Photon counts in the brightest transient of the concealed captures.
 pub const PHOTONS_MAX_POINT: f64 = 20_000.0;
 
@@ -40,6 +60,37 @@ pub fn nominal() -> &'static Nominal {
             .expect("test scene parses");
         let out = nlos_render::render(&job, &|_, _| {}).expect("render");
         let basis = GeometryBasis::render(&job, &BasisOptions::default()).expect("basis");
+        let problem = Problem::from_captures(&out.expected, &out.expected)
+            .and_then(|p| p.with_geometry(basis))
+            .expect("problem");
+        let max_row = problem
+            .base
+            .chunks_exact(problem.bins)
+            .map(|r| r.iter().sum::<f64>())
+            .fold(0.0, f64::max);
+        Nominal {
+            scale: PHOTONS_MAX_POINT / max_row,
+            problem,
+            job,
+        }
+    })
+}
+
+/// The corner scene's single-bounce render as the nominal, with the higher-bounce part
+/// (Monte Carlo, 16384 samples per point, seed 0) and cells of at most 25 cm as the
+/// geometry components (no Phong lobes).
+pub fn corner() -> &'static Nominal {
+    static N: OnceLock<Nominal> = OnceLock::new();
+    N.get_or_init(|| {
+        let job = nlos_render::scene::parse_scene(CORNER_SCENE, std::path::Path::new("."))
+            .expect("corner scene parses");
+        let out = nlos_render::render(&job, &|_, _| {}).expect("render");
+        let opts = BasisOptions {
+            cell_size_m: 0.25,
+            lobe_exponents: vec![],
+            interreflection_samples: Some(16384),
+        };
+        let basis = GeometryBasis::render(&job, &opts).expect("basis");
         let problem = Problem::from_captures(&out.expected, &out.expected)
             .and_then(|p| p.with_geometry(basis))
             .expect("problem");
