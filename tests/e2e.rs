@@ -958,6 +958,78 @@ fn bad_capture_files_fail_clearly() {
     assert!(files_in(dir.path()).is_empty());
 }
 
+/// `nlos diagnose --geometry`: hidden surfaces with 30 % of their albedo in a Phong
+/// lobe of exponent 16 against the Lambertian nominal: the lobe is named and fitted from
+/// the geometry components, and the refit reaches χ²/dof ≈ 1.
+#[test]
+fn diagnose_geometry_finds_the_phong_lobe_the_simulation_left_out() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let scenes = root().join("scenes");
+    let m = dir.path().join("m.h5");
+    let out = render_scene(scenes.join("diagnose_demo_phong.json"), &m);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rep = dir.path().join("rep");
+    let out = nlos()
+        .args([
+            "--quiet",
+            "diagnose",
+            "--geometry",
+            "--bootstrap",
+            "100",
+            "--scene",
+        ])
+        .arg(scenes.join("diagnose_demo.json"))
+        .arg("--measured")
+        .arg(dir.path().join("m.counts.h5"))
+        .arg("-o")
+        .arg(&rep)
+        .output()
+        .expect("run nlos");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let j: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(rep.join("diagnosis.json")).expect("diagnosis.json"),
+    )
+    .expect("diagnosis.json is JSON");
+    let d = &j["diagnosis"];
+    let found = d["found"].as_array().expect("found");
+    assert_eq!(found.len(), 1, "{found:?}");
+    assert_eq!(found[0]["effect"], "non_lambertian");
+    for (i, truth) in [(0, 0.3), (1, 16.0)] {
+        let (v, s) = (
+            found[0]["params"][i]["value"].as_f64().expect("value"),
+            found[0]["params"][i]["std_err"].as_f64().expect("std_err"),
+        );
+        assert!(
+            (v - truth).abs() < 5.0 * s,
+            "parameter {i}: {v} ± {s}, truth {truth}"
+        );
+    }
+    let c = d["final_fit"]["chi2_per_dof"].as_f64().expect("chi2");
+    assert!((c - 1.0).abs() < 0.06, "χ²/dof {c}");
+    // --geometry needs the scene it decomposes.
+    let out = nlos()
+        .args(["--quiet", "diagnose", "--geometry", "--nominal"])
+        .arg(dir.path().join("m.h5"))
+        .arg("--measured")
+        .arg(dir.path().join("m.counts.h5"))
+        .arg("-o")
+        .arg(dir.path().join("rep2"))
+        .output()
+        .expect("run nlos");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--geometry needs --scene"), "{err}");
+    assert!(!dir.path().join("rep2").exists());
+}
+
 /// `nlos diagnose`: the demo measurement (the nominal scene plus a 0.5 counts/bin
 /// background and Poisson noise, rendered by `nlos render`) against the nominal scene:
 /// the bias is located, named and fitted, the refit reaches χ²/dof ≈ 1, and the report

@@ -185,8 +185,13 @@ fn split(t: [DVec3; 3], max_edge: f64, out: &mut Vec<[DVec3; 3]>) {
 
 impl GeometryBasis {
     /// Renders the components of `job` (its own sensor without bias and Poisson draws).
-    /// Costs one render per cell and per lobe exponent.
-    pub fn render(job: &RenderJob, opts: &BasisOptions) -> Result<Self, DiagnoseError> {
+    /// Costs one render per cell and per lobe exponent (plus the diffuse one and the
+    /// Monte Carlo one); `progress(done, total)` counts them.
+    pub fn render(
+        job: &RenderJob,
+        opts: &BasisOptions,
+        progress: &(dyn Fn(u64, u64) + Sync),
+    ) -> Result<Self, DiagnoseError> {
         let bad = |detail: String| DiagnoseError::InvalidInput {
             what: "geometry basis",
             detail,
@@ -233,11 +238,24 @@ impl GeometryBasis {
         }
         let v_axis = normal.cross(u_axis);
         let mut cells = Vec::new();
+        let mut pieces = Vec::new();
         for (i, t) in hidden {
-            let mut pieces = Vec::new();
             let d = |v: glam::Vec3| v.as_dvec3();
-            split([d(t[0]), d(t[1]), d(t[2])], opts.cell_size_m, &mut pieces);
-            for q in pieces {
+            let mut own = Vec::new();
+            split([d(t[0]), d(t[1]), d(t[2])], opts.cell_size_m, &mut own);
+            pieces.extend(own.into_iter().map(|q| (i, q)));
+        }
+        let total = (pieces.len()
+            + 1
+            + opts.lobe_exponents.len()
+            + opts.interreflection_samples.is_some() as usize) as u64;
+        let mut done = 0u64;
+        let mut tick = || {
+            done += 1;
+            progress(done, total);
+        };
+        {
+            for (i, q) in pieces {
                 let cr = (q[1] - q[0]).cross(q[2] - q[0]);
                 let area = 0.5 * cr.length();
                 if area <= 0.0 {
@@ -252,6 +270,7 @@ impl GeometryBasis {
                 let centroid = (q[0] + q[1] + q[2]) / 3.0;
                 let rel = centroid - centre;
                 let mu = render_rows(&cj)?;
+                tick();
                 cells.push(Cell {
                     support: supports(&mu, time.bins),
                     centroid,
@@ -263,6 +282,7 @@ impl GeometryBasis {
             }
         }
         let diffuse = render_rows(&quiet)?;
+        tick();
         let mut lobes = Vec::new();
         let mut exps = opts.lobe_exponents.clone();
         exps.sort_by(f64::total_cmp);
@@ -283,6 +303,7 @@ impl GeometryBasis {
                 };
             }
             lobes.push((e, render_rows(&lj)?));
+            tick();
         }
         let higher = match opts.interreflection_samples {
             Some(spp) => {
@@ -305,6 +326,7 @@ impl GeometryBasis {
                     .map(|(a, b)| a - b)
                     .collect();
                 quiet.sensor.apply_expected_rows(&mut rows, &time);
+                tick();
                 Some(rows.iter().map(|&v| v as f64).collect())
             }
             None => None,

@@ -5,7 +5,10 @@ use crate::output::Staging;
 use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use nlos_core::{Capture, TimeAxis, M_PER_PS};
-use nlos_diagnose::{diagnose, DiagnoseOptions, Diagnosis, Effect, Fit, LocateOptions, Problem};
+use nlos_diagnose::{
+    diagnose, BasisOptions, DiagnoseOptions, Diagnosis, Effect, Fit, GeometryBasis, LocateOptions,
+    Problem,
+};
 use nlos_io::image::{steady_image, upscale, write_png, xt_image, PngOptions, Scale};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -38,6 +41,18 @@ pub struct Args {
     /// Fit time zero with the scale before locating.
     #[arg(long)]
     fit_time_zero: bool,
+    /// Also render the scene's geometry components (hidden-surface cells, Phong lobes),
+    /// so that a relay-wall pose error, an occluder and a Phong lobe are candidates
+    /// (one render per cell; needs --scene).
+    #[arg(long)]
+    geometry: bool,
+    /// Longest edge of a hidden-surface cell of --geometry (m).
+    #[arg(long, default_value_t = 0.1)]
+    cell_size: f64,
+    /// With --geometry: Monte Carlo samples per point of the higher-bounce
+    /// (inter-reflection) component, which makes inter-reflection a candidate.
+    #[arg(long)]
+    interreflection_samples: Option<u64>,
     /// Family-wise false-alarm rate of the located regions.
     #[arg(long, default_value_t = 0.01)]
     alpha: f64,
@@ -370,6 +385,9 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             args.bootstrap
         );
     }
+    if args.geometry && args.scene.is_none() {
+        bail!("--geometry needs --scene: it renders components of the scene itself");
+    }
     let mut measured = nlos_io::load_any(&args.measured)?;
     let raw = measured.clone();
     let mut cal = None;
@@ -380,6 +398,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         })?;
         cal = Some(loaded);
     }
+    let mut basis = None;
     let (nominal, sim_name) = match (&args.scene, &args.nominal) {
         (Some(scene), _) => {
             let job = crate::calibration::load_job(scene, args.calibration.as_deref(), quiet)?;
@@ -388,6 +407,19 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             let out = nlos_render::render(&job, &cb)
                 .with_context(|| format!("rendering {}", scene.display()))?;
             bar.finish();
+            if args.geometry {
+                let opts = BasisOptions {
+                    cell_size_m: args.cell_size,
+                    interreflection_samples: args.interreflection_samples,
+                    ..Default::default()
+                };
+                let bar = Progress::new("geometry components", quiet);
+                let cb = bar.callback();
+                let b = GeometryBasis::render(&job, &opts, &cb)
+                    .with_context(|| format!("--geometry on {}", scene.display()))?;
+                bar.finish();
+                basis = Some(b.rebinned(&job.setup.time, &measured.time));
+            }
             (out.expected, scene.display().to_string())
         }
         (None, Some(n)) => {
@@ -408,6 +440,9 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     };
     let mut p = Problem::from_captures(&nominal, &measured)
         .with_context(|| format!("{sim_name} against {}", args.measured.display()))?;
+    if let Some(b) = basis {
+        p = p.with_geometry(b).context("--geometry")?;
+    }
     if let Some(b) = &args.bins {
         let [a, z] = b.as_slice() else {
             bail!("--bins: expected FIRST,LAST, got {b:?}");

@@ -59,7 +59,8 @@ pub fn nominal() -> &'static Nominal {
         let job = nlos_render::scene::parse_scene(SCENE, std::path::Path::new("."))
             .expect("test scene parses");
         let out = nlos_render::render(&job, &|_, _| {}).expect("render");
-        let basis = GeometryBasis::render(&job, &BasisOptions::default()).expect("basis");
+        let basis =
+            GeometryBasis::render(&job, &BasisOptions::default(), &|_, _| {}).expect("basis");
         let problem = Problem::from_captures(&out.expected, &out.expected)
             .and_then(|p| p.with_geometry(basis))
             .expect("problem");
@@ -90,7 +91,7 @@ pub fn corner() -> &'static Nominal {
             lobe_exponents: vec![],
             interreflection_samples: Some(16384),
         };
-        let basis = GeometryBasis::render(&job, &opts).expect("basis");
+        let basis = GeometryBasis::render(&job, &opts, &|_, _| {}).expect("basis");
         let problem = Problem::from_captures(&out.expected, &out.expected)
             .and_then(|p| p.with_geometry(basis))
             .expect("problem");
