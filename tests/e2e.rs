@@ -958,15 +958,13 @@ fn bad_capture_files_fail_clearly() {
     assert!(files_in(dir.path()).is_empty());
 }
 
-/// `nlos diagnose --geometry`: hidden surfaces with 30 % of their albedo in a Phong
-/// lobe of exponent 16 against the Lambertian nominal: the lobe is named and fitted from
-/// the geometry components, and the refit reaches χ²/dof ≈ 1.
-#[test]
-fn diagnose_geometry_finds_the_phong_lobe_the_simulation_left_out() {
+/// Renders `scenes/<measured>` with `nlos render` and diagnoses its counts against
+/// `scenes/diagnose_demo.json` (100 bootstrap draws, `extra` arguments) into `rep/`.
+fn diagnose_demo(measured: &str, extra: &[&str]) -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().expect("temp dir");
     let scenes = root().join("scenes");
     let m = dir.path().join("m.h5");
-    let out = render_scene(scenes.join("diagnose_demo_phong.json"), &m);
+    let out = render_scene(scenes.join(measured), &m);
     assert!(
         out.status.success(),
         "{}",
@@ -974,14 +972,9 @@ fn diagnose_geometry_finds_the_phong_lobe_the_simulation_left_out() {
     );
     let rep = dir.path().join("rep");
     let out = nlos()
-        .args([
-            "--quiet",
-            "diagnose",
-            "--geometry",
-            "--bootstrap",
-            "100",
-            "--scene",
-        ])
+        .args(["--quiet", "diagnose", "--bootstrap", "100"])
+        .args(extra)
+        .arg("--scene")
         .arg(scenes.join("diagnose_demo.json"))
         .arg("--measured")
         .arg(dir.path().join("m.counts.h5"))
@@ -994,6 +987,15 @@ fn diagnose_geometry_finds_the_phong_lobe_the_simulation_left_out() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    (dir, rep)
+}
+
+/// `nlos diagnose --geometry`: hidden surfaces with 30 % of their albedo in a Phong
+/// lobe of exponent 16 against the Lambertian nominal: the lobe is named and fitted from
+/// the geometry components, and the refit reaches χ²/dof ≈ 1.
+#[test]
+fn diagnose_geometry_finds_the_phong_lobe_the_simulation_left_out() {
+    let (dir, rep) = diagnose_demo("diagnose_demo_phong.json", &["--geometry"]);
     let j: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(rep.join("diagnosis.json")).expect("diagnosis.json"),
     )
@@ -1036,30 +1038,8 @@ fn diagnose_geometry_finds_the_phong_lobe_the_simulation_left_out() {
 /// is complete. A capture of another scan is refused with no report left behind.
 #[test]
 fn diagnose_finds_the_background_the_simulation_left_out() {
-    let dir = tempfile::tempdir().expect("temp dir");
+    let (dir, rep) = diagnose_demo("diagnose_demo_measured.json", &[]);
     let scenes = root().join("scenes");
-    let m = dir.path().join("m.h5");
-    let out = render_scene(scenes.join("diagnose_demo_measured.json"), &m);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let rep = dir.path().join("rep");
-    let out = nlos()
-        .args(["--quiet", "diagnose", "--bootstrap", "100", "--scene"])
-        .arg(scenes.join("diagnose_demo.json"))
-        .arg("--measured")
-        .arg(dir.path().join("m.counts.h5"))
-        .arg("-o")
-        .arg(&rep)
-        .output()
-        .expect("run nlos");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     assert_eq!(
         files_in(&rep),
         [

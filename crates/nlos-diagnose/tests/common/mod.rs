@@ -53,28 +53,39 @@ pub struct Nominal {
     pub scale: f64,
 }
 
+/// Renders `scene` (the nominal) and its geometry components; the scale puts
+/// PHOTONS_MAX_POINT counts into the brightest transient. Prints the components' cost.
+fn build(scene: &str, opts: &BasisOptions) -> Nominal {
+    let job = nlos_render::scene::parse_scene(scene, std::path::Path::new("."))
+        .expect("test scene parses");
+    let out = nlos_render::render(&job, &|_, _| {}).expect("render");
+    let t = std::time::Instant::now();
+    let basis = GeometryBasis::render(&job, opts, &|_, _| {}).expect("basis");
+    eprintln!(
+        "geometry components: {} cells, {} lobes, higher bounces {}: {:.1} s",
+        basis.cells.len(),
+        basis.lobes.len(),
+        basis.higher.is_some(),
+        t.elapsed().as_secs_f64()
+    );
+    let problem = Problem::from_captures(&out.expected, &out.expected)
+        .and_then(|p| p.with_geometry(basis))
+        .expect("problem");
+    let max_row = problem
+        .base
+        .chunks_exact(problem.bins)
+        .map(|r| r.iter().sum::<f64>())
+        .fold(0.0, f64::max);
+    Nominal {
+        scale: PHOTONS_MAX_POINT / max_row,
+        problem,
+        job,
+    }
+}
+
 pub fn nominal() -> &'static Nominal {
     static N: OnceLock<Nominal> = OnceLock::new();
-    N.get_or_init(|| {
-        let job = nlos_render::scene::parse_scene(SCENE, std::path::Path::new("."))
-            .expect("test scene parses");
-        let out = nlos_render::render(&job, &|_, _| {}).expect("render");
-        let basis =
-            GeometryBasis::render(&job, &BasisOptions::default(), &|_, _| {}).expect("basis");
-        let problem = Problem::from_captures(&out.expected, &out.expected)
-            .and_then(|p| p.with_geometry(basis))
-            .expect("problem");
-        let max_row = problem
-            .base
-            .chunks_exact(problem.bins)
-            .map(|r| r.iter().sum::<f64>())
-            .fold(0.0, f64::max);
-        Nominal {
-            scale: PHOTONS_MAX_POINT / max_row,
-            problem,
-            job,
-        }
-    })
+    N.get_or_init(|| build(SCENE, &BasisOptions::default()))
 }
 
 /// The corner scene's single-bounce render as the nominal, with the higher-bounce part
@@ -83,28 +94,12 @@ pub fn nominal() -> &'static Nominal {
 pub fn corner() -> &'static Nominal {
     static N: OnceLock<Nominal> = OnceLock::new();
     N.get_or_init(|| {
-        let job = nlos_render::scene::parse_scene(CORNER_SCENE, std::path::Path::new("."))
-            .expect("corner scene parses");
-        let out = nlos_render::render(&job, &|_, _| {}).expect("render");
         let opts = BasisOptions {
             cell_size_m: 0.25,
             lobe_exponents: vec![],
             interreflection_samples: Some(16384),
         };
-        let basis = GeometryBasis::render(&job, &opts, &|_, _| {}).expect("basis");
-        let problem = Problem::from_captures(&out.expected, &out.expected)
-            .and_then(|p| p.with_geometry(basis))
-            .expect("problem");
-        let max_row = problem
-            .base
-            .chunks_exact(problem.bins)
-            .map(|r| r.iter().sum::<f64>())
-            .fold(0.0, f64::max);
-        Nominal {
-            scale: PHOTONS_MAX_POINT / max_row,
-            problem,
-            job,
-        }
+        build(CORNER_SCENE, &opts)
     })
 }
 
