@@ -198,7 +198,7 @@ fn bad_output_name_and_missing_scene_are_errors() {
         .args(["--sampling", "stratified", "-o"])
         .arg(dir.path().join("x.h5"))
         .output()
-        .unwrap();
+        .expect("nlos runs");
     let err = String::from_utf8_lossy(&st.stderr);
     assert!(!st.status.success() && err.contains("monte_carlo"), "{err}");
     assert!(files_in(dir.path()).is_empty());

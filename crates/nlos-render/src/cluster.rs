@@ -144,14 +144,30 @@ fn winding_consistent(hidden: &[HiddenTri]) -> Vec<bool> {
         .collect()
 }
 
+/// What the culling walk ([`Walk::turned_away`]) reads of a node, packed apart from the
+/// rest (a third of a [`Node`]'s bytes: the walk is memory-bound).
+#[derive(Debug, Clone, Copy)]
+struct CullNode {
+    axis: DVec3,
+    cos_cone: f64,
+    sin_cone: f64,
+    mm: Sym,
+    left: u32,
+    right: u32,
+}
+
 /// The cluster hierarchy over a scene's hidden triangles (built once per render).
 pub(crate) struct ClusterTree {
     nodes: Vec<Node>,
+    cull: Vec<CullNode>,
 }
 
 impl ClusterTree {
     pub fn build(hidden: &[HiddenTri]) -> Self {
-        let mut tree = ClusterTree { nodes: Vec::new() };
+        let mut tree = ClusterTree {
+            nodes: Vec::new(),
+            cull: Vec::new(),
+        };
         if hidden.is_empty() {
             return tree;
         }
@@ -165,6 +181,18 @@ impl ClusterTree {
             let cc = sym_outer(n.centroid, n.area);
             n.cov = std::array::from_fn(|i| (n.cov[i] - cc[i]) / n.area);
         }
+        tree.cull = tree
+            .nodes
+            .iter()
+            .map(|n| CullNode {
+                axis: n.axis,
+                cos_cone: n.cos_cone,
+                sin_cone: n.sin_cone,
+                mm: n.mm,
+                left: n.left,
+                right: n.right,
+            })
+            .collect();
         tree
     }
 
@@ -490,7 +518,7 @@ impl Walk<'_, '_, '_> {
     /// ω_l and ω_s (n·ω ≤ 0 for either), found by descending only where a normal cone
     /// straddles; the directions are the node's (constant), as in its M-form.
     fn turned_away(&self, id: u32, wl: DVec3, ws: DVec3) -> f64 {
-        let n = &self.tree.nodes[id as usize];
+        let n = &self.tree.cull[id as usize];
         let (cl, cs) = (n.axis.dot(wl), n.axis.dot(ws));
         if n.left == NONE {
             return if cl > 0.0 && cs > 0.0 {
