@@ -257,6 +257,45 @@ fn convert_writes_the_real_lct_capture_as_ytal_hdf5() {
 }
 
 #[test]
+fn reconstruct_lambda_is_a_number_or_auto_and_auto_needs_counts() {
+    // `--lambda auto` (Poisson-TV's default) splits photon counts; a noise-free render
+    // holds expected counts, so it is refused with the reason and no output is left.
+    let dir = tempfile::tempdir().unwrap();
+    let cap = dir.path().join("patch.h5");
+    let st = render_scene(root().join("scenes/patch.json"), &cap);
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    for (lambda, want) in [
+        (Some("soon"), "expected `auto` or a number >= 0"),
+        (Some("-1"), "expected `auto` or a number >= 0"),
+        (Some("auto"), "not all non-negative integers"),
+        (None, "not all non-negative integers"),
+    ] {
+        let out = dir.path().join("vol.h5");
+        let mut cmd = nlos();
+        cmd.args(["--quiet", "reconstruct"]).arg(&cap).args([
+            "--method",
+            "poisson-tv",
+            "--resolution",
+            "4,4,8",
+            "-o",
+        ]);
+        cmd.arg(&out);
+        if let Some(l) = lambda {
+            cmd.arg(format!("--lambda={l}"));
+        }
+        let st = cmd.output().unwrap();
+        let err = String::from_utf8_lossy(&st.stderr);
+        assert!(!st.status.success(), "{lambda:?}: succeeded");
+        assert!(err.contains(want), "{lambda:?}: {err}");
+        assert!(!out.exists(), "{lambda:?}: output left behind");
+    }
+}
+
+#[test]
 fn reconstruct_finds_the_rendered_patch_at_its_depth() {
     let dir = tempfile::tempdir().unwrap();
     let cap = dir.path().join("patch.h5");

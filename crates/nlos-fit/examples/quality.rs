@@ -27,7 +27,7 @@
 
 use nlos_core::sensor::SensorModel;
 use nlos_core::{Capture, DVec3, JitterModel};
-use nlos_fit::{reconstruct, Method, ReconParams, Volume, VolumeBox};
+use nlos_fit::{reconstruct_with_report, LambdaRule, Method, ReconParams, Volume, VolumeBox};
 use nlos_render::bvh::Occluders;
 use nlos_render::{render, Role};
 use std::path::{Path, PathBuf};
@@ -70,7 +70,7 @@ fn ground_truth(job: &nlos_render::RenderJob) -> Truth {
             let hit = occ.closest_hit(DVec3::new(x, y, 0.0), DVec3::Z, 1e-6);
             let d = hit
                 .map(|(_, t)| t)
-                .filter(|&t| t >= BOX.min[2] && t < BOX.max[2]);
+                .filter(|&t| (BOX.min[2]..BOX.max[2]).contains(&t));
             depth_m.push(d);
             depth_voxel.push(d.map(|t| ((t - BOX.min[2]) / dz) as usize));
         }
@@ -177,20 +177,50 @@ fn main() {
         kappa1: 0.05,
         gamma: 0.5,
     };
-    let methods = [
-        Method::Bp,
-        Method::Fbp,
-        Method::Lct,
-        Method::Fk,
-        Method::PoissonTv,
+    // (method, λ by cross-validation); `QUALITY_METHODS=fbp,poisson-tv-auto` and
+    // `QUALITY_LEVELS=3,30` run a subset (the montage is drawn for the full set only).
+    let all = [
+        (Method::Bp, false),
+        (Method::Fbp, false),
+        (Method::Lct, false),
+        (Method::Fk, false),
+        (Method::PoissonTv, false),
+        (Method::PoissonTv, true),
     ];
+    let label = |(m, auto): (Method, bool)| {
+        if auto {
+            "poisson-tv-auto".to_string()
+        } else {
+            m.name().to_string()
+        }
+    };
+    let pick = std::env::var("QUALITY_METHODS").ok();
+    let methods: Vec<(Method, bool)> = all
+        .into_iter()
+        .filter(|&m| {
+            pick.as_ref()
+                .is_none_or(|p| p.split(',').any(|n| n == label(m)))
+        })
+        .collect();
+    let pick_levels = std::env::var("QUALITY_LEVELS").ok();
+    let levels: Vec<(usize, f64)> = LEVELS
+        .iter()
+        .copied()
+        .enumerate()
+        .filter(|&(_, l)| {
+            pick_levels
+                .as_ref()
+                .is_none_or(|p| p.split(',').any(|v| v.parse::<f64>().ok() == Some(l)))
+        })
+        .collect();
     let mut rows = Vec::new();
     let mut images: Vec<Vec<f64>> = vec![truth_image(&truth)];
     let mut table = String::from(
         "| photons / point | method | depth MAE (mm) | detected | IoU | time (s) |\n|---|---|---|---|---|---|\n",
     );
-    for method in methods {
-        for (li, &level) in LEVELS.iter().enumerate() {
+    for &(method, auto) in &methods {
+        let name = label((method, auto));
+        for &(li, level) in &levels {
             let mut cap: Capture = tau.clone();
             let s = (level / per_point) as f32;
             cap.data.iter_mut().for_each(|v| *v *= s);
@@ -208,29 +238,37 @@ fn main() {
                 bias: BIAS,
                 jitter: Some(jitter),
                 tv_lambda: 0.05 * level / 100.0,
+                lambda_rule: if auto {
+                    LambdaRule::CrossValidation
+                } else {
+                    LambdaRule::Fixed
+                },
                 iterations: 60,
                 ..ReconParams::default()
             };
             let t = Instant::now();
-            let vol = reconstruct(&counts, method, &params, &|_, _| {}).unwrap();
+            let (vol, rep) = reconstruct_with_report(&counts, method, &params, &|_, _| {}).unwrap();
             let secs = t.elapsed().as_secs_f64();
+            let lambda = rep.map(|r| r.lambda);
             let m = metrics(&vol, &truth);
             eprintln!(
-                "{:>10} {level:>6}: depth MAE {:.1} mm, detected {:.0} %, IoU {:.3} ({secs:.1} s)",
-                method.name(),
+                "{name:>15} {level:>6}: depth MAE {:.1} mm, detected {:.0} %, IoU {:.3} ({secs:.1} s, λ {lambda:?})",
                 1e3 * m.depth_mae_m,
                 100.0 * m.detection,
                 m.iou
             );
+            let name_col = match lambda {
+                Some(l) if auto => format!("{name} (λ = {l:.2e})"),
+                _ => name.clone(),
+            };
             table.push_str(&format!(
-                "| {level} | {} | {:.1} | {:.0} % | {:.3} | {secs:.1} |\n",
-                method.name(),
+                "| {level} | {name_col} | {:.1} | {:.0} % | {:.3} | {secs:.1} |\n",
                 1e3 * m.depth_mae_m,
                 100.0 * m.detection,
                 m.iou
             ));
             rows.push(serde_json::json!({
-                "method": method.name(), "photons_per_point": level,
+                "method": name, "photons_per_point": level, "lambda": lambda,
                 "depth_mae_m": m.depth_mae_m, "detection": m.detection, "iou": m.iou,
                 "seconds": secs,
             }));
@@ -248,7 +286,9 @@ fn main() {
     )
     .unwrap();
     std::fs::write(out.join("quality.md"), &table).unwrap();
-    write_montage(&images, methods.len(), &out.join("quality_depth.png"));
+    if methods.len() == all.len() && levels.len() == LEVELS.len() {
+        write_montage(&images, methods.len(), &out.join("quality_depth.png"));
+    }
     eprintln!("wrote {}", out.display());
 }
 

@@ -52,7 +52,7 @@ pub mod volume;
 pub use error::FitError;
 pub use frame::WallFrame;
 pub use operator::{Falloff, Operator};
-pub use poisson_tv::{PoissonTvSettings, SolveReport};
+pub use poisson_tv::{LambdaSearch, LambdaTrial, PoissonTvSettings, SolveReport};
 pub use volume::{correlation, Image, Projection, Volume, VolumeBox};
 
 use nlos_core::{Capture, CaptureMode, JitterModel, TimeAxis};
@@ -106,8 +106,10 @@ pub struct ReconParams {
     pub time_downsample: Option<usize>,
     /// LCT Wiener signal-to-noise ratio (the authors use 0.8 for their captures).
     pub lct_snr: f64,
-    /// λ of Eq. S23.
+    /// λ of Eq. S23 (with [`LambdaRule::Fixed`]).
     pub tv_lambda: f64,
+    /// How Poisson-TV's λ is chosen.
+    pub lambda_rule: LambdaRule,
     /// Poisson-TV iterations (maximum).
     pub iterations: usize,
     /// Poisson-TV relative-change stopping threshold.
@@ -124,6 +126,18 @@ pub struct ReconParams {
     pub backprojection: BpAlgorithm,
     /// Seed (the solvers are deterministic; kept for reproducible randomised variants).
     pub seed: u64,
+}
+
+/// How [`Method::PoissonTv`] chooses λ.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LambdaRule {
+    /// [`ReconParams::tv_lambda`] as given.
+    #[default]
+    Fixed,
+    /// Poisson thinning cross-validation, [`poisson_tv::solve_cv_lambda`] keyed by
+    /// [`ReconParams::seed`] (`tv_lambda` is ignored; the chosen λ is in the report).
+    CrossValidation,
 }
 
 /// The backprojection algorithm behind [`Method::Bp`] and [`Method::Fbp`].
@@ -148,6 +162,7 @@ impl Default for ReconParams {
             time_downsample: None,
             lct_snr: 0.8,
             tv_lambda: 0.0,
+            lambda_rule: LambdaRule::Fixed,
             iterations: 50,
             rel_tol: 1e-4,
             tv_iters: 10,
@@ -493,7 +508,17 @@ pub fn reconstruct_with_report(
                 rel_tol: params.rel_tol,
                 tv_iters: params.tv_iters,
             };
-            let (f, rep) = poisson_tv::solve(&op, &cap.data, &settings, progress)?;
+            let (f, rep) = match params.lambda_rule {
+                LambdaRule::Fixed => poisson_tv::solve(&op, &cap.data, &settings, progress)?,
+                LambdaRule::CrossValidation => poisson_tv::solve_cv_lambda(
+                    &op,
+                    &cap.data,
+                    &settings,
+                    &LambdaSearch::default(),
+                    params.seed,
+                    progress,
+                )?,
+            };
             (
                 Volume {
                     dims: params.resolution,

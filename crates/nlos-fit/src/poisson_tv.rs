@@ -44,6 +44,10 @@ pub struct SolveReport {
     pub converged: bool,
     /// Final Lipschitz estimate L of the backtracking.
     pub lipschitz: f64,
+    /// The λ of this solution.
+    pub lambda: f64,
+    /// With [`solve_cv_lambda`]: every λ tried, in order (empty otherwise).
+    pub lambda_search: Vec<LambdaTrial>,
 }
 
 /// Isotropic TV with forward differences and Neumann boundaries: Σ_v |∇f(v)|.
@@ -241,6 +245,18 @@ pub fn solve(
     s: &PoissonTvSettings,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Vec<f32>, SolveReport), FitError> {
+    solve_from(op, tau, s, None, progress).map(|(x, _, r)| (x, r))
+}
+
+/// [`solve`] from `x0` (a warm start, ≥ 0) instead of the constant guess; also returns
+/// Ψx of the result.
+fn solve_from(
+    op: &Operator,
+    tau: &[f32],
+    s: &PoissonTvSettings,
+    x0: Option<&[f32]>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(Vec<f32>, Vec<f32>, SolveReport), FitError> {
     if tau.len() != op.n_measurements() {
         return Err(FitError::Capture(format!(
             "{} samples but the operator models {}",
@@ -284,9 +300,11 @@ pub fn solve(
         });
     }
     let c = (sig / tot).max(1e-12) as f32;
-    let mut x: Vec<f32> = vec![c; n];
+    let (mut x, mut psi_x) = match x0 {
+        Some(x0) if x0.len() == n => (x0.to_vec(), op.forward(x0)),
+        _ => (vec![c; n], p1.iter().map(|&v| v * c).collect()),
+    };
     let mut x_prev = x.clone();
-    let mut psi_x: Vec<f32> = p1.iter().map(|&v| v * c).collect();
     let f_of = |psi: &[f32], f: &[f32]| deviance(psi, tau, b, op) + lam * total_variation(f, dims);
     let mut fx = f_of(&psi_x, &x);
     let mut objective = vec![fx];
@@ -373,15 +391,226 @@ pub fn solve(
             .collect();
         psi_y = op.forward(&y);
         t = t_new;
-        let _ = &psi_x;
     }
     Ok((
         x,
+        psi_x,
         SolveReport {
             objective,
             iterations,
             converged,
             lipschitz: l,
+            lambda: lam,
+            lambda_search: Vec::new(),
         },
     ))
+}
+
+/// One trial of the λ search of [`solve_cv_lambda`]: λ and the held-out Poisson
+/// deviance of the fit to one half of the counts, scored on the other half.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LambdaTrial {
+    pub lambda: f64,
+    pub heldout_deviance: f64,
+}
+
+/// λ_ref = (Σ Ψ1)/voxels over the modelled bins: the counts one voxel of unit albedo
+/// produces on average, the natural unit of λ (counts per unit of albedo variation).
+pub fn lambda_unit(op: &Operator) -> f64 {
+    let n = op.n_voxels();
+    let bins = op.time.bins;
+    let [lo, hi] = op.bin_range;
+    let tot: f64 = op
+        .forward(&vec![1.0f32; n])
+        .chunks(bins)
+        .map(|m| m[lo..hi].iter().map(|&v| v as f64).sum::<f64>())
+        .sum();
+    tot / n as f64
+}
+
+/// Range of [`solve_cv_lambda`]'s search: λ ∈ `[lo, hi]`·λ_ref, λ_ref = [`lambda_unit`],
+/// in half decades.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LambdaSearch {
+    pub lo: f64,
+    pub hi: f64,
+}
+
+impl Default for LambdaSearch {
+    fn default() -> Self {
+        Self { lo: 1e-4, hi: 1e2 }
+    }
+}
+
+/// Binomial(n, ½) thinning of photon counts with a counter-based stream (SplitMix64 of
+/// (seed, index)), so the split is the same at any thread count: `a + b = tau` with a,
+/// b independent Poisson(μ/2) when tau is Poisson(μ). `None` if a modelled sample is not
+/// a non-negative integer (then it is not a photon count).
+fn thin(tau: &[f32], seed: u64, op: &Operator) -> Option<(Vec<f32>, Vec<f32>)> {
+    use nlos_core::rng::mix64;
+    let bins = op.time.bins;
+    let [lo, hi] = op.bin_range;
+    let key = mix64(seed ^ mix64(0x7468_696e)); // "thin"
+    let ok = tau.par_chunks(bins).all(|row| {
+        row[lo..hi]
+            .iter()
+            .all(|&v| v >= 0.0 && v.fract() == 0.0 && v < 1e9)
+    });
+    if !ok {
+        return None;
+    }
+    let a: Vec<f32> = tau
+        .par_iter()
+        .enumerate()
+        .map(|(i, &v)| {
+            let mut n = v.max(0.0) as u64;
+            let mut k = 0u64;
+            let mut chunk = 0u64;
+            while n > 0 {
+                let take = n.min(64);
+                let bits = mix64(key ^ mix64(mix64(i as u64) ^ chunk));
+                let mask = if take == 64 {
+                    u64::MAX
+                } else {
+                    (1u64 << take) - 1
+                };
+                k += (bits & mask).count_ones() as u64;
+                n -= take;
+                chunk += 1;
+            }
+            k as f32
+        })
+        .collect();
+    let b = tau.iter().zip(&a).map(|(&t, &x)| t.max(0.0) - x).collect();
+    Some((a, b))
+}
+
+/// Eq. S23 with λ chosen by **Poisson thinning cross-validation**: the counts are split
+/// by Binomial(τ, ½) thinning into two independent Poisson halves of mean μ/2 (a
+/// property of the Poisson law, Eq. S18, not an approximation); Poisson-TV is fitted on
+/// each half for λ = `hi`·λ_ref, then down by half decades (each solve warm-started from
+/// the previous, smoother one), and each fit is scored by the Poisson deviance of the
+/// *other* half under its means Ψf + b/2 — an unbiased estimate, up to a constant, of
+/// the predictive Kullback–Leibler risk of that fit; the two folds' scores are summed.
+/// The walk stops two half decades past the best score (or at `lo`·λ_ref), and λ is
+/// refined to the vertex of the parabola through the best score and its neighbours. The full counts are then fitted at the best
+/// λ from the usual start, exactly as [`solve`] with that λ (the same λ: both terms of
+/// the objective scale with the counts, and so does f). `seed` keys the split. Needs
+/// integer counts.
+pub fn solve_cv_lambda(
+    op: &Operator,
+    tau: &[f32],
+    s: &PoissonTvSettings,
+    search: &LambdaSearch,
+    seed: u64,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(Vec<f32>, SolveReport), FitError> {
+    if !(search.lo > 0.0 && search.hi > search.lo && search.hi.is_finite()) {
+        return Err(FitError::Param {
+            name: "lambda_search",
+            why: format!(
+                "needs 0 < lo < hi < inf, got {} .. {}",
+                search.lo, search.hi
+            ),
+        });
+    }
+    if tau.len() != op.n_measurements() {
+        return Err(FitError::Capture(format!(
+            "{} samples but the operator models {}",
+            tau.len(),
+            op.n_measurements()
+        )));
+    }
+    let halves = thin(tau, seed, op).ok_or_else(|| FitError::Param {
+        name: "lambda_rule",
+        why: "automatic λ splits the photon counts, but the capture's samples are not all \
+              non-negative integers (pass a fixed λ for expected-count data)"
+            .into(),
+    })?;
+    let lam_ref = lambda_unit(op);
+    let half_bias = s.bias.max(1e-6) / 2.0;
+    let steps = (2.0 * (search.hi / search.lo).log10()).ceil().max(1.0) as usize;
+    let total = (s.max_iters * (2 * steps + 3)) as u64;
+    let done = std::sync::atomic::AtomicU64::new(0);
+    let run = |st: &PoissonTvSettings,
+               data: &[f32],
+               x0: Option<&[f32]>|
+     -> Result<(Vec<f32>, Vec<f32>, SolveReport), FitError> {
+        let base = done.load(std::sync::atomic::Ordering::Relaxed);
+        let cb = |k: u64, _: u64| progress((base + k).min(total), total);
+        let out = solve_from(op, data, st, x0, &cb)?;
+        done.fetch_add(
+            out.2.iterations as u64,
+            std::sync::atomic::Ordering::Relaxed,
+        );
+        Ok(out)
+    };
+    let mut trials: Vec<LambdaTrial> = Vec::new();
+    let mut best: Option<(f64, usize)> = None; // (score, trial)
+    let mut prev: [Option<Vec<f32>>; 2] = [None, None];
+    let mut since_best = 0;
+    for j in 0..=steps {
+        let lambda = (search.hi * 10f64.powf(-(j as f64) / 2.0)).max(search.lo) * lam_ref;
+        let st = PoissonTvSettings {
+            lambda,
+            bias: half_bias,
+            ..*s
+        };
+        // Two folds: fit each half, score it on the other.
+        let mut score = 0.0;
+        for (fold, (fit, test)) in [(&halves.0, &halves.1), (&halves.1, &halves.0)]
+            .into_iter()
+            .enumerate()
+        {
+            let (x, psi, _) = run(&st, fit, prev[fold].as_deref())?;
+            score += deviance(&psi, test, half_bias, op);
+            prev[fold] = Some(x);
+        }
+        trials.push(LambdaTrial {
+            lambda,
+            heldout_deviance: score,
+        });
+        match best {
+            Some((b, _)) if score >= b => {
+                // Ties (within 1e-4) are the plateau of the over-smoothed, nearly
+                // constant fits at large λ, not a rise.
+                if score > b * (1.0 + 1e-4) {
+                    since_best += 1;
+                    if since_best >= 2 {
+                        break;
+                    }
+                }
+            }
+            _ => {
+                best = Some((score, trials.len() - 1));
+                since_best = 0;
+            }
+        }
+    }
+    let Some((_, ib)) = best else {
+        return Err(FitError::Param {
+            name: "lambda_search",
+            why: "no λ was tried".into(),
+        });
+    };
+    // The vertex of the parabola through the best score and its neighbours (in log λ,
+    // equally spaced), kept within half a step of the best.
+    let mut lambda = trials[ib].lambda;
+    if ib > 0 && ib + 1 < trials.len() {
+        let (a, b, c) = (
+            trials[ib - 1].heldout_deviance,
+            trials[ib].heldout_deviance,
+            trials[ib + 1].heldout_deviance,
+        );
+        let curv = a - 2.0 * b + c;
+        if curv > 0.0 {
+            // Offset in steps towards smaller λ (trials go down in λ).
+            let off = (0.5 * (a - c) / curv).clamp(-0.5, 0.5);
+            lambda *= 10f64.powf(-off / 2.0);
+        }
+    }
+    let st = PoissonTvSettings { lambda, ..*s };
+    let (x, _, mut rep) = run(&st, tau, None)?;
+    rep.lambda_search = trials;
+    Ok((x, rep))
 }

@@ -4,7 +4,7 @@
 use crate::output::Staging;
 use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
-use nlos_fit::{reconstruct_with_report, Method, Projection, ReconParams, VolumeBox};
+use nlos_fit::{reconstruct_with_report, LambdaRule, Method, Projection, ReconParams, VolumeBox};
 use nlos_io::hdf5::{write_volume, VolumeFile};
 use nlos_io::image::{upscale, write_png, PngOptions, Scale};
 use std::path::PathBuf;
@@ -48,9 +48,10 @@ pub struct Args {
     /// LCT Wiener SNR.
     #[arg(long)]
     snr: Option<f64>,
-    /// λ of Eq. S23 (Poisson-TV).
-    #[arg(long)]
-    lambda: Option<f64>,
+    /// λ of Eq. S23 (Poisson-TV): a number, or `auto` (the default) for Poisson thinning
+    /// cross-validation (nlos_fit::poisson_tv::solve_cv_lambda; needs photon counts).
+    #[arg(long, value_parser = parse_lambda)]
+    lambda: Option<Lambda>,
     /// Poisson-TV iterations.
     #[arg(long)]
     iterations: Option<usize>,
@@ -61,6 +62,22 @@ pub struct Args {
     /// calibrated wall, and Poisson-TV folds in the fitted jitter and background.
     #[arg(long)]
     calibration: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy)]
+enum Lambda {
+    Auto,
+    Fixed(f64),
+}
+
+fn parse_lambda(s: &str) -> Result<Lambda, String> {
+    if s == "auto" {
+        return Ok(Lambda::Auto);
+    }
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(Lambda::Fixed(v)),
+        _ => Err(format!("expected `auto` or a number >= 0, got `{s}`")),
+    }
 }
 
 fn peak_memory_mb() -> Option<f64> {
@@ -106,8 +123,9 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     if let Some(s) = args.snr {
         p.lct_snr = s;
     }
-    if let Some(l) = args.lambda {
-        p.tv_lambda = l;
+    match args.lambda.unwrap_or(Lambda::Auto) {
+        Lambda::Auto => p.lambda_rule = LambdaRule::CrossValidation,
+        Lambda::Fixed(l) => p.tv_lambda = l,
     }
     if let Some(i) = args.iterations {
         p.iterations = i;
@@ -149,7 +167,14 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         "resolution": p.resolution,
         "bin_range": p.bin_range,
         "lct_snr": p.lct_snr,
-        "tv_lambda": p.tv_lambda,
+        "tv_lambda": report.as_ref().map(|r| r.lambda).unwrap_or(p.tv_lambda),
+        "lambda_rule": p.lambda_rule,
+        "lambda_search": report.as_ref().map(|r| {
+            r.lambda_search
+                .iter()
+                .map(|t| [t.lambda, t.heldout_deviance])
+                .collect::<Vec<_>>()
+        }),
         "seconds": secs,
         "objective": report.as_ref().map(|r| r.objective.clone()),
     });
@@ -209,6 +234,13 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                 .map(|m| format!("{m:.0}"))
                 .unwrap_or_else(|| "?".into())
         );
+        if let Some(r) = report.as_ref().filter(|r| !r.lambda_search.is_empty()) {
+            eprintln!(
+                "  λ = {:.4e} by cross-validation over {} values",
+                r.lambda,
+                r.lambda_search.len()
+            );
+        }
         for f in written {
             eprintln!("  wrote {}", f.display());
         }
