@@ -256,10 +256,8 @@ fn convert_writes_the_real_lct_capture_as_ytal_hdf5() {
     assert_eq!(a.time, b.time);
 }
 
-#[test]
-fn reconstruct_lambda_is_a_number_or_auto_and_auto_needs_counts() {
-    // `--lambda auto` (Poisson-TV's default) splits photon counts; a noise-free render
-    // holds expected counts, so it is refused with the reason and no output is left.
+/// `scenes/patch.json` rendered into a fresh temporary folder (kept alive by the first).
+fn rendered_patch() -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let cap = dir.path().join("patch.h5");
     let st = render_scene(root().join("scenes/patch.json"), &cap);
@@ -268,6 +266,14 @@ fn reconstruct_lambda_is_a_number_or_auto_and_auto_needs_counts() {
         "{}",
         String::from_utf8_lossy(&st.stderr)
     );
+    (dir, cap)
+}
+
+#[test]
+fn reconstruct_lambda_is_a_number_or_auto_and_auto_needs_counts() {
+    // `--lambda auto` (Poisson-TV's default) splits photon counts; a noise-free render
+    // holds expected counts, so it is refused with the reason and no output is left.
+    let (dir, cap) = rendered_patch();
     for (lambda, want) in [
         (Some("soon"), "expected `auto` or a number >= 0"),
         (Some("-1"), "expected `auto` or a number >= 0"),
@@ -297,14 +303,7 @@ fn reconstruct_lambda_is_a_number_or_auto_and_auto_needs_counts() {
 
 #[test]
 fn reconstruct_finds_the_rendered_patch_at_its_depth() {
-    let dir = tempfile::tempdir().unwrap();
-    let cap = dir.path().join("patch.h5");
-    let st = render_scene(root().join("scenes/patch.json"), &cap);
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    let (dir, cap) = rendered_patch();
     for method in ["bp", "fbp", "lct", "fk"] {
         let out = dir.path().join(format!("vol_{method}.h5"));
         let st = nlos()
