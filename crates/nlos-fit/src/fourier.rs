@@ -87,6 +87,58 @@ fn light_cone(
     zpow: i32,
     filter: impl Fn(Complex32) -> Complex32 + Sync,
 ) -> Vec<f32> {
+    let zp: Vec<f32> = (0..cube.m)
+        .map(|i| ((i as f32 + 0.5) / cube.m as f32).powi(zpow))
+        .collect();
+    let mut vol = light_cone_linear(cube, &zp, 2 * cube.m, filter);
+    vol.iter_mut().for_each(|x| *x = x.max(0.0));
+    vol
+}
+
+/// The light-cone kernel h(x, y, v) = δ(x² + y² − v) on the 2n × 2n lateral offsets of
+/// the padded grid: `shift[ix·2n + iy]` is the v-index that lateral offset (i, j) pitches
+/// reaches, (i² + j²)·pitch²·m / R² with R = m·bin/2 the depth range (`usize::MAX` from
+/// `max_shift` on), and the norm √(#taps) that scales h to unit energy. LCT keeps taps
+/// up to the padded depth 2m; the linear operator ([`crate::confocal_op`]) only up to m,
+/// which is all the cropped output can see and keeps the circular convolution free of
+/// wrap-around.
+pub(crate) fn light_cone_shifts(cube: &ConfocalCube, max_shift: usize) -> (Vec<usize>, f64) {
+    let (n, m) = (cube.n, cube.m);
+    let (n2, m2) = (2 * n, 2 * m);
+    let r = m as f64 * cube.bin_m / 2.0;
+    let kr = cube.pitch * cube.pitch * m as f64 / (r * r);
+    let signed = |i: usize| {
+        if i < n {
+            i as f64
+        } else {
+            i as f64 - n2 as f64
+        }
+    };
+    let mut shift = vec![usize::MAX; n2 * n2];
+    for ix in 0..n2 {
+        for iy in 0..n2 {
+            let (di, dj) = (signed(ix), signed(iy));
+            let s = ((di * di + dj * dj) * kr).round();
+            if s < max_shift.min(m2) as f64 {
+                shift[ix * n2 + iy] = s as usize;
+            }
+        }
+    }
+    let ones = shift.iter().filter(|&&s| s != usize::MAX).count();
+    (shift, (ones as f64).sqrt())
+}
+
+/// The linear light-cone pipeline: τ·`zp` (per depth sample), t → v, `filter(H)` in the
+/// padded 3-D Fourier domain, v → t; no clipping. With `filter = H` it is the LCT forward
+/// model's core Rᵀ·C·R (R the resampling, C the light-cone convolution with zero padding
+/// and crop), with `filter = H*` its exact transpose Rᵀ·Cᵀ·R. `max_shift`: see
+/// [`light_cone_shifts`].
+pub(crate) fn light_cone_linear(
+    cube: &ConfocalCube,
+    zp: &[f32],
+    max_shift: usize,
+    filter: impl Fn(Complex32) -> Complex32 + Sync,
+) -> Vec<f32> {
     let (n, m) = (cube.n, cube.m);
     let (n2, m2) = (2 * n, 2 * m);
     let kv = m + 1;
@@ -95,9 +147,6 @@ fn light_cone(
     let zero = Complex32::new(0.0, 0.0);
     let i_unit = Complex32::new(0.0, 1.0);
     let rows = resampling_rows(m);
-    let zp: Vec<f32> = (0..m)
-        .map(|i| ((i as f32 + 0.5) / m as f32).powi(zpow))
-        .collect();
     let mut planner = FftPlanner::<f32>::new();
     let (fwd_v, inv_v) = (planner.plan_fft_forward(m2), planner.plan_fft_inverse(m2));
     let (fwd_l, inv_l) = (planner.plan_fft_forward(n2), planner.plan_fft_inverse(n2));
@@ -137,29 +186,8 @@ fn light_cone(
             },
         );
 
-    // The light-cone kernel: lateral offset (i, j) pitches reaches v-index
-    // (i² + j²)·pitch²·m / R², R = m·bin/2 the depth range; normalised to unit energy.
-    let r = m as f64 * cube.bin_m / 2.0;
-    let kr = cube.pitch * cube.pitch * m as f64 / (r * r);
-    let signed = |i: usize| {
-        if i < n {
-            i as f64
-        } else {
-            i as f64 - n2 as f64
-        }
-    };
-    let mut shift = vec![usize::MAX; plane];
-    for ix in 0..n2 {
-        for iy in 0..n2 {
-            let (di, dj) = (signed(ix), signed(iy));
-            let s = ((di * di + dj * dj) * kr).round();
-            if s < m2 as f64 {
-                shift[ix * n2 + iy] = s as usize;
-            }
-        }
-    }
-    let ones = shift.iter().filter(|&&s| s != usize::MAX).count();
-    let norm = (ones as f64).sqrt();
+    // The light-cone kernel, normalised to unit energy.
+    let (shift, norm) = light_cone_shifts(cube, max_shift);
     // Its DFT along v: h(k) = e^{−2πi·k·s/2m} / norm.
     let roots: Vec<Complex32> = (0..m2)
         .map(|j| {
@@ -254,7 +282,6 @@ fn light_cone(
                         o[c] += w * a;
                     }
                 }
-                o.iter_mut().for_each(|x| *x = x.max(0.0));
             }
         },
     );

@@ -41,6 +41,7 @@
 //! ```
 
 pub mod backprojection;
+pub mod confocal_op;
 mod error;
 mod fft3;
 pub mod fourier;
@@ -49,6 +50,7 @@ pub mod operator;
 pub mod poisson_tv;
 pub mod volume;
 
+pub use confocal_op::ConfocalOperator;
 pub use error::FitError;
 pub use frame::WallFrame;
 pub use operator::{Falloff, Operator};
