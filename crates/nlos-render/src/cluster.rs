@@ -25,7 +25,8 @@
 //!    triangles turned away from l or s — relative
 //!    to the axis' side — are the surface's far side, occluded by its near side as the
 //!    exact method's shadow rays find: their share of the M-form is subtracted by a walk
-//!    of the node's subtree that descends only where cones straddle (no rays);
+//!    of the node's subtree that descends only where cones straddle, scanning small
+//!    subtrees' triangles linearly (no rays);
 //! 3. its time footprint (below) is at most `cluster_footprint_bins` bins wide;
 //! 4. its visibility is uniform as far as the probes tell: the shadow rays to its own
 //!    probe point and to both children's probe points agree (all visible or all hidden).
@@ -53,6 +54,13 @@ use glam::DVec3;
 use std::f64::consts::{FRAC_PI_2, PI};
 
 const NONE: u32 = u32::MAX;
+
+/// Straddling subtrees of at most this many triangles are culled by a linear scan of their
+/// triangles' packed normals instead of the tree walk: a scanned mesh's noisy normals make
+/// most cones below straddle, so the walk would visit ≈ 2× as many nodes, each with its
+/// tests and scattered reads (on the 32 × 32 bunny at 3e-2 sr the culling's share of the
+/// samples fell from ≈ 25 % with the walk alone to ≈ 9 %; 16 gave ≈ 20 %, 64 ≈ 13 %).
+const CULL_SCAN: u32 = 256;
 
 /// Whether every direction within the cone of half-angle e (cos `ce`, sin `se`) about an
 /// axis lies less than 90° from a unit vector at cos `c` to that axis: α + e < 90°.
@@ -154,12 +162,18 @@ struct CullNode {
     mm: Sym,
     left: u32,
     right: u32,
+    /// The node's range of triangles: `first..first + count` of [`ClusterTree::normals`].
+    first: u32,
+    count: u32,
 }
 
 /// The cluster hierarchy over a scene's hidden triangles (built once per render).
 pub(crate) struct ClusterTree {
     nodes: Vec<Node>,
     cull: Vec<CullNode>,
+    /// Per hidden triangle (in `Prepared::hidden` order): its normal and (ρ/π) A, for the
+    /// culling walk's linear scan of small subtrees.
+    normals: Vec<[f64; 4]>,
 }
 
 impl ClusterTree {
@@ -167,6 +181,7 @@ impl ClusterTree {
         let mut tree = ClusterTree {
             nodes: Vec::new(),
             cull: Vec::new(),
+            normals: Vec::new(),
         };
         if hidden.is_empty() {
             return tree;
@@ -181,16 +196,37 @@ impl ClusterTree {
             let cc = sym_outer(n.centroid, n.area);
             n.cov = std::array::from_fn(|i| (n.cov[i] - cc[i]) / n.area);
         }
+        // Triangle counts, children before parents (a node precedes its subtree).
+        let mut count = vec![1u32; tree.nodes.len()];
+        for id in (0..tree.nodes.len()).rev() {
+            let n = &tree.nodes[id];
+            if n.left != NONE {
+                count[id] = count[n.left as usize] + count[n.right as usize];
+            }
+        }
         tree.cull = tree
             .nodes
             .iter()
-            .map(|n| CullNode {
+            .zip(&count)
+            .map(|(n, &count)| CullNode {
                 axis: n.axis,
                 cos_cone: n.cos_cone,
                 sin_cone: n.sin_cone,
                 mm: n.mm,
                 left: n.left,
                 right: n.right,
+                first: n.first,
+                count,
+            })
+            .collect();
+        tree.normals = hidden
+            .iter()
+            .map(|t| {
+                let w = match t.material {
+                    Material::Lambertian { albedo } => albedo / PI * t.area,
+                    _ => 0.0,
+                };
+                [t.n.x, t.n.y, t.n.z, w]
             })
             .collect();
         tree
@@ -322,6 +358,48 @@ impl ClusterTree {
         };
         self.nodes[id as usize] = node;
         id
+    }
+}
+
+impl ClusterTree {
+    /// Σ (ρ/π) A (n·ω_l)(n·ω_s) over the triangles of node `id` that do not face both
+    /// ω_l and ω_s (n·ω ≤ 0 for either), found by descending only where a normal cone
+    /// straddles; the directions are the node's (constant), as in its M-form.
+    fn turned_away(&self, id: u32, wl: DVec3, ws: DVec3) -> f64 {
+        let n = &self.cull[id as usize];
+        let (cl, cs) = (n.axis.dot(wl), n.axis.dot(ws));
+        if n.left == NONE {
+            return if cl > 0.0 && cs > 0.0 {
+                0.0
+            } else {
+                sym_form(&n.mm, wl, ws)
+            };
+        }
+        let (cc, sc) = (n.cos_cone, n.sin_cone);
+        if within(cl, cc, sc) && within(cs, cc, sc) {
+            return 0.0;
+        }
+        if within(-cl, cc, sc) || within(-cs, cc, sc) {
+            return sym_form(&n.mm, wl, ws);
+        }
+        if n.count <= CULL_SCAN {
+            // Small straddling subtree: its triangles in one pass (the same sum as the
+            // leaves below, without the per-node tests).
+            let range = n.first as usize..(n.first + n.count) as usize;
+            return self.normals[range]
+                .iter()
+                .map(|t| {
+                    let nt = DVec3::new(t[0], t[1], t[2]);
+                    let (a, b) = (nt.dot(wl), nt.dot(ws));
+                    if a > 0.0 && b > 0.0 {
+                        0.0
+                    } else {
+                        t[3] * a * b
+                    }
+                })
+                .sum();
+        }
+        self.turned_away(n.left, wl, ws) + self.turned_away(n.right, wl, ws)
     }
 }
 
@@ -495,7 +573,7 @@ impl Walk<'_, '_, '_> {
         }
         let obj = match (t.object_cos_laser, t.object_cos_sensor) {
             (true, true) if cull => {
-                sym_form(&n.mm, wl, ws) - self.turned_away(id, sign * wl, sign * ws)
+                sym_form(&n.mm, wl, ws) - self.tree.turned_away(id, sign * wl, sign * ws)
             }
             (true, true) => sym_form(&n.mm, wl, ws),
             (true, false) => sign * n.m.dot(wl),
@@ -513,27 +591,109 @@ impl Walk<'_, '_, '_> {
             * pick(t.falloff_sensor, 1.0 / rs2);
         Some((w, prep.path(pair, c), h))
     }
+}
 
-    /// Σ (ρ/π) A (n·ω_l)(n·ω_s) over the triangles of node `id` that do not face both
-    /// ω_l and ω_s (n·ω ≤ 0 for either), found by descending only where a normal cone
-    /// straddles; the directions are the node's (constant), as in its M-form.
-    fn turned_away(&self, id: u32, wl: DVec3, ws: DVec3) -> f64 {
-        let n = &self.tree.cull[id as usize];
-        let (cl, cs) = (n.axis.dot(wl), n.axis.dot(ws));
-        if n.left == NONE {
-            return if cl > 0.0 && cs > 0.0 {
-                0.0
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::RngExt;
+
+    /// A closed, consistently wound sphere of `2 k²` triangles with jittered vertices
+    /// (noisy normals, as a scanned mesh's).
+    fn noisy_sphere(k: usize, jitter: f64) -> Vec<HiddenTri> {
+        let mut rng = nlos_core::rng::stream(7, 0, 0);
+        let grid: Vec<Vec<DVec3>> = (0..=k)
+            .map(|i| {
+                let th = PI * i as f64 / k as f64;
+                (0..k)
+                    .map(|j| {
+                        let ph = 2.0 * PI * j as f64 / k as f64;
+                        let r = if i == 0 || i == k {
+                            1.0
+                        } else {
+                            1.0 + jitter * rng.random_range(-1.0..1.0)
+                        };
+                        r * DVec3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos())
+                    })
+                    .collect()
+            })
+            .collect();
+        // The poles are one vertex each.
+        let v = |i: usize, j: usize| {
+            if i == 0 || i == k {
+                grid[i][0]
             } else {
-                sym_form(&n.mm, wl, ws)
-            };
+                grid[i][j % k]
+            }
+        };
+        let mut tris = Vec::new();
+        for i in 0..k {
+            for j in 0..k {
+                let (a, b, c, d) = (v(i, j), v(i, j + 1), v(i + 1, j), v(i + 1, j + 1));
+                for t in [[a, c, d], [a, d, b]] {
+                    let cr = (t[1] - t[0]).cross(t[2] - t[0]);
+                    if cr.length() > 1e-12 {
+                        tris.push(HiddenTri {
+                            v: t,
+                            n: cr.normalize(),
+                            area: 0.5 * cr.length(),
+                            material: Material::Lambertian { albedo: 0.7 },
+                        });
+                    }
+                }
+            }
         }
-        let (cc, sc) = (n.cos_cone, n.sin_cone);
-        if within(cl, cc, sc) && within(cs, cc, sc) {
-            return 0.0;
+        tris
+    }
+
+    /// The culling walk (tree descent, whole-subtree shortcuts and linear scans of small
+    /// subtrees) against the brute-force sum over every node's triangles.
+    #[test]
+    fn turned_away_matches_the_brute_force_sum() {
+        let mut hidden = noisy_sphere(40, 0.03);
+        let c: Vec<DVec3> = hidden.iter().map(HiddenTri::centroid).collect();
+        let keys = morton_keys(&c);
+        let mut order: Vec<usize> = (0..hidden.len()).collect();
+        order.sort_by_key(|&i| keys[i]);
+        hidden = order.iter().map(|&i| hidden[i]).collect();
+        let tree = ClusterTree::build(&hidden);
+        assert!(tree.nodes.iter().all(|n| n.oriented), "closed mesh");
+        let mut rng = nlos_core::rng::stream(7, 1, 0);
+        let mut dir = || {
+            DVec3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            )
+            .normalize()
+        };
+        let (mut scanned, mut checked) = (0, 0);
+        for _ in 0..20 {
+            let (wl, ws) = (dir(), dir());
+            for (id, cn) in tree.cull.iter().enumerate() {
+                let range = cn.first as usize..(cn.first + cn.count) as usize;
+                let brute: f64 = hidden[range]
+                    .iter()
+                    .map(|t| {
+                        let (a, b) = (t.n.dot(wl), t.n.dot(ws));
+                        if a > 0.0 && b > 0.0 {
+                            0.0
+                        } else {
+                            0.7 / PI * t.area * a * b
+                        }
+                    })
+                    .sum();
+                let scale: f64 = tree.nodes[id].a;
+                let got = tree.turned_away(id as u32, wl, ws);
+                assert!(
+                    (got - brute).abs() <= 1e-12 * scale,
+                    "node {id} ({} triangles): {got} vs {brute}",
+                    cn.count
+                );
+                checked += 1;
+                scanned += usize::from(cn.count > 1 && cn.count <= CULL_SCAN);
+            }
         }
-        if within(-cl, cc, sc) || within(-cs, cc, sc) {
-            return sym_form(&n.mm, wl, ws);
-        }
-        self.turned_away(n.left, wl, ws) + self.turned_away(n.right, wl, ws)
+        assert!(scanned > 0 && checked > scanned);
     }
 }
