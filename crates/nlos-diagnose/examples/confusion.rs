@@ -3,7 +3,10 @@
 //! wall tilt diagnosed with and without the geometry effects, and same-model data;
 //! prints Markdown tables.
 //!
-//! cargo run --release -p nlos-diagnose --example confusion -- [SEEDS]
+//! cargo run --release -p nlos-diagnose --example confusion -- [SEEDS] [geometry]
+//!
+//! `geometry`: only the rows with a geometry effect, same-model data and the
+//! sensor-side effects a geometry effect resembles (time zero, per-point delay, gain).
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -68,6 +71,13 @@ fn main() {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(20);
+    let subset = std::env::args().nth(2).as_deref() == Some("geometry");
+    let keep = |label: &str| {
+        !subset
+            || label == "none"
+            || ["time_zero", "point_delay", "gain"].contains(&label)
+            || GEOMETRY_EFFECTS.iter().any(|e| label.contains(e.name()))
+    };
     let nom = nominal();
     let mut rows = Vec::new();
     let t0 = std::time::Instant::now();
@@ -83,6 +93,9 @@ fn main() {
             .filter(|&&e| e != Effect::MeasuredResponse && e.applicable(&nom.problem))
             .enumerate()
         {
+            if !keep(e.name()) {
+                continue;
+            }
             let inj = [Injection {
                 effect: e,
                 params: random_params(e, &nom.problem, nom.scale, 1000 + seed, i as u64),
@@ -103,6 +116,9 @@ fn main() {
             (Effect::NonLambertian, Effect::TimingResponse),
         ];
         for (j, (a, b)) in pairs.into_iter().enumerate() {
+            if !keep(&format!("{}+{}", a.name(), b.name())) {
+                continue;
+            }
             let inj =
                 random_injections(&[a, b], &nom.problem, nom.scale, 3000 + seed, 10 * j as u64);
             let y = conceal(&nom.problem, nom.scale, &inj, 4000 + seed);
@@ -199,11 +215,21 @@ fn main() {
                 x[x.len() / 2]
             };
             let abs = med(v.iter().map(|e| e.2).collect());
-            let rel = med(v.iter().map(|e| e.2 / e.4.abs().max(1e-300)).collect());
+            // Relative errors of non-zero truths only (a pure tilt's offset is 0).
+            let rel: Vec<f64> = v
+                .iter()
+                .filter(|e| e.4 != 0.0)
+                .map(|e| e.2 / e.4.abs())
+                .collect();
+            let rel = if rel.is_empty() {
+                "—".to_string()
+            } else {
+                format!("{:.3}", med(rel))
+            };
             let pull = (v.iter().map(|e| (e.2 / e.3).powi(2)).sum::<f64>() / v.len() as f64).sqrt();
             let within = v.iter().filter(|e| e.2 <= 3.0 * e.3).count();
             println!(
-                "| {} | {name} | {abs:.3e} | {rel:.3} | {pull:.2} | {within}/{} |",
+                "| {} | {name} | {abs:.3e} | {rel} | {pull:.2} | {within}/{} |",
                 r.label,
                 v.len()
             );

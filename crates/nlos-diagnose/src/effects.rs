@@ -260,7 +260,7 @@ impl Effect {
                 vec![vec![0.05 / m], vec![0.5 / m]]
             }
             Effect::Afterpulsing => vec![vec![0.01, 5.0 * b], vec![0.01, 40.0 * b]],
-            Effect::WallPose => vec![vec![0.0; 3]],
+            Effect::WallPose => pose_starts(p),
             Effect::Occluder => occluder_starts(p),
             Effect::NonLambertian => p
                 .geometry
@@ -426,6 +426,51 @@ pub fn gain_at(g: &[f64; 5], [x, y]: [f64; 2]) -> f64 {
         + g[4] * x * y
 }
 
+/// The scale-matched deviance of `p.base` with `effects` (`theta` without the scale).
+fn matched_deviance(p: &Problem, effects: &[Effect], theta: &[f64]) -> f64 {
+    let mut th = vec![1.0];
+    th.extend(theta);
+    let mut all = vec![Effect::Scale];
+    all.extend(effects);
+    let mut mu = predict(p, &all, &th);
+    let s = p.y.iter().sum::<f64>() / mu.iter().sum::<f64>().max(1e-300);
+    mu.iter_mut().for_each(|v| *v = (*v * s).max(MU_FLOOR));
+    nlos_core::compare::poisson_deviance(&p.y, &mu)
+}
+
+/// Starting poses for [`Effect::WallPose`]: the nominal pose and the best two of a
+/// coarse grid (tilts −4, 0, 4 mrad, offsets −3, 0, 3 mm) by the deviance of the
+/// scale-matched model. The pose moves transients by a bin or more, further than a fit
+/// from the nominal pose reliably goes (it can stop in another basin).
+fn pose_starts(p: &Problem) -> Vec<Vec<f64>> {
+    if p.geometry.is_none() {
+        return vec![vec![0.0; 3]];
+    }
+    let mut grid = Vec::new();
+    for a in [-4.0, 0.0, 4.0] {
+        for b in [-4.0, 0.0, 4.0] {
+            for d in [-3.0, 0.0, 3.0] {
+                grid.push(vec![a, b, d]);
+            }
+        }
+    }
+    let mut scored: Vec<(f64, Vec<f64>)> = grid
+        .into_iter()
+        .map(|th| (matched_deviance(p, &[Effect::WallPose], &th), th))
+        .collect();
+    scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut out = vec![vec![0.0; 3]];
+    for (_, th) in scored {
+        if !out.contains(&th) {
+            out.push(th);
+        }
+        if out.len() == 3 {
+            break;
+        }
+    }
+    out
+}
+
 /// Starting disks for [`Effect::Occluder`]: every cell centroid as the centre with a
 /// radius of one cell, scored by the deviance of the scale-matched model without the
 /// disk's cells; the two best distinct ones.
@@ -439,13 +484,7 @@ fn occluder_starts(p: &Problem) -> Vec<Vec<f64>> {
         .iter()
         .map(|c| {
             let th = [c.wall_uv[0], c.wall_uv[1], r];
-            let mut mu = p.base.clone();
-            for (k, row) in mu.chunks_exact_mut(p.bins).enumerate() {
-                g.add_cell_changes(k, None, Some(th), row);
-            }
-            let s = p.y.iter().sum::<f64>() / mu.iter().sum::<f64>().max(1e-300);
-            mu.iter_mut().for_each(|v| *v = (*v * s).max(MU_FLOOR));
-            (nlos_core::compare::poisson_deviance(&p.y, &mu), th)
+            (matched_deviance(p, &[Effect::Occluder], &th), th)
         })
         .collect();
     scored.sort_by(|a, b| a.0.total_cmp(&b.0));
