@@ -1,0 +1,164 @@
+//! The "best simulation we can set up" for a real capture that has no scene: the linear
+//! model of our own reconstruction. f̂ = max(LCT(y), 0) (nlos-fit), then the nominal
+//! expected counts Ψf̂ (Eq. S22, nlos-fit's operator with the 1/r⁴ falloff, no jitter, no
+//! background) written as a capture that `nlos diagnose --nominal` reads.
+//!
+//! ```text
+//! cargo run --release -p nlos-diagnose --example linear_nominal -- [s_u|checkerboard] OUT_DIR
+//! nlos diagnose --nominal OUT_DIR/s_u.nominal.h5 --measured OUT_DIR/s_u.measured.h5 --bins A,B -o report
+//! ```
+//!
+//! To stay well inside the fit's sample limit both are pooled the same way: 2 × 2 scan
+//! points and 4 bins (16 ps) summed — sums of Poisson counts are Poisson, so the measured
+//! file is still a photon-count capture (64 × 64 × 2048 → 32 × 32 × 512).
+//!
+//! This is **not** an independent simulation: f̂ was fitted to the very counts it is
+//! compared with, so whatever a linear model with a free volume can absorb (object shape,
+//! albedo, part of a gain pattern) is absorbed, and the diagnosis can only see what the
+//! reconstruction cannot represent or what LCT's filter distorts: timing response,
+//! background, time zero, pile-up, the falloff/visibility model itself.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use nlos_core::{Capture, ScanPoints, TimeAxis};
+use nlos_fit::{reconstruct_with_report, Falloff, Method, Operator, ReconParams};
+use std::path::PathBuf;
+use std::time::Instant;
+
+fn summed(cap: &Capture) -> Vec<f64> {
+    let bins = cap.time.bins;
+    let mut h = vec![0.0f64; bins];
+    for row in cap.data.chunks(bins) {
+        for (a, &v) in h.iter_mut().zip(row) {
+            *a += v as f64;
+        }
+    }
+    h
+}
+
+/// Sums `s × s` neighbouring scan points of a square confocal grid and `t` bins (points:
+/// the mean position and normal of the pooled ones).
+fn pool(cap: &Capture, s: usize, t: usize) -> Capture {
+    let [nx, ny] = cap.sensors.grid.expect("a grid capture");
+    let (mx, my, bins) = (nx / s, ny / s, cap.time.bins / t);
+    let mut pts = Vec::new();
+    let mut nrm = Vec::new();
+    let mut data = vec![0.0f32; mx * my * bins];
+    for ix in 0..mx {
+        for iy in 0..my {
+            let k = ix * my + iy;
+            let (mut p, mut n) = (nlos_core::DVec3::ZERO, nlos_core::DVec3::ZERO);
+            for a in 0..s {
+                for b in 0..s {
+                    let i = (ix * s + a) * ny + iy * s + b;
+                    p += cap.sensors.points[i];
+                    n += cap.sensors.normals[i];
+                    let row = cap.transient(i);
+                    for (j, v) in data[k * bins..(k + 1) * bins].iter_mut().enumerate() {
+                        *v += row[j * t..(j + 1) * t].iter().sum::<f32>();
+                    }
+                }
+            }
+            pts.push(p / (s * s) as f64);
+            nrm.push(n.normalize());
+        }
+    }
+    let scan = ScanPoints::new(pts, nrm, Some([mx, my])).unwrap();
+    let time = TimeAxis {
+        bins,
+        bin_width_m: cap.time.bin_width_m * t as f64,
+        ..cap.time
+    };
+    let mut out = Capture::zeros(
+        cap.mode,
+        cap.laser_origin,
+        cap.sensor_origin,
+        scan.clone(),
+        scan,
+        time,
+    )
+    .unwrap();
+    out.data = data;
+    out
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let which = args.get(1).map(String::as_str).unwrap_or("s_u");
+    let out = PathBuf::from(
+        args.get(2)
+            .map(String::as_str)
+            .unwrap_or("/tmp/linear_nominal"),
+    );
+    std::fs::create_dir_all(&out).unwrap();
+    // (file, loader, bins the reconstruction uses: the authors' / docs/reconstruction.md's)
+    let (rel, first, last) = match which {
+        "s_u" => ("lct/data_s_u.mat", 600, 2048),
+        "checkerboard" => ("onsite/checkerboard_grid.mat", 400, 2560),
+        other => panic!("unknown capture {other}: s_u or checkerboard"),
+    };
+    let Some(path) = nlos_core::data::shared_data_file(rel) else {
+        eprintln!("{rel} not found (shared data folder)");
+        return;
+    };
+    let cap = if which == "s_u" {
+        nlos_io::import::load_lct(&path).unwrap()
+    } else {
+        nlos_io::import::load_onsite(&path).unwrap()
+    };
+    let t0 = Instant::now();
+    let params = ReconParams {
+        bin_range: Some([first, last]),
+        ..ReconParams::default()
+    };
+    let (vol, _) = reconstruct_with_report(&cap, Method::Lct, &params, &|_, _| {}).unwrap();
+    let f: Vec<f32> = vol.data.iter().map(|&v| v.max(0.0)).collect();
+    let positive = f.iter().filter(|&&v| v > 0.0).count();
+    eprintln!(
+        "{which}: LCT {:?} voxels over {:?}..{:?} m in {:.1} s; {positive} of {} voxels > 0 kept",
+        vol.dims,
+        vol.bbox.min,
+        vol.bbox.max,
+        t0.elapsed().as_secs_f64(),
+        f.len()
+    );
+    let t1 = Instant::now();
+    let psi = Operator::new(
+        &cap,
+        vol.dims,
+        vol.bbox,
+        Falloff::InverseSquare,
+        None,
+        [first, last.min(cap.time.bins)],
+    )
+    .unwrap();
+    let tau = psi.forward(&f);
+    eprintln!("Ψf̂ in {:.1} s", t1.elapsed().as_secs_f64());
+    let mut nominal = cap.clone();
+    nominal.data = tau;
+    // Scale Ψf̂ to the measured total over the modelled bins (diagnose fits the scale
+    // anyway; this only makes the file readable on its own).
+    let (hy, hm) = (summed(&cap), summed(&nominal));
+    let (sy, sm): (f64, f64) = (hy[first..].iter().sum(), hm[first..].iter().sum());
+    let k = (sy / sm.max(1e-300)) as f32;
+    for v in &mut nominal.data {
+        *v *= k;
+    }
+    for (name, c) in [("nominal", &nominal), ("measured", &cap)] {
+        let dest = out.join(format!("{which}.{name}.h5"));
+        nlos_io::hdf5::write_capture(&dest, &pool(c, 2, 4)).unwrap();
+        eprintln!("wrote {} (2 × 2 points, 4 bins pooled)", dest.display());
+    }
+    eprintln!(
+        "nominal scaled ×{k:.3e}; modelled bins {first}..{last} = pooled {}..{}",
+        first / 4,
+        last / 4
+    );
+    // Where the counts are: measured and nominal summed over the scan, per 128 bins.
+    eprintln!("bins       measured      nominal");
+    for b in (0..cap.time.bins).step_by(128) {
+        let e = (b + 128).min(cap.time.bins);
+        let y: f64 = hy[b..e].iter().sum();
+        let m: f64 = hm[b..e].iter().sum::<f64>() * k as f64;
+        eprintln!("{b:5}-{e:<5} {y:12.0} {m:12.0}");
+    }
+}
