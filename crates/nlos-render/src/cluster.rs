@@ -51,7 +51,7 @@ use crate::deterministic::Ctx;
 use crate::render::{morton_keys, HiddenTri, Prepared, TransientResult};
 use crate::world::Material;
 use glam::DVec3;
-use std::f64::consts::{FRAC_PI_2, PI};
+use std::f64::consts::PI;
 
 const NONE: u32 = u32::MAX;
 
@@ -536,20 +536,31 @@ impl Walk<'_, '_, '_> {
         let (wl, ws) = (dl / rl, ds / rs);
         // Cone test: the angle between the axis and ω toward x, widened by the cone and
         // by the spread of directions to x over the bounding sphere.
-        let spread = |r: f64| (n.radius / r).min(1.0).asin();
-        let al = n.axis.dot(wl).clamp(-1.0, 1.0).acos();
-        let as_ = n.axis.dot(ws).clamp(-1.0, 1.0).acos();
-        let side = |el: f64, es: f64| {
-            if al + el < FRAC_PI_2 && as_ + es < FRAC_PI_2 {
+        // Angles as (cos, sin) pairs, no inverse trigonometry: the spread σ has sin σ = R/r,
+        // the widened half-angle e = θ + σ, and α ± e ≶ 90° is `within` of ±cos α.
+        let spread = |r: f64| {
+            let s = (n.radius / r).min(1.0);
+            ((1.0 - s * s).sqrt(), s)
+        };
+        let widen = |(c, s): (f64, f64)| {
+            (
+                n.cos_cone * c - n.sin_cone * s,
+                n.sin_cone * c + n.cos_cone * s,
+            )
+        };
+        let (cl, cs) = (n.axis.dot(wl), n.axis.dot(ws));
+        let side = |(el_c, el_s): (f64, f64), (es_c, es_s): (f64, f64)| {
+            if within(cl, el_c, el_s) && within(cs, es_c, es_s) {
                 Some(1.0)
-            } else if al - el > FRAC_PI_2 && as_ - es > FRAC_PI_2 {
+            } else if within(-cl, el_c, el_s) && within(-cs, es_c, es_s) {
                 Some(-1.0)
             } else {
                 None
             }
         };
+        let (sl, ss) = (spread(rl), spread(rs));
         let t = &prep.terms;
-        let (sign, cull) = match side(n.cone + spread(rl), n.cone + spread(rs)) {
+        let (sign, cull) = match side(widen(sl), widen(ss)) {
             Some(sign) => (sign, false),
             // The cone straddles but the axis does not: with a consistent winding the
             // triangles turned away from l or s (relative to the axis' side) are the
@@ -560,7 +571,7 @@ impl Walk<'_, '_, '_> {
                 && t.object_cos_sensor
                 && t.visibility =>
             {
-                (side(spread(rl), spread(rs))?, true)
+                (side(sl, ss)?, true)
             }
             None => return None,
         };
