@@ -15,9 +15,9 @@
 //! bins, and D_b the diagonal that restores the 1/r⁴ falloff and undoes the resampling's
 //! gain: R spreads depth sample t over ≈ (2t+1)/m v-cells with weight ≈ 1/(t+½) each,
 //! so Rᵀ·R gathers ≈ 2/(m·(t+½)) per unit of input, and h carries 1/norm; hence
-//! b_t = norm · m · (t+½) / (2 · r_t⁴). M keeps the depth samples / bins t in
-//! `bin_range` (voxels shallower than the first modelled bin are not part of the
-//! volume). The kernel keeps taps v < m only: the cropped output sees no others, and so
+//! b_t = norm · m · (t+½) / (2 · r_t⁴). M keeps the bins in `bin_range` on the output
+//! side and the depth samples in `depth_range` (by default the same) on the input
+//! side. The kernel keeps taps v < m only: the cropped output sees no others, and so
 //! the zero-padded circular convolution is exactly linear (no wrap-around).
 //!
 //! The resampling is coarse where v-cells are wide in t (Δt ≈ m / (2t) bins), so the
@@ -31,6 +31,7 @@
 
 use crate::fourier::{light_cone_linear, light_cone_shifts};
 use crate::frame::ConfocalCube;
+use crate::operator::LinearModel;
 use crate::FitError;
 
 /// Ψ on the n × n × m confocal grid, volume `[ix][iy][t]` → cube `[ix][iy][t]`.
@@ -41,6 +42,7 @@ pub struct ConfocalOperator {
     /// M · D_b of the module docs, per time bin.
     out_scale: Vec<f32>,
     bin_range: [usize; 2],
+    depth_range: [usize; 2],
 }
 
 impl ConfocalOperator {
@@ -94,7 +96,22 @@ impl ConfocalOperator {
             grid,
             out_scale,
             bin_range,
+            depth_range: bin_range,
         })
+    }
+
+    /// Restricts the volume to the depth samples in the half-open `depth_range` (by
+    /// default the `bin_range`); the others are zero.
+    pub fn with_depth_range(mut self, depth_range: [usize; 2]) -> Result<Self, FitError> {
+        let m = self.grid.m;
+        if depth_range[0] >= depth_range[1] || depth_range[1] > m {
+            return Err(FitError::Param {
+                name: "depth_range",
+                why: format!("{depth_range:?} is empty or past the {m} depth samples"),
+            });
+        }
+        self.depth_range = depth_range;
+        Ok(self)
     }
 
     /// The grid this operator acts on (n, m, x0, pitch, bin; no data).
@@ -106,10 +123,15 @@ impl ConfocalOperator {
         self.bin_range
     }
 
-    /// 1 for the depth samples in `bin_range`, else 0.
+    pub fn depth_range(&self) -> [usize; 2] {
+        self.depth_range
+    }
+
+    /// 1 for the depth samples in `depth_range`, else 0.
     fn mask(&self) -> Vec<f32> {
+        let [lo, hi] = self.depth_range;
         (0..self.grid.m)
-            .map(|t| (t >= self.bin_range[0] && t < self.bin_range[1]) as u8 as f32)
+            .map(|t| (t >= lo && t < hi) as u8 as f32)
             .collect()
     }
 
@@ -152,5 +174,26 @@ impl ConfocalOperator {
             col.iter_mut().zip(&mask).for_each(|(v, k)| *v *= k);
         }
         f
+    }
+}
+
+impl LinearModel for ConfocalOperator {
+    fn dims(&self) -> [usize; 3] {
+        [self.grid.n, self.grid.n, self.grid.m]
+    }
+    fn row_len(&self) -> usize {
+        self.grid.m
+    }
+    fn n_measurements(&self) -> usize {
+        self.len()
+    }
+    fn bin_range(&self) -> [usize; 2] {
+        self.bin_range
+    }
+    fn forward(&self, f: &[f32]) -> Vec<f32> {
+        ConfocalOperator::forward(self, f)
+    }
+    fn adjoint(&self, tau: &[f32]) -> Vec<f32> {
+        ConfocalOperator::adjoint(self, tau)
     }
 }

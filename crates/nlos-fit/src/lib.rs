@@ -53,7 +53,7 @@ pub mod volume;
 pub use confocal_op::ConfocalOperator;
 pub use error::FitError;
 pub use frame::WallFrame;
-pub use operator::{Falloff, Operator};
+pub use operator::{Falloff, LinearModel, Operator};
 pub use poisson_tv::{LambdaSearch, LambdaTrial, PoissonTvSettings, SolveReport};
 pub use volume::{correlation, Image, Projection, Volume, VolumeBox};
 
@@ -126,6 +126,9 @@ pub struct ReconParams {
     pub jitter: Option<JitterModel>,
     /// How BP and FBP backproject: voxel by voxel, or in the light-cone domain.
     pub backprojection: BpAlgorithm,
+    /// Which Ψ Poisson-TV uses: the exact [`Operator`], or the confocal-grid fast path
+    /// [`ConfocalOperator`] (by default whenever it applies).
+    pub psi: PsiAlgorithm,
     /// Seed (the solvers are deterministic; kept for reproducible randomised variants).
     pub seed: u64,
 }
@@ -155,6 +158,20 @@ pub enum BpAlgorithm {
     LightCone,
 }
 
+/// The Ψ behind [`Method::PoissonTv`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PsiAlgorithm {
+    /// [`ConfocalOperator`] for confocal square grids with the default falloff
+    /// ([`Falloff::InverseSquare`]) and no jitter folded in; [`Operator`] otherwise.
+    #[default]
+    Auto,
+    /// [`Operator`] (any scan pattern, falloff and jitter).
+    Exact,
+    /// [`ConfocalOperator`] (confocal square grids, [`Falloff::InverseSquare`], no jitter).
+    LightCone,
+}
+
 impl Default for ReconParams {
     fn default() -> Self {
         Self {
@@ -172,6 +189,7 @@ impl Default for ReconParams {
             falloff: Falloff::InverseSquare,
             jitter: None,
             backprojection: BpAlgorithm::Auto,
+            psi: PsiAlgorithm::Auto,
             seed: 0,
         }
     }
@@ -366,6 +384,35 @@ fn fourier_volume(
     }
 }
 
+/// Whether Poisson-TV runs on [`ConfocalOperator`] ([`PsiAlgorithm`]).
+fn use_light_cone_psi(cap: &Capture, params: &ReconParams) -> Result<bool, FitError> {
+    let square_grid = matches!(cap.sensors.grid, Some([a, b]) if a == b && a >= 2);
+    let applies = cap.mode == CaptureMode::Confocal
+        && square_grid
+        && params.falloff == Falloff::InverseSquare
+        && params.jitter.is_none();
+    match params.psi {
+        PsiAlgorithm::Exact => Ok(false),
+        PsiAlgorithm::Auto => Ok(applies),
+        PsiAlgorithm::LightCone if applies => Ok(true),
+        PsiAlgorithm::LightCone => Err(FitError::Unsupported {
+            method: "poisson-tv with psi = light_cone",
+            need: "a confocal square grid, falloff inverse_square and no jitter",
+            got: format!(
+                "is {:?} with grid {:?}, falloff {:?}, jitter {}",
+                cap.mode,
+                cap.sensors.grid,
+                params.falloff,
+                if params.jitter.is_some() {
+                    "set"
+                } else {
+                    "none"
+                }
+            ),
+        }),
+    }
+}
+
 /// Reconstructs the hidden volume from `capture` with `method`.
 ///
 /// `progress(done, total)` is called as work completes (per iteration for Poisson-TV).
@@ -492,45 +539,150 @@ pub fn reconstruct_with_report(
             };
             (on_cube(transform)?, None)
         }
+        Method::PoissonTv if use_light_cone_psi(capture, params)? => {
+            let fast =
+                poisson_tv_light_cone(capture, &frame, range, bbox, factor, params, progress);
+            match fast {
+                Ok(out) => out,
+                // A confocal square grid that is not regular enough for the cube.
+                Err(FitError::Unsupported { .. }) if params.psi == PsiAlgorithm::Auto => {
+                    poisson_tv_exact(capture, frame, range, bbox, factor, params, progress)?
+                }
+                Err(e) => return Err(e),
+            }
+        }
         Method::PoissonTv => {
-            let (cap, r) = coarsen(capture, factor, range);
-            let op = Operator::with_frame(
-                &cap,
-                frame,
-                params.resolution,
-                bbox,
-                params.falloff,
-                params.jitter.as_ref(),
-                r,
-            )?;
-            let settings = PoissonTvSettings {
-                lambda: params.tv_lambda,
-                bias: params.bias * factor as f64,
-                max_iters: params.iterations,
-                rel_tol: params.rel_tol,
-                tv_iters: params.tv_iters,
-            };
-            let (f, rep) = match params.lambda_rule {
-                LambdaRule::Fixed => poisson_tv::solve(&op, &cap.data, &settings, progress)?,
-                LambdaRule::CrossValidation => poisson_tv::solve_cv_lambda(
-                    &op,
-                    &cap.data,
-                    &settings,
-                    &LambdaSearch::default(),
-                    params.seed,
-                    progress,
-                )?,
-            };
-            (
-                Volume {
-                    dims: params.resolution,
-                    bbox,
-                    data: f,
-                },
-                Some(rep),
-            )
+            poisson_tv_exact(capture, frame, range, bbox, factor, params, progress)?
         }
     };
     progress(1, 1);
     Ok(out)
+}
+
+/// Eq. S23 with `op` on `tau` with the λ rule, iterations and background (per bin of
+/// `factor` source bins) of `params`.
+fn run_poisson_tv(
+    op: &dyn LinearModel,
+    tau: &[f32],
+    params: &ReconParams,
+    factor: usize,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(Vec<f32>, SolveReport), FitError> {
+    let settings = PoissonTvSettings {
+        lambda: params.tv_lambda,
+        bias: params.bias * factor as f64,
+        max_iters: params.iterations,
+        rel_tol: params.rel_tol,
+        tv_iters: params.tv_iters,
+    };
+    match params.lambda_rule {
+        LambdaRule::Fixed => poisson_tv::solve(op, tau, &settings, progress),
+        LambdaRule::CrossValidation => poisson_tv::solve_cv_lambda(
+            op,
+            tau,
+            &settings,
+            &LambdaSearch::default(),
+            params.seed,
+            progress,
+        ),
+    }
+}
+
+/// [`Method::PoissonTv`] with the exact [`Operator`] on the (coarsened) capture.
+fn poisson_tv_exact(
+    capture: &Capture,
+    frame: WallFrame,
+    range: [usize; 2],
+    bbox: VolumeBox,
+    factor: usize,
+    params: &ReconParams,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(Volume, Option<SolveReport>), FitError> {
+    let (cap, r) = coarsen(capture, factor, range);
+    let op = Operator::with_frame(
+        &cap,
+        frame,
+        params.resolution,
+        bbox,
+        params.falloff,
+        params.jitter.as_ref(),
+        r,
+    )?;
+    let (f, rep) = run_poisson_tv(&op, &cap.data, params, factor, progress)?;
+    let vol = Volume {
+        dims: params.resolution,
+        bbox,
+        data: f,
+    };
+    Ok((vol, Some(rep)))
+}
+
+/// [`Method::PoissonTv`] with the fast [`ConfocalOperator`] on the confocal cube (bins of
+/// `factor` source bins), pooled onto `resolution` voxels in `bbox` by the mean. The
+/// cube's modelled bins are those that every transient's window covers completely.
+fn poisson_tv_light_cone(
+    capture: &Capture,
+    frame: &WallFrame,
+    range: [usize; 2],
+    bbox: VolumeBox,
+    factor: usize,
+    params: &ReconParams,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(Volume, Option<SolveReport>), FitError> {
+    let (off_min, off_max) = frame::pair_geometry(capture, frame)
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |a, g| {
+            (a.0.min(g.offset_m), a.1.max(g.offset_m))
+        });
+    let t = capture.time;
+    let bin_m = t.bin_width_m * factor as f64;
+    let lo = ((t.t_start_m + range[0] as f64 * t.bin_width_m - off_min) / bin_m).ceil();
+    let hi = ((t.t_start_m + range[1] as f64 * t.bin_width_m - off_max) / bin_m).floor();
+    let result = std::sync::Mutex::new(None);
+    let solve_cube = |cube: &frame::ConfocalCube| -> Vec<f32> {
+        let run = || {
+            let lo = (lo.max(0.0) as usize).min(cube.m);
+            let hi = (hi.max(0.0) as usize).min(cube.m);
+            // The voxels: the box's depths (sample t covers [t, t+1)·bin/2).
+            let z0 = ((2.0 * bbox.min[2] / cube.bin_m).floor().max(0.0) as usize).min(cube.m - 1);
+            let z1 = ((2.0 * bbox.max[2] / cube.bin_m).ceil().max(0.0) as usize).min(cube.m);
+            // The resampling's accuracy is measured from depth sample m/4 on
+            // (tests/confocal_op.rs); shallower boxes take the exact Ψ unless asked.
+            if params.psi == PsiAlgorithm::Auto && 4 * z0 < cube.m {
+                return Err(FitError::Unsupported {
+                    method: "poisson-tv with the light-cone Ψ",
+                    need: "a volume starting at least a quarter of the time window deep",
+                    got: format!("starts at depth sample {z0} of {}", cube.m),
+                });
+            }
+            let op =
+                ConfocalOperator::new(cube.n, cube.m, [cube.x0, cube.pitch, cube.bin_m], [lo, hi])?
+                    .with_depth_range([z0, z1.max(z0 + 1)])?;
+            run_poisson_tv(&op, &cube.data, params, factor, progress)
+        };
+        let (f, rep) = match run() {
+            Ok((f, rep)) => (f, Ok(rep)),
+            Err(e) => (vec![0.0; cube.data.len()], Err(e)),
+        };
+        *result.lock().unwrap_or_else(|e| e.into_inner()) = Some(rep);
+        f
+    };
+    let vol = fourier_volume(
+        capture,
+        frame,
+        Method::PoissonTv.name(),
+        range,
+        bbox,
+        factor,
+        params.resolution,
+        &solve_cube,
+    )?;
+    let rep = result
+        .into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .ok_or_else(|| FitError::Param {
+            name: "psi",
+            why: "the light-cone solve did not run".into(),
+        })??;
+    Ok((vol, Some(rep)))
 }

@@ -22,6 +22,45 @@ pub enum Falloff {
     InverseSquareCosine,
 }
 
+/// A linear model τ = Ψf of Eq. S22 with its adjoint, as the Poisson-TV solver
+/// ([`crate::poisson_tv`]) sees it: a volume of `dims` voxels, measurements in rows of
+/// `row_len()` samples of which `bin_range()` are modelled. [`Operator`] (any scan) and
+/// [`crate::ConfocalOperator`] (the confocal-grid fast path) implement it.
+pub trait LinearModel: Sync {
+    fn dims(&self) -> [usize; 3];
+    fn n_voxels(&self) -> usize {
+        self.dims().iter().product()
+    }
+    /// Samples per measured row (bins of one transient).
+    fn row_len(&self) -> usize;
+    fn n_measurements(&self) -> usize;
+    /// Half-open range of each row's samples that are modelled (the rest are zero).
+    fn bin_range(&self) -> [usize; 2];
+    fn forward(&self, f: &[f32]) -> Vec<f32>;
+    fn adjoint(&self, tau: &[f32]) -> Vec<f32>;
+}
+
+impl LinearModel for Operator {
+    fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+    fn row_len(&self) -> usize {
+        self.time.bins
+    }
+    fn n_measurements(&self) -> usize {
+        Operator::n_measurements(self)
+    }
+    fn bin_range(&self) -> [usize; 2] {
+        self.bin_range
+    }
+    fn forward(&self, f: &[f32]) -> Vec<f32> {
+        Operator::forward(self, f)
+    }
+    fn adjoint(&self, tau: &[f32]) -> Vec<f32> {
+        Operator::adjoint(self, tau)
+    }
+}
+
 /// Ψ of Eq. S22 for a capture's geometry and a voxel grid.
 ///
 /// Voxel p adds `f_p · g(p; l, s)` at path `|l−p| + |p−s|` (+ the device legs if the time

@@ -3,7 +3,7 @@
 //! computed by their fast gradient projection (FGP) on the dual with the non-negativity
 //! constraint inside the prox.
 
-use crate::operator::Operator;
+use crate::operator::LinearModel;
 use crate::FitError;
 use rayon::prelude::*;
 
@@ -193,9 +193,9 @@ pub fn prox_tv_nonneg(
 /// Poisson deviance Σ_i [μ_i − τ_i − τ_i ln(μ_i/τ_i)] over the modelled bins, μ = Ψf + b:
 /// the negative log-likelihood of Eq. S23 up to the constant Σ ln τ_i! − τ_i ln τ_i + τ_i,
 /// so that it is ≥ 0 and 0 at a perfect fit.
-fn deviance(mu_minus_b: &[f32], tau: &[f32], b: f64, op: &Operator) -> f64 {
-    let bins = op.time.bins;
-    let [lo, hi] = op.bin_range;
+fn deviance(mu_minus_b: &[f32], tau: &[f32], b: f64, op: &dyn LinearModel) -> f64 {
+    let bins = op.row_len();
+    let [lo, hi] = op.bin_range();
     mu_minus_b
         .par_chunks(bins)
         .zip(tau.par_chunks(bins))
@@ -215,9 +215,9 @@ fn deviance(mu_minus_b: &[f32], tau: &[f32], b: f64, op: &Operator) -> f64 {
 }
 
 /// Gradient of the Poisson term: Ψᵀ(1 − τ/μ).
-fn nll_grad(op: &Operator, mu_minus_b: &[f32], tau: &[f32], b: f64) -> Vec<f32> {
-    let bins = op.time.bins;
-    let [lo, hi] = op.bin_range;
+fn nll_grad(op: &dyn LinearModel, mu_minus_b: &[f32], tau: &[f32], b: f64) -> Vec<f32> {
+    let bins = op.row_len();
+    let [lo, hi] = op.bin_range();
     let mut r = vec![0.0f32; tau.len()];
     r.par_chunks_mut(bins)
         .zip(mu_minus_b.par_chunks(bins).zip(tau.par_chunks(bins)))
@@ -240,7 +240,7 @@ fn dot(a: &[f32], b: &[f32]) -> f64 {
 /// whose prediction matches the total counts. `progress(i, max_iters)` is called after
 /// each iteration.
 pub fn solve(
-    op: &Operator,
+    op: &dyn LinearModel,
     tau: &[f32],
     s: &PoissonTvSettings,
     progress: &(dyn Fn(u64, u64) + Sync),
@@ -251,7 +251,7 @@ pub fn solve(
 /// [`solve`] from `x0` (a warm start, ≥ 0) instead of the constant guess; also returns
 /// Ψx of the result.
 fn solve_from(
-    op: &Operator,
+    op: &dyn LinearModel,
     tau: &[f32],
     s: &PoissonTvSettings,
     x0: Option<&[f32]>,
@@ -276,15 +276,15 @@ fn solve_from(
             why: format!("must be finite and >= 0, got {}", s.bias),
         });
     }
-    let dims = op.dims;
+    let dims = op.dims();
     let n = op.n_voxels();
     let b = s.bias.max(1e-6);
     let lam = s.lambda;
     // Initial guess: a constant whose total predicted signal equals the measured one.
     let ones = vec![1.0f32; n];
     let p1 = op.forward(&ones);
-    let bins = op.time.bins;
-    let [lo, hi] = op.bin_range;
+    let bins = op.row_len();
+    let [lo, hi] = op.bin_range();
     let (mut sig, mut tot) = (0.0f64, 0.0f64);
     for (m, t) in p1.chunks(bins).zip(tau.chunks(bins)) {
         for i in lo..hi {
@@ -416,10 +416,10 @@ pub struct LambdaTrial {
 
 /// λ_ref = (Σ Ψ1)/voxels over the modelled bins: the counts one voxel of unit albedo
 /// produces on average, the natural unit of λ (counts per unit of albedo variation).
-pub fn lambda_unit(op: &Operator) -> f64 {
+pub fn lambda_unit(op: &dyn LinearModel) -> f64 {
     let n = op.n_voxels();
-    let bins = op.time.bins;
-    let [lo, hi] = op.bin_range;
+    let bins = op.row_len();
+    let [lo, hi] = op.bin_range();
     let tot: f64 = op
         .forward(&vec![1.0f32; n])
         .chunks(bins)
@@ -446,10 +446,10 @@ impl Default for LambdaSearch {
 /// (seed, index)), so the split is the same at any thread count: `a + b = tau` with a,
 /// b independent Poisson(μ/2) when tau is Poisson(μ). `None` if a modelled sample is not
 /// a non-negative integer (then it is not a photon count).
-fn thin(tau: &[f32], seed: u64, op: &Operator) -> Option<(Vec<f32>, Vec<f32>)> {
+fn thin(tau: &[f32], seed: u64, op: &dyn LinearModel) -> Option<(Vec<f32>, Vec<f32>)> {
     use nlos_core::rng::mix64;
-    let bins = op.time.bins;
-    let [lo, hi] = op.bin_range;
+    let bins = op.row_len();
+    let [lo, hi] = op.bin_range();
     let key = mix64(seed ^ mix64(0x7468_696e)); // "thin"
     let ok = tau.par_chunks(bins).all(|row| {
         row[lo..hi]
@@ -498,7 +498,7 @@ fn thin(tau: &[f32], seed: u64, op: &Operator) -> Option<(Vec<f32>, Vec<f32>)> {
 /// the objective scale with the counts, and so does f). `seed` keys the split. Needs
 /// integer counts.
 pub fn solve_cv_lambda(
-    op: &Operator,
+    op: &dyn LinearModel,
     tau: &[f32],
     s: &PoissonTvSettings,
     search: &LambdaSearch,
