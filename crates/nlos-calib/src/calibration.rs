@@ -133,16 +133,28 @@ pub fn calibrate(
     detector_origin: DVec3,
     opts: &CalibrateOptions,
 ) -> Result<Calibration, CalibError> {
-    let n = direct.n_transients();
-    let rays: Vec<DVec3> = (0..n)
+    let rays: Vec<DVec3> = (0..direct.n_transients())
         .map(|k| {
             let ((l, _), _) = direct.pair_points(k);
             (l - laser_origin).normalize_or_zero()
         })
         .collect();
-    let hists: Vec<&[f32]> = (0..n).map(|k| direct.transient(k)).collect();
+    calibrate_capture_rays(direct, &rays, laser_origin, detector_origin, opts)
+}
+
+/// [`calibrate_rays`] on the transients of `direct`, one ray each.
+fn calibrate_capture_rays(
+    direct: &Capture,
+    rays: &[DVec3],
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    opts: &CalibrateOptions,
+) -> Result<Calibration, CalibError> {
+    let hists: Vec<&[f32]> = (0..direct.n_transients())
+        .map(|k| direct.transient(k))
+        .collect();
     calibrate_rays(
-        &rays,
+        rays,
         &hists,
         &direct.time,
         laser_origin,
@@ -175,15 +187,7 @@ pub fn calibrate_voltages(
         ));
     }
     let rays = galvo.directions(volts)?;
-    let hists: Vec<&[f32]> = (0..n).map(|k| direct.transient(k)).collect();
-    calibrate_rays(
-        &rays,
-        &hists,
-        &direct.time,
-        laser_origin,
-        detector_origin,
-        opts,
-    )
+    calibrate_capture_rays(direct, &rays, laser_origin, detector_origin, opts)
 }
 
 /// [`calibrate`] for explicit beam directions (e.g. from [`crate::GalvoModel`]) and one

@@ -70,6 +70,14 @@ fn run(
     outcome(plane, cal, truth)
 }
 
+impl Outcome {
+    /// Per run at ≥ 1,000 photons: under 0.07° (the RMS goal is 0.05°) and 0.5 mm.
+    fn assert_within_goal(&self, what: &str) {
+        assert!(self.angle_deg < 0.07, "{what}: {}°", self.angle_deg);
+        assert!(self.offset_m < 0.5e-3, "{what}: {} m", self.offset_m);
+    }
+}
+
 fn outcome(plane: &Plane, cal: Calibration, truth: nlos_calib::synth::SynthTruth) -> Outcome {
     let angle_deg = cal
         .wall
@@ -120,16 +128,7 @@ fn accuracy_versus_photon_count() {
                     }
                 }
                 if photons >= 1000.0 {
-                    assert!(
-                        out.angle_deg < 0.07,
-                        "photons {photons} tilt {tilt} seed {s}: {}°",
-                        out.angle_deg
-                    );
-                    assert!(
-                        out.offset_m < 0.5e-3,
-                        "photons {photons} tilt {tilt} seed {s}: {} m",
-                        out.offset_m
-                    );
+                    out.assert_within_goal(&format!("photons {photons} tilt {tilt} seed {s}"));
                 }
             }
         }
@@ -205,16 +204,7 @@ fn wall_pose_from_galvo_voltages_meets_the_goal_at_1000_photons() {
                 out.angle_deg,
                 1e3 * out.offset_m
             );
-            assert!(
-                out.angle_deg < 0.07,
-                "tilt {tilt} seed {s}: {}°",
-                out.angle_deg
-            );
-            assert!(
-                out.offset_m < 0.5e-3,
-                "tilt {tilt} seed {s}: {} m",
-                out.offset_m
-            );
+            out.assert_within_goal(&format!("tilt {tilt} seed {s}"));
             for (k, p) in out.cal.points.iter().enumerate() {
                 if out.truth.outlier[k] || out.truth.missed[k] {
                     assert_ne!(p.status, PointStatus::Inlier, "tilt {tilt} point {k}");
