@@ -5,8 +5,8 @@
 //! A failing case prints `(seed, case)`; `nlos_core::mutate::mutate(bytes, seed, case)`
 //! rebuilds the file.
 //!
-//! Not proptest/cargo-fuzz (no new dependencies): a fixed, reproducible set of cases per
-//! run. More cases: `NLOS_FUZZ_CASES=20000 cargo test -p nlos-io --test fuzz_readers`.
+//! A fixed, reproducible set of cases per run; the proptest-driven fuzzer of the same
+//! readers (and the scene and calibration parsers) is `crates/nlos-cli/tests/fuzz_props.rs`. More cases: `NLOS_FUZZ_CASES=20000 cargo test -p nlos-io --test fuzz_readers`.
 
 use nlos_core::mutate::mutate;
 use nlos_io::rows::{OutputSpec, RowBlock, RowsFile, RowsHeader, RowsWriter};
