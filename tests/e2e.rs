@@ -1158,14 +1158,12 @@ fn read_exr(path: &Path) -> Vec<f32> {
     }
 }
 
-#[test]
-fn dataset_renders_scenes_with_ground_truth_seen_from_the_wall() {
+/// A dataset folder: `meshes/square.obj` (a unit square in the z = 0 plane) and
+/// `base.json` (scenes/patch.json on an 8 x 8 grid of 1024 bins).
+fn dataset_folder() -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     std::fs::create_dir(d.join("meshes")).unwrap();
-    // A unit square in the z = 0 plane: after the fit to 0.3 m it faces the wall at z = 0.5.
-    // (Shifted 4 mm in x so that no scan point lies exactly on its diagonal edge, where
-    // the BVH's ray test is not watertight: docs/validation.md.)
     std::fs::write(
         d.join("meshes/square.obj"),
         "v -0.5 -0.5 0\nv 0.5 -0.5 0\nv 0.5 0.5 0\nv -0.5 0.5 0\nf 1 2 3\nf 1 3 4\n",
@@ -1176,6 +1174,16 @@ fn dataset_renders_scenes_with_ground_truth_seen_from_the_wall() {
         .replace("\"n\": [16, 16]", "\"n\": [8, 8]")
         .replace("\"bins\": 2048", "\"bins\": 1024");
     std::fs::write(d.join("base.json"), base).unwrap();
+    dir
+}
+
+#[test]
+fn dataset_renders_scenes_with_ground_truth_seen_from_the_wall() {
+    // After the fit to 0.3 m the square faces the wall at z = 0.5. (Shifted 4 mm in x so
+    // that no scan point lies exactly on its diagonal edge, where the BVH's ray test is
+    // not watertight: docs/validation.md.)
+    let dir = dataset_folder();
+    let d = dir.path();
     std::fs::write(
         d.join("spec.json"),
         r#"{"base": "base.json", "count": 2, "seed": 3, "meshes": "meshes", "size_m": [0.3, 0.3],
@@ -1236,7 +1244,87 @@ fn dataset_renders_scenes_with_ground_truth_seen_from_the_wall() {
         &std::fs::read_to_string(out.join("dataset.shard-2-of-2.json")).unwrap(),
     )
     .unwrap();
-    assert_eq!(shard["scenes"][0]["object"], index["scenes"][1]["object"]);
+    assert_eq!(shard["scenes"][0]["objects"], index["scenes"][1]["objects"]);
+}
+
+#[test]
+fn dataset_ground_truth_sees_the_nearest_of_several_objects_and_their_materials() {
+    // Two 0.3 m squares over the same 4 x 4 scan points at random depths in [0.4, 0.7],
+    // each Lambertian, Phong or retroreflective: the ground truth must show the nearer
+    // one (depth, normal, albedo = its Lambertian albedo or its lobes' kd) and the
+    // scene must hold both objects with the drawn materials.
+    let dir = dataset_folder();
+    let d = dir.path();
+    std::fs::write(
+        d.join("spec.json"),
+        r#"{"base": "base.json", "count": 3, "seed": 11, "meshes": "meshes", "size_m": [0.3, 0.3],
+            "center_x": [0.004, 0.004], "center_y": [0, 0], "center_z": [0.4, 0.7], "albedo": [0.2, 0.9],
+            "rotate": false, "objects": [2, 2], "materials": ["lambertian", "phong", "retroreflective"],
+            "ks": [0.3, 0.5], "exponent": [20, 40]}"#,
+    )
+    .unwrap();
+    let out = d.join("out");
+    nlos_ok(&[
+        "dataset".as_ref(),
+        d.join("spec.json").as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("dataset.json")).unwrap()).unwrap();
+    let mut kinds = std::collections::BTreeSet::new();
+    for i in 0..3 {
+        let objs = index["scenes"][i]["objects"].as_array().unwrap();
+        assert_eq!(objs.len(), 2, "{objs:?}");
+        let s = out.join(format!("scene_{i:04}"));
+        let scene: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(s.join("scene.json")).unwrap()).unwrap();
+        assert_eq!(scene["hidden"].as_array(), Some(objs));
+        // The nearer square and what the ground truth must show of it.
+        let z = |o: &serde_json::Value| o["translation"][2].as_f64().unwrap();
+        let near = objs.iter().min_by(|a, b| z(a).total_cmp(&z(b))).unwrap();
+        let m = &near["material"];
+        let kind = m["type"].as_str().unwrap().to_string();
+        let albedo = match kind.as_str() {
+            "lambertian" => m["albedo"].as_f64().unwrap(),
+            "phong" | "retroreflective" => {
+                let (kd, ks) = (m["kd"].as_f64().unwrap(), m["ks"].as_f64().unwrap());
+                assert!((0.3..=0.5).contains(&ks) && kd + ks <= 1.0 + 1e-12, "{m}");
+                kd
+            }
+            other => panic!("unexpected material {other}"),
+        };
+        for o in objs {
+            kinds.insert(o["material"]["type"].as_str().unwrap().to_string());
+        }
+        let mask = read_exr(&s.join("gt_mask.exr"));
+        let depth = read_exr(&s.join("gt_depth.exr"));
+        let nz = read_exr(&s.join("gt_normal_z.exr"));
+        let gt_albedo = read_exr(&s.join("gt_albedo.exr"));
+        assert_eq!(
+            mask.iter().filter(|&&v| v == 1.0).count(),
+            16,
+            "scene {i}: {mask:?}"
+        );
+        for k in (0..64).filter(|&k| mask[k] == 1.0) {
+            assert!(
+                (depth[k] as f64 - z(near)).abs() < 1e-5,
+                "scene {i}: depth {} vs {}",
+                depth[k],
+                z(near)
+            );
+            assert!((nz[k] + 1.0).abs() < 1e-6, "scene {i}: normal z {}", nz[k]);
+            assert!(
+                (gt_albedo[k] as f64 - albedo).abs() < 1e-6,
+                "scene {i}: albedo {} vs {albedo}",
+                gt_albedo[k]
+            );
+        }
+        let cap = nlos_io::hdf5::read_capture(s.join("capture.h5")).unwrap();
+        assert!(cap.total() > 0.0);
+    }
+    // Six objects over three classes: more than one class was drawn.
+    assert!(kinds.len() >= 2, "{kinds:?}");
 }
 
 #[test]

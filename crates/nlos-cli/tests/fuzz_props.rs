@@ -348,35 +348,33 @@ fn mat_readers_survive_edited_files() {
 
 #[test]
 fn row_file_reader_survives_edited_files() {
-    use nlos_io::rows::{OutputSpec, RowBlock, RowsFile, RowsHeader, RowsWriter};
+    use nlos_io::rows::RowsFile;
     if !in_capped_child("row_file_reader_survives_edited_files") {
         return;
     }
+    // A real checkpoint: scenes/exhaustive_small.json cut to 2 x 2 lasers and sensors
+    // and 64 bins, rendered as one shard in blocks of 3 transients.
     let dir = tempfile::tempdir().expect("tmp");
-    let cap = small_capture(nlos_core::CaptureMode::Confocal);
-    let n = cap.n_transients();
-    let bins = cap.time.bins;
-    let f = dir.path().join("valid.rows");
-    let header = RowsHeader {
-        fingerprint: "0123456789abcdef".into(),
-        n_transients: n,
-        range: [0, n],
-        shard: Some([1, 1]),
-        outputs: vec![OutputSpec::of("", &cap)],
-        extra_per_transient: 2,
-        meta: serde_json::json!({"scene_text": "{}"}),
-    };
-    let mut w = RowsWriter::create(&f, header).expect("create");
-    for (a, b) in [(0, 5), (5, n)] {
-        w.append(&RowBlock {
-            start: a,
-            len: b - a,
-            data: vec![cap.data[a * bins..b * bins].to_vec()],
-            extra: (0..2 * (b - a) as u64).collect(),
-        })
-        .expect("append");
-    }
-    drop(w);
+    let scene = std::fs::read_to_string(root().join("scenes/exhaustive_small.json"))
+        .expect("scene")
+        .replace("\"n\": [4, 4]", "\"n\": [2, 2]")
+        .replace("\"bins\": 512", "\"bins\": 64");
+    std::fs::write(dir.path().join("tiny.json"), scene).expect("write");
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_nlos"))
+        .args(["--quiet", "render"])
+        .arg(dir.path().join("tiny.json"))
+        .arg("-o")
+        .arg(dir.path().join("valid.h5"))
+        .args(["--shard", "1/1", "--checkpoint-every", "3"])
+        .output()
+        .expect("nlos");
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let f = dir.path().join("valid.shard-1-of-1.rows");
+    assert_eq!(RowsFile::open(&f).expect("valid").blocks.len(), 6);
     let valid = std::fs::read(&f).expect("read");
     let (_, refused) = fuzz_bytes(dir.path(), "edited.rows", &valid, 300, |p| {
         let r = RowsFile::open(p)?;

@@ -1,6 +1,7 @@
 //! `nlos dataset SPEC.json -o DIR`: many scenes for learning-based methods — a base
-//! scene's wall, capture, time axis and sensor with a random hidden object per scene
-//! (mesh from a folder, size, position, rotation, albedo), each rendered like `nlos render`
+//! scene's wall, capture, time axis and sensor with random hidden objects per scene
+//! (mesh from a folder, size, position, rotation, material class and its parameters),
+//! each rendered like `nlos render`
 //! with ground truth seen from the wall beside it (docs/scale.md, "Datasets").
 
 use anyhow::{bail, Context, Result};
@@ -48,10 +49,44 @@ struct Spec {
     /// Uniformly random orientation (default true).
     #[serde(default = "yes")]
     rotate: bool,
+    /// Objects per scene, `[min, max]` integers (default [1, 1]).
+    #[serde(default = "one_object")]
+    objects: [usize; 2],
+    /// Material classes drawn uniformly per object: "lambertian" (albedo from `albedo`),
+    /// "phong" (the specular lobe) and "retroreflective", both with kd = albedo·(1 − ks)
+    /// (default ["lambertian"]).
+    #[serde(default = "lambertian_only")]
+    materials: Vec<MaterialClass>,
+    /// Specular fraction of the phong and retroreflective lobes (default [0.2, 0.6]).
+    #[serde(default = "default_ks")]
+    ks: Range2,
+    /// Lobe exponent of phong and retroreflective materials (default [10, 100]).
+    #[serde(default = "default_exponent")]
+    exponent: Range2,
+}
+
+#[derive(Deserialize, Clone, Copy, PartialEq, Eq, Debug)]
+#[serde(rename_all = "snake_case")]
+enum MaterialClass {
+    Lambertian,
+    Phong,
+    Retroreflective,
 }
 
 fn yes() -> bool {
     true
+}
+fn one_object() -> [usize; 2] {
+    [1, 1]
+}
+fn lambertian_only() -> Vec<MaterialClass> {
+    vec![MaterialClass::Lambertian]
+}
+fn default_ks() -> Range2 {
+    [0.2, 0.6]
+}
+fn default_exponent() -> Range2 {
+    [10.0, 100.0]
 }
 
 fn check_range(name: &str, r: Range2, lo: f64) -> Result<()> {
@@ -61,9 +96,25 @@ fn check_range(name: &str, r: Range2, lo: f64) -> Result<()> {
     Ok(())
 }
 
-/// What scene `i` is, drawn from its own stream (the same whatever the shard).
-fn draw(spec: &Spec, meshes: &[PathBuf], i: usize) -> serde_json::Value {
-    let mut r = rng::stream(spec.seed, rng::domain::DATASET, i as u64);
+/// The hidden objects of scene `i`, each drawn from its own stream (the same whatever
+/// the shard): object 0 from stream `i` (as when scenes had one object), object j > 0
+/// from stream `i + j·2^40`, and the number of objects from stream `2^63 + i`.
+fn draw(spec: &Spec, meshes: &[PathBuf], i: usize) -> Vec<serde_json::Value> {
+    let [lo, hi] = spec.objects;
+    let count = if lo == hi {
+        lo
+    } else {
+        let mut r = rng::stream(spec.seed, rng::domain::DATASET, (1 << 63) + i as u64);
+        lo + ((r.random::<f64>() * (hi - lo + 1) as f64) as usize).min(hi - lo)
+    };
+    (0..count)
+        .map(|j| draw_object(spec, meshes, i as u64 + ((j as u64) << 40), j))
+        .collect()
+}
+
+/// One hidden object drawn from stream `id`.
+fn draw_object(spec: &Spec, meshes: &[PathBuf], id: u64, j: usize) -> serde_json::Value {
+    let mut r = rng::stream(spec.seed, rng::domain::DATASET, id);
     let mut u = |a: Range2| a[0] + (a[1] - a[0]) * r.random::<f64>();
     let mesh = &meshes[((u([0.0, 1.0]) * meshes.len() as f64) as usize).min(meshes.len() - 1)];
     let size = u(spec.size_m);
@@ -80,12 +131,31 @@ fn draw(spec: &Spec, meshes: &[PathBuf], i: usize) -> serde_json::Value {
             break t.to_degrees();
         }
     };
+    // Drawn after the draws of the one-object, Lambertian-only datasets, so those stay
+    // the same scenes; only drawn when there is a choice.
+    let class = match spec.materials.as_slice() {
+        [one] => *one,
+        many => many[((u([0.0, 1.0]) * many.len() as f64) as usize).min(many.len() - 1)],
+    };
+    let material = match class {
+        MaterialClass::Lambertian => serde_json::json!({"type": "lambertian", "albedo": albedo}),
+        MaterialClass::Phong | MaterialClass::Retroreflective => {
+            let ks = u(spec.ks);
+            let exponent = u(spec.exponent);
+            let kind = if class == MaterialClass::Phong {
+                "phong"
+            } else {
+                "retroreflective"
+            };
+            serde_json::json!({"type": kind, "kd": albedo * (1.0 - ks), "ks": ks, "exponent": exponent})
+        }
+    };
     let mut obj = serde_json::json!({
-        "name": "object",
+        "name": if j == 0 { "object".to_string() } else { format!("object_{j}") },
         "mesh": mesh.display().to_string(),
         "fit": {"size_m": size},
         "translation": center,
-        "material": {"type": "lambertian", "albedo": albedo},
+        "material": material,
         "drop_degenerate": true,
     });
     if spec.rotate {
@@ -114,6 +184,30 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         check_range(n, r, f64::NEG_INFINITY).with_context(|| file.clone())?;
     }
     check_range("albedo", spec.albedo, 0.0).with_context(|| file.clone())?;
+    if spec.albedo[1] > 1.0 {
+        bail!(
+            "{file}: `albedo`: expected a range within [0, 1], got {:?}",
+            spec.albedo
+        );
+    }
+    check_range("ks", spec.ks, 0.0).with_context(|| file.clone())?;
+    if spec.ks[1] > 1.0 {
+        bail!(
+            "{file}: `ks`: expected a range within [0, 1], got {:?}",
+            spec.ks
+        );
+    }
+    check_range("exponent", spec.exponent, 0.0).with_context(|| file.clone())?;
+    let [lo, hi] = spec.objects;
+    if lo == 0 || lo > hi || hi > 1000 {
+        bail!(
+            "{file}: `objects`: expected [min, max] with 1 <= min <= max <= 1000, got {:?}",
+            spec.objects
+        );
+    }
+    if spec.materials.is_empty() {
+        bail!("{file}: `materials`: expected at least one of \"lambertian\", \"phong\", \"retroreflective\"");
+    }
     let base_path = base_dir.join(&spec.base);
     let base_text = std::fs::read_to_string(&base_path)
         .with_context(|| format!("{file}: `base`: cannot read {}", base_path.display()))?;
@@ -149,9 +243,9 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let mut index = Vec::new();
     for i in range {
         let dir = args.output.join(format!("scene_{i:04}"));
-        let object = draw(&spec, &meshes, i);
+        let objects = draw(&spec, &meshes, i);
         index.push(
-            serde_json::json!({"scene": i, "dir": dir.display().to_string(), "object": object}),
+            serde_json::json!({"scene": i, "dir": dir.display().to_string(), "objects": objects}),
         );
         let capture = dir.join("capture.h5");
         if capture.exists() && dir.join("gt_depth.exr").exists() {
@@ -159,12 +253,13 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         }
         std::fs::create_dir_all(&dir)?;
         let mut scene = base.clone();
-        scene["hidden"] = serde_json::json!([object]);
+        scene["hidden"] = serde_json::json!(objects);
         scene["description"] = format!("dataset {file}, scene {i}").into();
         let scene_path = dir.join("scene.json");
         crate::output::write_text_atomic(&scene_path, &serde_json::to_string_pretty(&scene)?)?;
         if !quiet {
-            eprintln!("scene {i}: {}", object["mesh"]);
+            let names: Vec<&str> = objects.iter().filter_map(|o| o["mesh"].as_str()).collect();
+            eprintln!("scene {i}: {}", names.join(", "));
         }
         let code = super::render::render_file(&scene_path, &capture, args.threads, quiet)?;
         if code != ExitCode::SUCCESS {
