@@ -435,6 +435,21 @@ fn calibrate_recovers_the_wall_tilt_from_rendered_direct_returns() {
     );
     let info = nlos_io::hdf5::read_volume(&vol).unwrap().info;
     assert!(info.contains("calibration.json"), "{info}");
+    // ... and its Γ map (Eq. S14): bp gets the gain-flattened capture, at the map's mean.
+    let cal_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cal_path).unwrap()).unwrap();
+    let map: Vec<f64> = cal_json["gamma_map"]
+        .as_array()
+        .expect("gamma_map")
+        .iter()
+        .map(|g| g.as_f64().expect("every point has a Γ"))
+        .collect();
+    let info_json: serde_json::Value = serde_json::from_str(&info).unwrap();
+    let mean = info_json["gamma_flattened_mean"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("Γ map not applied: {info}"));
+    let want = map.iter().sum::<f64>() / map.len() as f64;
+    assert!((mean - want).abs() < 1e-9 * want, "{mean} vs {want}");
 
     // diagnose reads it: the measured and the nominal scan move onto the calibrated wall
     // together, and the report states the calibration's own uncertainty.

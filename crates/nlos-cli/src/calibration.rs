@@ -84,6 +84,31 @@ pub fn apply_to_capture(cal: &Calibration, cap: &mut Capture) -> Result<()> {
     Ok(())
 }
 
+/// Eq. S14: a measurement carries the gain Γ(s) of its sensor point, and backprojection,
+/// FBP, LCT and f-k assume one gain for the whole wall. With a calibrated Γ map (one
+/// value per sensor point, all measured and positive), each transient is divided by
+/// Γ(s)/mean Γ, which keeps the capture's scale. Returns the mean Γ, or why the map was
+/// not applied (the capture then stays as it was).
+pub fn flatten_gain(cal: &Calibration, cap: &mut Capture) -> std::result::Result<f64, String> {
+    let n = cap.sensors.len();
+    let usable = |g: &Option<f64>| matches!(g, Some(v) if v.is_finite() && *v > 0.0);
+    if cal.gamma_map.len() != n || !cal.gamma_map.iter().all(usable) {
+        return Err(format!(
+            "calibration Γ map has {} points ({} missing or not positive) for {n} sensor points: \
+             the capture's gain is left as measured",
+            cal.gamma_map.len(),
+            cal.gamma_map.iter().filter(|g| !usable(g)).count()
+        ));
+    }
+    let gamma: Vec<f64> = cal.gamma_map.iter().map(|g| g.unwrap_or(1.0)).collect();
+    let mean = gamma.iter().sum::<f64>() / n as f64;
+    for k in 0..cap.n_transients() {
+        let scale = (mean / gamma[cap.pair(k).1]) as f32;
+        cap.transient_mut(k).iter_mut().for_each(|v| *v *= scale);
+    }
+    Ok(mean)
+}
+
 /// The render job of `scene`, with `calibration` applied when given (scene-level wall
 /// pose first, then the job-level sensor, time zero and Γ; notes go to stderr).
 pub fn load_job(
@@ -330,6 +355,57 @@ mod tests {
         }
         cal.points.pop();
         assert!(apply_to_capture(&cal, &mut cap.clone()).is_err());
+    }
+
+    #[test]
+    fn flatten_gain_divides_each_transient_by_its_relative_gamma() {
+        let (mut cal, mut cap, _) = setup(0.2, [[0.0; 4]; 4]);
+        // The wall as a measurement sees it: transient k scaled by Γ_k (Eq. S14).
+        let gamma: Vec<f64> = (0..25).map(|k| 0.5 + 0.1 * k as f64).collect();
+        for (k, g) in gamma.iter().enumerate() {
+            for (t, v) in cap.transient_mut(k).iter_mut().enumerate() {
+                *v = (*g * (1.0 + t as f64)) as f32;
+            }
+        }
+        let before = cap.total();
+        let mut flat = cap.clone();
+        cal.gamma_map = gamma.iter().map(|&g| Some(g)).collect();
+        let mean = flatten_gain(&cal, &mut flat).expect("a full map");
+        assert!((mean - gamma.iter().sum::<f64>() / 25.0).abs() < 1e-12);
+        for k in 0..25 {
+            for (t, v) in flat.transient(k).iter().enumerate() {
+                let want = mean * (1.0 + t as f64);
+                assert!(
+                    (*v as f64 - want).abs() < 1e-5 * want,
+                    "k {k} t {t}: {v} vs {want}"
+                );
+            }
+        }
+        assert!(
+            (flat.total() - before).abs() < 1e-5 * before,
+            "the scale is kept"
+        );
+        // A missed point, a zero gain or a map of another scan leave the capture alone.
+        for bad in [
+            {
+                let mut m = cal.gamma_map.clone();
+                m[3] = None;
+                m
+            },
+            {
+                let mut m = cal.gamma_map.clone();
+                m[7] = Some(0.0);
+                m
+            },
+            cal.gamma_map[..24].to_vec(),
+        ] {
+            let mut c = cal.clone();
+            c.gamma_map = bad;
+            let mut same = cap.clone();
+            let why = flatten_gain(&c, &mut same).expect_err("not applicable");
+            assert!(why.contains("Γ map"), "{why}");
+            assert_eq!(same.data, cap.data);
+        }
     }
 
     #[test]

@@ -136,6 +136,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
 
     let t_load = Instant::now();
     let mut cap = nlos_io::load_any(&args.capture)?;
+    let mut gain_note = None;
     if let Some(cp) = &args.calibration {
         let cal = crate::calibration::load(cp)?;
         crate::calibration::apply_to_capture(&cal, &mut cap)
@@ -143,6 +144,22 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         p.jitter = Some(cal.jitter);
         if args.bias.is_none() {
             p.bias = cal.bias_per_bin;
+        }
+        // Eq. S14's Γ(s): the linear methods get a gain-flattened capture; Poisson-TV keeps
+        // the counts as measured (rescaled counts are no longer Poisson, Eq. S18).
+        let note: std::result::Result<String, String> = if matches!(method, Method::PoissonTv) {
+            Err(
+                "Poisson-TV fits the counts as measured: the calibration's Γ map is not applied"
+                    .into(),
+            )
+        } else {
+            crate::calibration::flatten_gain(&cal, &mut cap).map(|mean| {
+                gain_note = Some(mean);
+                format!("Γ map applied: each transient divided by Γ(s)/{mean:.4e}")
+            })
+        };
+        if !quiet {
+            eprintln!("note: {}", note.unwrap_or_else(|e| e));
         }
     }
     let load_s = t_load.elapsed().as_secs_f64();
@@ -163,6 +180,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let info = serde_json::json!({
         "capture": args.capture.display().to_string(),
         "calibration": args.calibration.as_ref().map(|p| p.display().to_string()),
+        "gamma_flattened_mean": gain_note,
         "method": method.name(),
         "resolution": p.resolution,
         "bin_range": p.bin_range,
