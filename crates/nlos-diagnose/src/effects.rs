@@ -396,25 +396,26 @@ fn exp_filter(x: &[f64], decay: f64, lag: usize) -> Vec<f64> {
 
 /// x(t − δ) by Catmull–Rom interpolation (edge values held), clamped at zero.
 pub fn shift(x: &[f64], delta: f64) -> Vec<f64> {
+    // Beyond the window every sample is an edge value; keeps the indices finite.
+    let delta = delta.clamp(-2.0 * x.len() as f64, 2.0 * x.len() as f64);
+    (0..x.len()).map(|t| shift_at(x, delta, t)).collect()
+}
+
+/// One sample of [`shift`]: x(t − δ) by Catmull–Rom interpolation (edge values held),
+/// clamped at zero; `delta` already within ±2·len.
+pub fn shift_at(x: &[f64], delta: f64, t: usize) -> f64 {
     let n = x.len() as i64;
     let at = |i: i64| x[i.clamp(0, n - 1) as usize];
-    // Beyond the window every sample is an edge value; keeps the indices finite.
-    let delta = delta.clamp(-2.0 * n as f64, 2.0 * n as f64);
-    (0..n)
-        .map(|t| {
-            let p = t as f64 - delta;
-            let i = p.floor() as i64;
-            let f = p - i as f64;
-            let (p0, p1, p2, p3) = (at(i - 1), at(i), at(i + 1), at(i + 2));
-            let v = p1
-                + 0.5
-                    * f
-                    * (p2 - p0
-                        + f * (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3
-                            + f * (3.0 * (p1 - p2) + p3 - p0)));
-            v.max(0.0)
-        })
-        .collect()
+    let p = t as f64 - delta;
+    let i = p.floor() as i64;
+    let f = p - i as f64;
+    let (p0, p1, p2, p3) = (at(i - 1), at(i), at(i + 1), at(i + 2));
+    let v = p1
+        + 0.5
+            * f
+            * (p2 - p0
+                + f * (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3 + f * (3.0 * (p1 - p2) + p3 - p0)));
+    v.max(0.0)
 }
 
 /// The smooth Γ map of [`Effect::Gain`] at (x, y).

@@ -82,20 +82,10 @@ fn add_moved(x: &[f64], [lo, hi]: [usize; 2], delta: f64, a: f64, out: &mut [f64
         return;
     }
     let delta = delta.clamp(-2.0 * n as f64, 2.0 * n as f64);
-    let at = |i: i64| x[i.clamp(0, n as i64 - 1) as usize];
     let t0 = ((lo as f64 + delta).floor() as i64 - 2).clamp(0, n as i64) as usize;
     let t1 = ((hi as f64 + delta).ceil() as i64 + 2).clamp(0, n as i64) as usize;
     for (t, o) in out.iter_mut().enumerate().take(t1).skip(t0) {
-        let p = t as f64 - delta;
-        let i = p.floor() as i64;
-        let f = p - i as f64;
-        let (p0, p1, p2, p3) = (at(i - 1), at(i), at(i + 1), at(i + 2));
-        let v = p1
-            + 0.5
-                * f
-                * (p2 - p0
-                    + f * (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3 + f * (3.0 * (p1 - p2) + p3 - p0)));
-        *o += a * v.max(0.0);
+        *o += a * crate::effects::shift_at(x, delta, t);
     }
     for (o, &v) in out[lo..hi].iter_mut().zip(&x[lo..hi]) {
         *o -= v;
