@@ -11,7 +11,14 @@
 //! * the area-weighted covariance C of the points of its triangles about c;
 //! * a probe point on the surface (the centroid of the triangle nearest c).
 //!
-//! Per transient (l, s) the hierarchy is traversed top-down; a node is accepted when
+//! Per transient (l, s) the hierarchy is traversed top-down. A node of a closed surface
+//! ([`surfaces`]: consistently wound, closed up to holes whose caps fit in known spheres)
+//! whose normal cone, widened over its sphere, is wholly turned away (outward) from l or
+//! from s is dropped without rays when l and s lie outside the surface's box and the
+//! segments from that point to the node's sphere miss every hole's sphere: a segment from
+//! outside to a point whose outward normal faces away crosses the surface before it (on
+//! the bunny this is the far half, which otherwise cost half of the probe rays). Else a
+//! node is accepted when
 //!
 //! 1. its bounding sphere subtends less than `cluster_solid_angle_sr` from l and from s
 //!    (π R² / |x − c|²), and lies wholly in front of the wall at l and at s;
@@ -116,6 +123,10 @@ struct Node {
     /// Every triangle lies inside a closed, consistently wound surface
     /// ([`winding_consistent`]).
     oriented: bool,
+    /// +1 (−1) when every triangle lies on one [`Surface`] (entry `surface` of
+    /// [`ClusterTree::surfaces`]) and its normal points out of (into) it; else 0.
+    outward: f64,
+    surface: u32,
     a: f64,
     m: DVec3,
     mm: Sym,
@@ -152,6 +163,174 @@ fn winding_consistent(hidden: &[HiddenTri]) -> Vec<bool> {
         .collect()
 }
 
+/// A closed surface of the hidden triangles, up to holes: a connected component (triangles
+/// joined by edges traversed both ways) in which every edge is traversed once each way or,
+/// on a hole's rim, once. Capping each hole makes it closed and consistently wound.
+#[derive(Debug, Clone)]
+struct Surface {
+    /// Bounding box of its triangles.
+    bbox: [DVec3; 2],
+    /// Bounding sphere (centre, radius) of each hole's rim (a loop of rim edges): a cap of
+    /// the hole within that sphere closes the surface.
+    holes: Vec<(DVec3, f64)>,
+}
+
+/// Per triangle, its [`Surface`] index and +1 (−1) when its normal points out of (into) the
+/// surface (`(NONE, 0)` off every surface); and the surfaces. Outward is the side of a
+/// positive signed volume Σ (v₀−o)·((v₁−o)×(v₂−o))/6 about the component's centroid o
+/// (the volume of the surface closed by caps through o).
+fn surfaces(hidden: &[HiddenTri]) -> (Vec<(u32, f64)>, Vec<Surface>) {
+    use std::collections::HashMap;
+    type Key = [u64; 3];
+    let key = |v: DVec3| [v.x.to_bits(), v.y.to_bits(), v.z.to_bits()];
+    let edge = |t: &HiddenTri, e: usize| (key(t.v[e]), key(t.v[(e + 1) % 3]));
+    let mut owner: HashMap<(Key, Key), (u32, u32)> = HashMap::with_capacity(3 * hidden.len());
+    for (i, t) in hidden.iter().enumerate() {
+        for e in 0..3 {
+            let o = owner.entry(edge(t, e)).or_insert((i as u32, 0));
+            o.1 += 1;
+        }
+    }
+    fn find(parent: &mut [u32], mut i: u32) -> u32 {
+        while parent[i as usize] != i {
+            let g = parent[parent[i as usize] as usize];
+            parent[i as usize] = g;
+            i = g;
+        }
+        i
+    }
+    let n = hidden.len();
+    let mut parent: Vec<u32> = (0..n as u32).collect();
+    // A triangle is sound when each of its edges is traversed once this way and once or
+    // never the other way.
+    let mut sound = vec![true; n];
+    for (i, t) in hidden.iter().enumerate() {
+        for e in 0..3 {
+            let (a, b) = edge(t, e);
+            let back = owner.get(&(b, a)).copied();
+            if owner[&(a, b)].1 != 1 || back.is_some_and(|o| o.1 != 1) {
+                sound[i] = false;
+            }
+            if let Some((j, _)) = back {
+                let (ra, rb) = (find(&mut parent, i as u32), find(&mut parent, j));
+                if ra != rb {
+                    parent[ra.max(rb) as usize] = ra.min(rb);
+                }
+            }
+        }
+    }
+    let root: Vec<u32> = (0..n as u32).map(|i| find(&mut parent, i)).collect();
+    let mut good: HashMap<u32, bool> = HashMap::new();
+    let mut centre: HashMap<u32, (DVec3, f64)> = HashMap::new();
+    for (i, t) in hidden.iter().enumerate() {
+        *good.entry(root[i]).or_insert(true) &= sound[i];
+        let e = centre.entry(root[i]).or_insert((DVec3::ZERO, 0.0));
+        e.0 += t.centroid() * t.area;
+        e.1 += t.area;
+    }
+    let mut vol: HashMap<u32, f64> = HashMap::new();
+    let mut bbox: HashMap<u32, [DVec3; 2]> = HashMap::new();
+    for (i, t) in hidden.iter().enumerate() {
+        if !good[&root[i]] {
+            continue;
+        }
+        let (c, a) = centre[&root[i]];
+        let o = c / a;
+        let [v0, v1, v2] = t.v.map(|v| v - o);
+        *vol.entry(root[i]).or_default() += v0.dot(v1.cross(v2)) / 6.0;
+        let b = bbox
+            .entry(root[i])
+            .or_insert([DVec3::INFINITY, DVec3::NEG_INFINITY]);
+        for v in t.v {
+            b[0] = b[0].min(v);
+            b[1] = b[1].max(v);
+        }
+    }
+    // Surfaces numbered in order of their first triangle (deterministic).
+    let mut index: HashMap<u32, u32> = HashMap::new();
+    let mut out = Vec::new();
+    let sides: Vec<(u32, f64)> = (0..n)
+        .map(|i| match vol.get(&root[i]) {
+            Some(&v) if v != 0.0 => {
+                let id = *index.entry(root[i]).or_insert_with(|| {
+                    out.push(Surface {
+                        bbox: bbox[&root[i]],
+                        holes: Vec::new(),
+                    });
+                    out.len() as u32 - 1
+                });
+                (id, v.signum())
+            }
+            _ => (NONE, 0.0),
+        })
+        .collect();
+    // Hole rims: the rim edges (no reverse) of the surfaces' triangles, joined into loops
+    // by their shared vertices.
+    let mut rim: Vec<(u32, DVec3, DVec3)> = Vec::new();
+    for (i, t) in hidden.iter().enumerate() {
+        if sides[i].0 == NONE {
+            continue;
+        }
+        for e in 0..3 {
+            let (a, b) = edge(t, e);
+            if !owner.contains_key(&(b, a)) {
+                rim.push((sides[i].0, t.v[e], t.v[(e + 1) % 3]));
+            }
+        }
+    }
+    let mut vertex: HashMap<Key, u32> = HashMap::new();
+    let mut ids = Vec::with_capacity(rim.len());
+    for &(_, a, b) in &rim {
+        let mut id = |v: DVec3| {
+            let next = vertex.len() as u32;
+            *vertex.entry(key(v)).or_insert(next)
+        };
+        ids.push((id(a), id(b)));
+    }
+    let mut vparent: Vec<u32> = (0..vertex.len() as u32).collect();
+    for &(a, b) in &ids {
+        let (ra, rb) = (find(&mut vparent, a), find(&mut vparent, b));
+        if ra != rb {
+            vparent[ra.max(rb) as usize] = ra.min(rb);
+        }
+    }
+    // Per loop (in order of its first rim edge): its surface and its vertices.
+    let mut loops: Vec<(u32, Vec<DVec3>)> = Vec::new();
+    let mut loop_of: HashMap<u32, usize> = HashMap::new();
+    for (&(surface, a, b), &(ia, _)) in rim.iter().zip(&ids) {
+        let r = find(&mut vparent, ia);
+        let k = *loop_of.entry(r).or_insert_with(|| {
+            loops.push((surface, Vec::new()));
+            loops.len() - 1
+        });
+        loops[k].1.extend([a, b]);
+    }
+    for (surface, pts) in loops {
+        let c = pts.iter().sum::<DVec3>() / pts.len() as f64;
+        let r = pts.iter().map(|p| (*p - c).length()).fold(0.0, f64::max);
+        out[surface as usize].holes.push((c, r));
+    }
+    (sides, out)
+}
+
+/// Whether a segment from `x` to a point of the sphere (c, R) at distance `r` =
+/// |c − x| (unit direction `u` from x) can meet a sphere (h, ρ): the two cones from x
+/// overlap and the hole is not wholly beyond the sphere.
+#[inline]
+fn cone_meets(x: DVec3, u: DVec3, r: f64, radius: f64, (h, rho): (DVec3, f64)) -> bool {
+    let d = h - x;
+    let dh = d.length();
+    if dh <= rho || r <= radius {
+        return true;
+    }
+    if dh - rho > r + radius {
+        return false;
+    }
+    let (s1, s2) = (radius / r, rho / dh);
+    let (c1, c2) = ((1.0 - s1 * s1).sqrt(), (1.0 - s2 * s2).sqrt());
+    u.dot(d) / dh > c1 * c2 - s1 * s2
+}
+
 /// What the culling walk ([`Walk::turned_away`]) reads of a node, packed apart from the
 /// rest (a third of a [`Node`]'s bytes: the walk is memory-bound).
 #[derive(Debug, Clone, Copy)]
@@ -174,6 +353,8 @@ pub(crate) struct ClusterTree {
     /// Per hidden triangle (in `Prepared::hidden` order): its normal and (ρ/π) A, for the
     /// culling walk's linear scan of small subtrees.
     normals: Vec<[f64; 4]>,
+    /// The closed surfaces (up to holes) of the hidden triangles.
+    surfaces: Vec<Surface>,
 }
 
 impl ClusterTree {
@@ -182,6 +363,7 @@ impl ClusterTree {
             nodes: Vec::new(),
             cull: Vec::new(),
             normals: Vec::new(),
+            surfaces: Vec::new(),
         };
         if hidden.is_empty() {
             return tree;
@@ -189,8 +371,10 @@ impl ClusterTree {
         let c: Vec<DVec3> = hidden.iter().map(HiddenTri::centroid).collect();
         let keys = morton_keys(&c);
         let oriented = winding_consistent(hidden);
+        let (sides, surfaces) = surfaces(hidden);
+        tree.surfaces = surfaces;
         tree.nodes.reserve(2 * hidden.len());
-        tree.build_range(hidden, &keys, &oriented, 0, hidden.len());
+        tree.build_range(hidden, &keys, &oriented, &sides, 0, hidden.len());
         for n in &mut tree.nodes {
             // Covariance about the centroid: E[x xᵀ] − c cᵀ, area-weighted.
             let cc = sym_outer(n.centroid, n.area);
@@ -238,6 +422,7 @@ impl ClusterTree {
         hidden: &[HiddenTri],
         keys: &[u64],
         oriented: &[bool],
+        sides: &[(u32, f64)],
         a: usize,
         b: usize,
     ) -> u32 {
@@ -269,6 +454,8 @@ impl ClusterTree {
                 sin_cone: 0.0,
                 lambertian: matches!(t.material, Material::Lambertian { .. }),
                 oriented: oriented[a],
+                outward: sides[a].1,
+                surface: sides[a].0,
                 a: w * t.area,
                 m: w * t.area * t.n,
                 mm: sym_outer(t.n, w * t.area),
@@ -301,6 +488,8 @@ impl ClusterTree {
             sin_cone: 0.0,
             lambertian: false,
             oriented: false,
+            outward: 0.0,
+            surface: NONE,
             a: 0.0,
             m: DVec3::ZERO,
             mm: [0.0; 6],
@@ -308,8 +497,8 @@ impl ClusterTree {
             probe: DVec3::ZERO,
             probe_n: DVec3::Z,
         });
-        let l = self.build_range(hidden, keys, oriented, a, split);
-        let r = self.build_range(hidden, keys, oriented, split, b);
+        let l = self.build_range(hidden, keys, oriented, sides, a, split);
+        let r = self.build_range(hidden, keys, oriented, sides, split, b);
         let (nl, nr) = (&self.nodes[l as usize], &self.nodes[r as usize]);
         let area = nl.area + nr.area;
         let centroid = (nl.centroid * nl.area + nr.centroid * nr.area) / area;
@@ -349,6 +538,16 @@ impl ClusterTree {
             sin_cone: cone.sin(),
             lambertian: nl.lambertian && nr.lambertian,
             oriented: nl.oriented && nr.oriented,
+            outward: if nl.outward == nr.outward && nl.surface == nr.surface {
+                nl.outward
+            } else {
+                0.0
+            },
+            surface: if nl.surface == nr.surface {
+                nl.surface
+            } else {
+                NONE
+            },
             a: nl.a + nr.a,
             m: nl.m + nr.m,
             mm: sym_add(nl.mm, nr.mm),
@@ -413,6 +612,20 @@ struct Walk<'c, 'p, 'a> {
     max_fp_m: f64,
     inv_bin: f64,
     clusters: u64,
+    /// Per closed surface of the tree: l and s lie outside its bounding box (so outside
+    /// the surface), and visibility is on — a node of it turned away from l or s is hidden.
+    outside: Vec<bool>,
+}
+
+/// What [`Walk::accept`] decides for a node.
+enum Verdict {
+    /// Too large, grazing or straddling: look at the children (or subdivide a leaf).
+    Descend,
+    /// Wholly turned away from l or s on a closed surface that l and s are outside of:
+    /// the surface's near side hides it, no contribution and no rays.
+    Hidden,
+    /// Weight, mean path and kernel half-width of an accepted node.
+    Accept(f64, f64, f64),
 }
 
 /// Eq. S13 for transient `k` over the cluster hierarchy.
@@ -425,8 +638,17 @@ pub(crate) fn render_transient(
     max_sa: f64,
     max_fp_bins: f64,
 ) -> TransientResult {
+    let ctx = Ctx::new(prep, k, max_sa, max_fp_bins);
+    let (l, s) = (ctx.pair.l, ctx.pair.s);
+    let out = |p: DVec3, [lo, hi]: [DVec3; 2]| p.cmplt(lo).any() || p.cmpgt(hi).any();
+    let outside = tree
+        .surfaces
+        .iter()
+        .map(|f| prep.terms.visibility && out(l, f.bbox) && out(s, f.bbox))
+        .collect();
     let mut w = Walk {
-        ctx: Ctx::new(prep, k, max_sa, max_fp_bins),
+        ctx,
+        outside,
         prep,
         tree,
         max_sa: cluster_sa,
@@ -447,7 +669,12 @@ impl Walk<'_, '_, '_> {
     fn node(&mut self, id: u32, probe_visible: Option<bool>) {
         let (tree, prep) = (self.tree, self.prep);
         let n = &tree.nodes[id as usize];
-        if let Some(weight) = self.accept(id, n) {
+        let weight = match self.accept(id, n) {
+            Verdict::Hidden => return,
+            Verdict::Accept(w, mu, h) => Some((w, mu, h)),
+            Verdict::Descend => None,
+        };
+        if let Some(weight) = weight {
             let vis = prep.terms.visibility;
             let v = if !vis {
                 Some(true)
@@ -511,28 +738,18 @@ impl Walk<'_, '_, '_> {
     }
 
     /// The node's (weight, mean path, kernel half-width) when it passes the geometric
-    /// tests 1–3 of the module docs, else `None`.
+    /// tests 1–3 of the module docs; [`Verdict::Hidden`] when it lies on a closed surface
+    /// and is wholly turned away from l or s.
     #[inline]
-    fn accept(&self, id: u32, n: &Node) -> Option<(f64, f64, f64)> {
+    fn accept(&self, id: u32, n: &Node) -> Verdict {
         let prep = self.prep;
-        if !n.lambertian {
-            return None;
-        }
         let pair = &self.ctx.pair;
         let c = n.centroid;
         let dl = pair.l - c;
         let rl2 = dl.length_squared();
         let ds = pair.s - c;
         let rs2 = ds.length_squared();
-        let r2 = n.radius * n.radius;
-        if PI * r2 > self.max_sa * rl2 || PI * r2 > self.max_sa * rs2 {
-            return None;
-        }
         let (rl, rs) = (rl2.sqrt(), rs2.sqrt());
-        // Wholly in front of the wall at l and at s.
-        if -pair.nl.dot(dl) <= n.radius || -pair.ns.dot(ds) <= n.radius {
-            return None;
-        }
         let (wl, ws) = (dl / rl, ds / rs);
         // Cone test: the angle between the axis and ω toward x, widened by the cone and
         // by the spread of directions to x over the bounding sphere.
@@ -549,6 +766,40 @@ impl Walk<'_, '_, '_> {
             )
         };
         let (cl, cs) = (n.axis.dot(wl), n.axis.dot(ws));
+        let (sl, ss) = (spread(rl), spread(rs));
+        let (wide_l, wide_s) = (widen(sl), widen(ss));
+        // A closed surface seen from outside hides whatever of it is turned away from the
+        // viewpoint (a segment from outside to a point whose outward normal faces away
+        // enters the solid before it). With holes, the segment may enter through one:
+        // unless the segments from the viewpoint to the node's sphere miss every hole's
+        // sphere (which holds its cap), nothing is decided here. If every triangle of the
+        // node, over every point of its sphere, is turned away from l (or from s) and no
+        // hole is in the way from l (or s), it contributes nothing (the exact
+        // subdivision's shadow rays find the same, one triangle at a time).
+        let closed = n.outward != 0.0 && self.outside[n.surface as usize];
+        let sealed = |x: DVec3, u: DVec3, r: f64| {
+            let holes = &self.tree.surfaces[n.surface as usize].holes;
+            holes
+                .iter()
+                .all(|&hole| !cone_meets(x, -u, r, n.radius, hole))
+        };
+        if closed
+            && ((within(-n.outward * cl, wide_l.0, wide_l.1) && sealed(pair.l, wl, rl))
+                || (within(-n.outward * cs, wide_s.0, wide_s.1) && sealed(pair.s, ws, rs)))
+        {
+            return Verdict::Hidden;
+        }
+        if !n.lambertian {
+            return Verdict::Descend;
+        }
+        let r2 = n.radius * n.radius;
+        if PI * r2 > self.max_sa * rl2 || PI * r2 > self.max_sa * rs2 {
+            return Verdict::Descend;
+        }
+        // Wholly in front of the wall at l and at s.
+        if -pair.nl.dot(dl) <= n.radius || -pair.ns.dot(ds) <= n.radius {
+            return Verdict::Descend;
+        }
         let side = |(el_c, el_s): (f64, f64), (es_c, es_s): (f64, f64)| {
             if within(cl, el_c, el_s) && within(cs, es_c, es_s) {
                 Some(1.0)
@@ -558,9 +809,8 @@ impl Walk<'_, '_, '_> {
                 None
             }
         };
-        let (sl, ss) = (spread(rl), spread(rs));
         let t = &prep.terms;
-        let (sign, cull) = match side(widen(sl), widen(ss)) {
+        let (sign, cull) = match side(wide_l, wide_s) {
             Some(sign) => (sign, false),
             // The cone straddles but the axis does not: with a consistent winding the
             // triangles turned away from l or s (relative to the axis' side) are the
@@ -571,16 +821,24 @@ impl Walk<'_, '_, '_> {
                 && t.object_cos_sensor
                 && t.visibility =>
             {
-                (side(sl, ss)?, true)
+                match side(sl, ss) {
+                    Some(sign) => (sign, true),
+                    None => return Verdict::Descend,
+                }
             }
-            None => return None,
+            None => return Verdict::Descend,
         };
+        // The axis' side faces l and s, and what culling keeps faces both from that side;
+        // if that is the surface's inner side, the near side hides it all.
+        if closed && sign * n.outward < 0.0 && (sealed(pair.l, wl, rl) || sealed(pair.s, ws, rs)) {
+            return Verdict::Hidden;
+        }
         // Time footprint: path gradient g = −(ω_l + ω_s), variance gᵀ C g.
         let g = -(wl + ws);
         let var = sym_form(&n.cov, g, g).max(0.0);
         let h = (6.0 * var).sqrt();
         if 2.0 * h > self.max_fp_m {
-            return None;
+            return Verdict::Descend;
         }
         let obj = match (t.object_cos_laser, t.object_cos_sensor) {
             (true, true) if cull => {
@@ -600,7 +858,7 @@ impl Walk<'_, '_, '_> {
             * pick(t.wall_cos_sensor, cos_s)
             * pick(t.falloff_laser, 1.0 / rl2)
             * pick(t.falloff_sensor, 1.0 / rs2);
-        Some((w, prep.path(pair, c), h))
+        Verdict::Accept(w, prep.path(pair, c), h)
     }
 }
 
@@ -655,6 +913,54 @@ mod tests {
             }
         }
         tris
+    }
+
+    /// The closed surfaces: a closed sphere is one surface without holes, every normal
+    /// outward (n·x > 0 about its centre); with a cap cut off it keeps its orientation and
+    /// gets one hole whose sphere holds the cut's rim; a flipped triangle (inconsistent
+    /// winding) takes the whole component off every surface.
+    #[test]
+    fn surfaces_find_the_outer_side_and_the_holes() {
+        let closed = noisy_sphere(24, 0.03);
+        let (sides, surf) = surfaces(&closed);
+        assert_eq!(surf.len(), 1);
+        assert!(surf[0].holes.is_empty());
+        for (t, &(id, o)) in closed.iter().zip(&sides) {
+            assert_eq!(id, 0);
+            assert_eq!(o, t.n.dot(t.centroid()).signum());
+        }
+        // Inward winding: every side flips.
+        let inward: Vec<HiddenTri> = closed
+            .iter()
+            .map(|t| HiddenTri {
+                v: [t.v[0], t.v[2], t.v[1]],
+                n: -t.n,
+                ..*t
+            })
+            .collect();
+        let (sides_in, _) = surfaces(&inward);
+        assert!(sides_in.iter().zip(&sides).all(|(a, b)| a.1 == -b.1));
+        // A cap cut off below z = -0.7: one hole, its sphere around the rim.
+        let holed: Vec<HiddenTri> = closed
+            .iter()
+            .copied()
+            .filter(|t| t.centroid().z > -0.7)
+            .collect();
+        let (sides, surf) = surfaces(&holed);
+        assert_eq!(surf.len(), 1);
+        assert_eq!(surf[0].holes.len(), 1);
+        let (c, r) = surf[0].holes[0];
+        assert!((c - DVec3::new(0.0, 0.0, -0.75)).length() < 0.1, "{c}");
+        assert!(r > 0.55 && r < 0.85, "{r}");
+        assert!(holed
+            .iter()
+            .zip(&sides)
+            .all(|(t, &(id, o))| id == 0 && o == t.n.dot(t.centroid()).signum()));
+        let mut bad = closed.clone();
+        bad[5].v.swap(1, 2);
+        bad[5].n = -bad[5].n;
+        let (sides, surf) = surfaces(&bad);
+        assert!(surf.is_empty() && sides.iter().all(|&(id, o)| id == NONE && o == 0.0));
     }
 
     /// The culling walk (tree descent, whole-subtree shortcuts and linear scans of small

@@ -242,3 +242,106 @@ fn bunny_matches_the_subdivision_and_is_thread_count_independent() {
     let one = render(&j, &quiet).expect("1 thread");
     assert!(one.transient.data == out.transient.data);
 }
+
+/// A UV sphere of radius `r` at `c` (`2 k²` triangles, consistently wound, normals out),
+/// without the triangles whose centroid lies below `cut` in z (a hole facing the wall).
+fn sphere(c: DVec3, r: f64, k: usize, cut: f64) -> Vec<[Vec3; 3]> {
+    let p = |i: usize, j: usize| {
+        let (th, ph) = (
+            PI * i as f64 / k as f64,
+            2.0 * PI * (j % k) as f64 / k as f64,
+        );
+        let v = if i == 0 || i == k {
+            DVec3::new(0.0, 0.0, th.cos())
+        } else {
+            DVec3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos())
+        };
+        (c + r * v).as_vec3()
+    };
+    let mut t = Vec::new();
+    for i in 0..k {
+        for j in 0..k {
+            let (a, b, cc, d) = (p(i, j), p(i, j + 1), p(i + 1, j), p(i + 1, j + 1));
+            for tri in [[a, cc, d], [a, d, b]] {
+                let n = (tri[1] - tri[0]).cross(tri[2] - tri[0]);
+                let centroid = (tri[0] + tri[1] + tri[2]) / 3.0;
+                if n.length() > 1e-9 && centroid.z as f64 >= cut {
+                    t.push(tri);
+                }
+            }
+        }
+    }
+    t
+}
+
+#[test]
+fn closed_surfaces_hide_their_far_side_but_not_through_a_hole() {
+    // A sphere of radius 0.1 m at 0.5 m, closed and with a hole of ≈ 80° half-angle
+    // facing the wall, 3 × 3 confocal points over 0.4 m. Seen from the wall, the closed
+    // sphere's far half is hidden by its near half (the hierarchical walk drops it whole,
+    // without rays: a segment from outside to a point whose outward normal faces away
+    // crosses the surface first); through the hole, the inside of the far half is what is
+    // seen, and the walk must not drop it (Eq. S13 with v = 1 there).
+    let centre = DVec3::new(0.0, 0.0, 0.5);
+    let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.4, 0.4], [3, 3]);
+    let o = [DVec3::ZERO];
+    let time = nlos_core::TimeAxis::new(
+        512,
+        2.0 * 4.0 * nlos_core::M_PER_PS,
+        0.5,
+        nlos_core::PathTiming::ExcludeDeviceLegs,
+    )
+    .expect("axis");
+    let render_with = |tris: Vec<[Vec3; 3]>, method: Method| {
+        let mut j = job(lambert(tris), CaptureMode::Confocal, &o, &o, time, method);
+        j.setup.lasers = pts.clone();
+        j.setup.sensors = pts.clone();
+        j.gamma = Gamma::Map(vec![1.0; 9]);
+        render(&j, &quiet).expect("render")
+    };
+    let exact = Method::Deterministic {
+        max_solid_angle_sr: 1e-4,
+        max_footprint_bins: 1.0,
+    };
+    let cluster = Method::Hierarchical {
+        cluster_solid_angle_sr: 8e-3,
+        cluster_footprint_bins: 64.0,
+        max_solid_angle_sr: 1e-4,
+        max_footprint_bins: 1.0,
+    };
+    let cut = 0.5 - 0.1 * 0.2;
+    for (name, c) in [("closed", f64::NEG_INFINITY), ("holed", cut)] {
+        let tris = sphere(centre, 0.1, 48, c);
+        let reference = render_with(tris.clone(), exact);
+        let out = render_with(tris, cluster);
+        let (rms, worst) = per_point_errors(&out.transient, &reference.transient);
+        let l2 = rel_l2_rebinned(&out.transient, &reference.transient);
+        eprintln!(
+            "{name} sphere: per-point RMS {:.3} %, worst {:.3} %, rel. L2 (8-bin) {l2:.4}, \
+             total {:+.3} %; rays {} vs {}",
+            100.0 * rms,
+            100.0 * worst,
+            100.0 * (out.transient.total() / reference.transient.total() - 1.0),
+            out.stats.shadow_rays,
+            reference.stats.shadow_rays
+        );
+        assert!(rms < 0.01 && worst < 0.02, "{name}: {rms} / {worst}");
+        assert!(l2 < 0.03, "{name}: rel. L2 {l2}");
+    }
+    // What the hole shows is mostly the inside of the far half, which a walk dropping the
+    // far half regardless of the hole would lose: without it (its triangles removed) the
+    // exact render loses most of its signal.
+    let near_only: Vec<[Vec3; 3]> = sphere(centre, 0.1, 48, cut)
+        .into_iter()
+        .filter(|t| (t[0].z + t[1].z + t[2].z) / 3.0 < 0.5)
+        .collect();
+    let holed = render_with(sphere(centre, 0.1, 48, cut), exact)
+        .transient
+        .total();
+    let near = render_with(near_only, exact).transient.total();
+    eprintln!(
+        "holed sphere: the far half's inside is {:.1} % of the signal",
+        100.0 * (1.0 - near / holed)
+    );
+    assert!(near < 0.8 * holed, "{near} vs {holed}");
+}
