@@ -37,6 +37,8 @@
 //! 3. its time footprint (below) is at most `cluster_footprint_bins` bins wide;
 //! 4. its visibility is uniform as far as the probes tell: the shadow rays to its own
 //!    probe point and to both children's probe points agree (all visible or all hidden).
+//!    On a fine confocal grid a probe's visibility from l is taken from the coarse grid
+//!    points around l when they agree ([`ProbeCache`], the fast visibility path).
 //!
 //! An accepted node contributes Γ(s) · (ω_lᵀ M ω_s) · cos_l cos_s / (|l−c|² |s−c|²),
 //! everything but M evaluated at c, times the common visibility (Eq. S13, S15). Its time
@@ -136,6 +138,8 @@ struct Node {
     probe: DVec3,
     /// The normal of the probe's triangle.
     probe_n: DVec3,
+    /// The probe's triangle (index into `Prepared::hidden`), naming it in [`ProbeCache`].
+    probe_tri: u32,
 }
 
 /// Per triangle: each of its edges is shared with exactly one other triangle, which
@@ -331,6 +335,152 @@ fn cone_meets(x: DVec3, u: DVec3, r: f64, radius: f64, (h, rho): (DVec3, f64)) -
     u.dot(d) / dh > c1 * c2 - s1 * s2
 }
 
+/// The coarse-grid spacing of [`ProbeCache`], metres: a probe's visibility is decided
+/// from the scan points about this far apart around l (4 points of the 64 × 64 bunny
+/// grid's 12.7 mm), and traced from l itself only where they disagree.
+pub(crate) const PROBE_CACHE_SPACING_M: f64 = 0.05;
+
+/// Memory cap of [`ProbeCache`] (one byte per coarse point and hidden triangle).
+const PROBE_CACHE_BYTES: usize = 1 << 28;
+
+/// Visibility of the probes from a coarse grid of the scan points, shared by all
+/// transients (confocal grids only): the coherence of visibility across the wall. For
+/// scan point l in the grid cell with corners q₁…q₄ (every `step`-th grid point), a probe
+/// p takes the common value of v(q_i, p) when the corners agree, and its own shadow ray
+/// l → p when they do not (a shadow edge crosses the cell). v(q, p) is traced once, when
+/// first asked, and kept: a pure function of q and p, so the result is the same bits in
+/// any order, at any thread count and in any slice of the transients. The approximation:
+/// an occluder feature smaller than the cell that all four corners see past (or all miss).
+pub(crate) struct ProbeCache {
+    /// Grid shape (ix-major, as [`nlos_core::ScanPoints::grid_on_plane`] lays it out).
+    n: [usize; 2],
+    step: usize,
+    /// Coarse points per axis (0, step, 2 step, …, and the last grid index).
+    m: [usize; 2],
+    /// The coarse points' positions, `cx * m[1] + cy`.
+    points: Vec<DVec3>,
+    /// Per coarse point, per hidden triangle: 0 not yet traced, 1 visible, 2 hidden.
+    vis: Vec<std::sync::OnceLock<Box<[std::sync::atomic::AtomicU8]>>>,
+    tris: usize,
+}
+
+impl ProbeCache {
+    /// The cache for a confocal capture over a regular grid whose spacing is at most half
+    /// [`PROBE_CACHE_SPACING_M`] (else `None`: coarse points would be no nearer than the
+    /// grid's own).
+    pub fn new(setup: &crate::world::CaptureSetup, tris: usize) -> Option<Self> {
+        if setup.mode != nlos_core::CaptureMode::Confocal {
+            return None;
+        }
+        let pts = &setup.lasers;
+        let [nx, ny] = pts.grid?;
+        if nx < 2 || ny < 2 || pts.len() != nx * ny {
+            return None;
+        }
+        // Regular: p(ix, iy) = p(0, 0) + ix du + iy dv to 1e-6 of the spacing.
+        let at = |ix: usize, iy: usize| pts.points[ix * ny + iy];
+        let (o, du, dv) = (at(0, 0), at(1, 0) - at(0, 0), at(0, 1) - at(0, 0));
+        let h = du.length().max(dv.length());
+        let regular = (0..nx).all(|ix| {
+            (0..ny)
+                .all(|iy| (at(ix, iy) - o - du * ix as f64 - dv * iy as f64).length() <= 1e-6 * h)
+        });
+        let step = (PROBE_CACHE_SPACING_M / h).round() as usize;
+        if !regular || step < 2 {
+            return None;
+        }
+        let count = |n: usize| (n - 1).div_ceil(step) + 1;
+        let m = [count(nx), count(ny)];
+        if m[0] * m[1] * tris > PROBE_CACHE_BYTES {
+            return None;
+        }
+        let coord = |c: usize, n: usize| (c * step).min(n - 1);
+        let points = (0..m[0])
+            .flat_map(|cx| (0..m[1]).map(move |cy| (cx, cy)))
+            .map(|(cx, cy)| at(coord(cx, nx), coord(cy, ny)))
+            .collect();
+        Some(Self {
+            n: [nx, ny],
+            step,
+            m,
+            points,
+            vis: (0..m[0] * m[1])
+                .map(|_| std::sync::OnceLock::new())
+                .collect(),
+            tris,
+        })
+    }
+
+    /// The coarse points of transient k's cell (k = its grid index, confocal): both
+    /// corners along an axis, or one where k lies on a coarse line. `None` when k is itself
+    /// a coarse point (its own rays are the cache's values).
+    pub fn cell(&self, k: usize) -> Option<Vec<usize>> {
+        let (ix, iy) = (k / self.n[1], k % self.n[1]);
+        let axis = |i: usize, n: usize, m: usize| -> Vec<usize> {
+            let c = i / self.step;
+            if i == n - 1 {
+                vec![m - 1]
+            } else if i.is_multiple_of(self.step) {
+                vec![c]
+            } else {
+                vec![c, c + 1]
+            }
+        };
+        let (xs, ys) = (
+            axis(ix, self.n[0], self.m[0]),
+            axis(iy, self.n[1], self.m[1]),
+        );
+        if xs.len() == 1 && ys.len() == 1 {
+            return None;
+        }
+        Some(
+            xs.iter()
+                .flat_map(|&cx| ys.iter().map(move |&cy| cx * self.m[1] + cy))
+                .collect(),
+        )
+    }
+
+    /// v(q, p) for coarse point `c` and the probe `p` of triangle `tri`, traced once
+    /// (`rays` counts the trace; two threads may both trace a value first asked at once).
+    fn at(
+        &self,
+        c: usize,
+        tri: u32,
+        p: DVec3,
+        occ: &crate::bvh::Occluders,
+        rays: &mut u64,
+    ) -> bool {
+        use std::sync::atomic::{AtomicU8, Ordering::Relaxed};
+        let row = self.vis[c].get_or_init(|| (0..self.tris).map(|_| AtomicU8::new(0)).collect());
+        match row[tri as usize].load(Relaxed) {
+            1 => true,
+            2 => false,
+            _ => {
+                *rays += 1;
+                let v = occ.visible(self.points[c], p);
+                row[tri as usize].store(if v { 1 } else { 2 }, Relaxed);
+                v
+            }
+        }
+    }
+
+    /// The corners' common value, or `None` when they disagree.
+    fn decide(
+        &self,
+        cell: &[usize],
+        tri: u32,
+        p: DVec3,
+        occ: &crate::bvh::Occluders,
+        rays: &mut u64,
+    ) -> Option<bool> {
+        let first = self.at(cell[0], tri, p, occ, rays);
+        cell[1..]
+            .iter()
+            .all(|&c| self.at(c, tri, p, occ, rays) == first)
+            .then_some(first)
+    }
+}
+
 /// What the culling walk ([`Walk::turned_away`]) reads of a node, packed apart from the
 /// rest (a third of a [`Node`]'s bytes: the walk is memory-bound).
 #[derive(Debug, Clone, Copy)]
@@ -462,6 +612,7 @@ impl ClusterTree {
                 cov: second,
                 probe: c,
                 probe_n: t.n,
+                probe_tri: a as u32,
             });
             return id;
         }
@@ -496,6 +647,7 @@ impl ClusterTree {
             cov: [0.0; 6],
             probe: DVec3::ZERO,
             probe_n: DVec3::Z,
+            probe_tri: NONE,
         });
         let l = self.build_range(hidden, keys, oriented, sides, a, split);
         let r = self.build_range(hidden, keys, oriented, sides, split, b);
@@ -520,10 +672,10 @@ impl ClusterTree {
             let aligned = n.probe_n.dot(axis) > std::f64::consts::FRAC_1_SQRT_2;
             (!aligned, if aligned { d2 } else { -n.probe_n.dot(axis) })
         };
-        let (probe, probe_n) = if score(nl) <= score(nr) {
-            (nl.probe, nl.probe_n)
+        let (probe, probe_n, probe_tri) = if score(nl) <= score(nr) {
+            (nl.probe, nl.probe_n, nl.probe_tri)
         } else {
-            (nr.probe, nr.probe_n)
+            (nr.probe, nr.probe_n, nr.probe_tri)
         };
         let node = Node {
             first: a as u32,
@@ -554,6 +706,7 @@ impl ClusterTree {
             cov: sym_add(nl.cov, nr.cov),
             probe,
             probe_n,
+            probe_tri,
         };
         self.nodes[id as usize] = node;
         id
@@ -615,6 +768,10 @@ struct Walk<'c, 'p, 'a> {
     /// Per closed surface of the tree: l and s lie outside its bounding box (so outside
     /// the surface), and visibility is on — a node of it turned away from l or s is hidden.
     outside: Vec<bool>,
+    /// The probe cache and the coarse grid points around this transient's scan point.
+    coarse: Option<(&'p ProbeCache, Vec<usize>)>,
+    /// Probe decisions taken from the coarse grid.
+    reused: u64,
 }
 
 /// What [`Walk::accept`] decides for a node.
@@ -646,9 +803,15 @@ pub(crate) fn render_transient(
         .iter()
         .map(|f| prep.terms.visibility && out(l, f.bbox) && out(s, f.bbox))
         .collect();
+    let coarse = prep
+        .probe_cache
+        .as_ref()
+        .and_then(|c| c.cell(k).map(|cell| (c, cell)));
     let mut w = Walk {
         ctx,
         outside,
+        coarse,
+        reused: 0,
         prep,
         tree,
         max_sa: cluster_sa,
@@ -659,9 +822,10 @@ pub(crate) fn render_transient(
     if !tree.nodes.is_empty() {
         w.node(0, None);
     }
-    let clusters = w.clusters;
+    let (clusters, reused) = (w.clusters, w.reused);
     let mut r = w.ctx.finish();
     r.paths += clusters;
+    r.depth_map_decisions += reused;
     r
 }
 
@@ -679,15 +843,23 @@ impl Walk<'_, '_, '_> {
             let v = if !vis {
                 Some(true)
             } else {
-                let own = probe_visible.unwrap_or_else(|| self.probe(n.probe));
+                let own = probe_visible.unwrap_or_else(|| self.probe(n.probe, n.probe_tri));
                 if n.left == NONE {
                     Some(own)
                 } else {
                     let (cl, cr) = (&tree.nodes[n.left as usize], &tree.nodes[n.right as usize]);
                     let (pl, pr) = (cl.probe, cr.probe);
                     // A child's probe may be the node's own (the nearer one is inherited).
-                    let vl = if pl == n.probe { own } else { self.probe(pl) };
-                    let vr = if pr == n.probe { own } else { self.probe(pr) };
+                    let vl = if pl == n.probe {
+                        own
+                    } else {
+                        self.probe(pl, cl.probe_tri)
+                    };
+                    let vr = if pr == n.probe {
+                        own
+                    } else {
+                        self.probe(pr, cr.probe_tri)
+                    };
                     if vl == own && vr == own {
                         Some(own)
                     } else {
@@ -723,11 +895,18 @@ impl Walk<'_, '_, '_> {
         self.node(r, pr);
     }
 
-    /// v for a probe point (one shadow ray when l = s).
+    /// v for a probe point `p`, the centroid of hidden triangle `tri`: one shadow ray
+    /// when l = s, or the [`ProbeCache`]'s decision from the coarse grid around l.
     #[inline]
-    fn probe(&mut self, p: DVec3) -> bool {
+    fn probe(&mut self, p: DVec3, tri: u32) -> bool {
         let pair = self.ctx.pair;
         let occ = &self.prep.occ;
+        if let Some((cache, cell)) = &self.coarse {
+            if let Some(v) = cache.decide(cell, tri, p, occ, &mut self.ctx.rays) {
+                self.reused += 1;
+                return v;
+            }
+        }
         self.ctx.rays += 1;
         let vl = occ.visible(pair.l, p);
         if !vl || pair.same_point {

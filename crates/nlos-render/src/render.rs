@@ -22,11 +22,14 @@ use std::time::Instant;
 /// integrator produced, `energy_binned` equals the sum of `transient`.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct RenderStats {
-    /// Shadow (occlusion) rays traced.
+    /// Shadow (occlusion) rays traced. With the `hierarchical` probe cache this count (not
+    /// the data) can vary by a few rays between runs: a coarse value first needed by two
+    /// threads at once may be traced by both.
     pub shadow_rays: u64,
     /// Closest-hit rays traced (Monte Carlo continuation of inter-reflected paths).
     pub continuation_rays: u64,
-    /// Visibility decisions made by depth maps instead of shadow rays.
+    /// Visibility decisions made by depth maps (or the `hierarchical` probe cache's coarse
+    /// grid) instead of shadow rays.
     pub depth_map_decisions: u64,
     /// Integrand evaluations: triangle pieces (deterministic) or sampled paths (Monte Carlo).
     pub paths: u64,
@@ -81,14 +84,17 @@ pub fn render(
     render_with(job, &RenderOptions::default(), progress)
 }
 
-/// How the deterministic integrator evaluates v(p; l, s).
+/// How the deterministic integrators evaluate v(p; l, s).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Visibility {
-    /// One exact BVH shadow ray per piece and leg (the reference).
+    /// One exact BVH shadow ray per piece and leg (the reference); for `hierarchical`,
+    /// every cluster probe traced from its own scan point.
     ShadowRays,
-    /// A per-scan-point depth map decides most pieces; pieces near depth discontinuities,
-    /// at grazing angles or off the map fall back to exact shadow rays
-    /// (see [`crate::bvh::DepthMap`]).
+    /// The fast path. `deterministic`: a per-scan-point depth map decides most pieces;
+    /// pieces near depth discontinuities, at grazing angles or off the map fall back to
+    /// exact shadow rays (see [`crate::bvh::DepthMap`]). `hierarchical` (confocal grids
+    /// finer than half of 5 cm): cluster probes decided from a coarse grid of the scan
+    /// points where its corners agree (`cluster::ProbeCache`; `resolution` unused).
     DepthMap { resolution: usize },
 }
 
@@ -468,6 +474,9 @@ pub(crate) struct Prepared<'a> {
     pub(crate) job: &'a RenderJob,
     /// The cluster hierarchy (method `Hierarchical` only).
     pub(crate) clusters: Option<crate::cluster::ClusterTree>,
+    /// Probe visibility shared across the scan grid (`Hierarchical` with the fast
+    /// visibility path, [`Visibility::DepthMap`], on a confocal grid).
+    pub(crate) probe_cache: Option<crate::cluster::ProbeCache>,
 }
 
 impl<'a> Prepared<'a> {
@@ -527,8 +536,15 @@ impl<'a> Prepared<'a> {
         };
         let clusters = matches!(job.settings.method, Method::Hierarchical { .. })
             .then(|| crate::cluster::ClusterTree::build(&hidden));
+        let probe_cache = match visibility {
+            Visibility::DepthMap { .. } if clusters.is_some() && terms.visibility => {
+                crate::cluster::ProbeCache::new(&job.setup, hidden.len())
+            }
+            _ => None,
+        };
         Ok(Self {
             clusters,
+            probe_cache,
             visibility,
             occluder_tris,
             hidden,

@@ -345,3 +345,82 @@ fn closed_surfaces_hide_their_far_side_but_not_through_a_hole() {
     );
     assert!(near < 0.8 * holed, "{near} vs {holed}");
 }
+
+#[test]
+fn probe_cache_matches_exact_probes_across_shadow_edges() {
+    // The occluder scene of `occluded_patch_matches_the_subdivision` on a 9 × 9 confocal
+    // grid over 0.2 m (25 mm spacing: coarse points every 2nd), where the occluder's
+    // shadow edges cross the cells; and the bunny on 8 × 8 over 0.1 m (12.5 mm, the
+    // 64 × 64 grid's spacing: every 4th). The probe cache (the default, fast visibility
+    // path) against every probe traced from its own point (`Visibility::ShadowRays`), and
+    // the same bits at 1 and 3 threads.
+    let mut g = Geometry::default();
+    g.push_mesh(
+        tessellated_square(DVec3::new(0.0, 0.0, 0.6), DVec3::Z, 0.2, 24),
+        Material::Lambertian { albedo: RHO },
+        Role::Hidden,
+    );
+    let half = |y: f64| tessellated_square(DVec3::new(0.1, y, 0.3), DVec3::Z, 0.1, 12);
+    let occ: Vec<[Vec3; 3]> = half(-0.05).into_iter().chain(half(0.05)).collect();
+    g.push_mesh(occ, Material::Lambertian { albedo: 0.5 }, Role::Hidden);
+    let time = nlos_core::TimeAxis::new(
+        512,
+        2.0 * 4.0 * nlos_core::M_PER_PS,
+        0.5,
+        nlos_core::PathTiming::ExcludeDeviceLegs,
+    )
+    .expect("axis");
+    let o = [DVec3::ZERO];
+    let mut occluder = job(g, CaptureMode::Confocal, &o, &o, time, hier(2e-3, 16.0));
+    let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.2, 0.2], [9, 9]);
+    occluder.setup.lasers = pts.clone();
+    occluder.setup.sensors = pts;
+    occluder.gamma = Gamma::Map(vec![1.0; 81]);
+    let coarse = Method::Hierarchical {
+        cluster_solid_angle_sr: 3e-2,
+        cluster_footprint_bins: 256.0,
+        max_solid_angle_sr: 1e-3,
+        max_footprint_bins: 8.0,
+    };
+    let mut bunny = bunny_job(coarse, 8, 2);
+    if let Some(b) = &mut bunny {
+        let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.1, 0.1], [8, 8]);
+        b.setup.lasers = pts.clone();
+        b.setup.sensors = pts;
+    } else {
+        eprintln!("stanford-bunny.obj not found: the bunny case is skipped");
+    }
+    let rays = RenderOptions {
+        visibility: Visibility::ShadowRays,
+        ..RenderOptions::default()
+    };
+    for (name, j) in [("occluder", Some(occluder)), ("bunny", bunny)] {
+        let Some(mut j) = j else { continue };
+        let exact = render_with(&j, &rays, &quiet).expect("exact probes");
+        let cached = render(&j, &quiet).expect("probe cache");
+        let (rms, worst) = per_point_errors(&cached.transient, &exact.transient);
+        eprintln!(
+            "{name}: cache vs exact probes: per-point RMS {:.4} %, worst {:.4} %; rays {} vs {}, \
+             {} decisions from the coarse grid",
+            100.0 * rms,
+            100.0 * worst,
+            cached.stats.shadow_rays,
+            exact.stats.shadow_rays,
+            cached.stats.depth_map_decisions
+        );
+        assert!(rms < 0.002 && worst < 0.01, "{name}: {rms} / {worst}");
+        // The cache decided, and saved rays (the subdivision's fallback rays are the same).
+        assert!(cached.stats.depth_map_decisions > 0);
+        assert!(cached.stats.shadow_rays < exact.stats.shadow_rays);
+        let bits = |c: &nlos_core::Capture| c.data.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for threads in [1, 3] {
+            j.settings.threads = threads;
+            let again = render(&j, &quiet).expect("threads");
+            assert_eq!(
+                bits(&again.transient),
+                bits(&cached.transient),
+                "{name} at {threads} threads"
+            );
+        }
+    }
+}

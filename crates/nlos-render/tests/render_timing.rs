@@ -39,7 +39,10 @@ fn bunny() -> Option<Vec<[Vec3; 3]>> {
 pub fn bunny_job(method: Method, grid: usize) -> Option<RenderJob> {
     let mut g = Geometry::default();
     g.push_mesh(bunny()?, Material::Lambertian { albedo: 1.0 }, Role::Hidden);
-    let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.8, 0.8], [grid, grid]);
+    // `NLOS_APERTURE` (default 0.8 m): a smaller aperture keeps the 64 × 64 grid's spacing
+    // on fewer points (the hierarchical method's probe cache depends on the spacing).
+    let a = env_or("NLOS_APERTURE", 0.8f64);
+    let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [a, a], [grid, grid]);
     Some(RenderJob {
         geometry: g,
         wall: Wall {
@@ -264,13 +267,21 @@ fn hierarchical_equal_error_study() {
             max_footprint_bins: 8.0,
         };
         let cpu0 = cpu_seconds();
-        let out = render(&j, &|_, _| {}).expect("hierarchical");
+        let vis = match std::env::var("NLOS_VIS").as_deref() {
+            Ok("rays") => Visibility::ShadowRays,
+            _ => RenderOptions::default().visibility,
+        };
+        let opts = RenderOptions {
+            visibility: vis,
+            ..RenderOptions::default()
+        };
+        let out = render_with(&j, &opts, &|_, _| {}).expect("hierarchical");
         let cpu = cpu_seconds() - cpu0;
         let (rms, worst) = common::per_point_errors(&out.transient, &reference.transient);
         eprintln!(
             "hierarchical {csa:e} sr, {cfp} bins: per-point RMS error {:.3} % (worst {:.3} %), total {:+.3} %, \
              rel. L2 (8-bin rebin) {:.4}; {:.2} s wall, {cpu:.2} s CPU (BVH + clusters {:.2} s), \
-             {} shadow rays, {} elements",
+             {} shadow rays, {} elements, {} probe decisions from the coarse grid",
             100.0 * rms,
             100.0 * worst,
             100.0 * (out.transient.total() / reference.transient.total() - 1.0),
@@ -278,7 +289,8 @@ fn hierarchical_equal_error_study() {
             out.stats.seconds,
             out.stats.bvh_seconds,
             out.stats.shadow_rays,
-            out.stats.paths
+            out.stats.paths,
+            out.stats.depth_map_decisions
         );
     }
 }
