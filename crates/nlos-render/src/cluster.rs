@@ -496,9 +496,32 @@ struct CullNode {
     count: u32,
 }
 
+/// What the per-transient walk tests for every node it visits, packed apart from the
+/// moments it reads only on acceptance (a third of a [`Node`]'s bytes: the walk is
+/// memory-bound).
+#[derive(Debug, Clone, Copy)]
+struct Hot {
+    centroid: DVec3,
+    radius: f64,
+    axis: DVec3,
+    cos_cone: f64,
+    sin_cone: f64,
+    outward: f64,
+    left: u32,
+    right: u32,
+    first: u32,
+    surface: u32,
+    probe_tri: u32,
+    lambertian: bool,
+    oriented: bool,
+    /// The cone is known (half-angle < π).
+    coned: bool,
+}
+
 /// The cluster hierarchy over a scene's hidden triangles (built once per render).
 pub(crate) struct ClusterTree {
     nodes: Vec<Node>,
+    hot: Vec<Hot>,
     cull: Vec<CullNode>,
     /// Per hidden triangle (in `Prepared::hidden` order): its normal and (ρ/π) A, for the
     /// culling walk's linear scan of small subtrees.
@@ -514,6 +537,7 @@ impl ClusterTree {
             cull: Vec::new(),
             normals: Vec::new(),
             surfaces: Vec::new(),
+            hot: Vec::new(),
         };
         if hidden.is_empty() {
             return tree;
@@ -538,6 +562,26 @@ impl ClusterTree {
                 count[id] = count[n.left as usize] + count[n.right as usize];
             }
         }
+        tree.hot = tree
+            .nodes
+            .iter()
+            .map(|n| Hot {
+                centroid: n.centroid,
+                radius: n.radius,
+                axis: n.axis,
+                cos_cone: n.cos_cone,
+                sin_cone: n.sin_cone,
+                outward: n.outward,
+                left: n.left,
+                right: n.right,
+                first: n.first,
+                surface: n.surface,
+                probe_tri: n.probe_tri,
+                lambertian: n.lambertian,
+                oriented: n.oriented,
+                coned: n.cone < PI,
+            })
+            .collect();
         tree.cull = tree
             .nodes
             .iter()
@@ -832,7 +876,7 @@ pub(crate) fn render_transient(
 impl Walk<'_, '_, '_> {
     fn node(&mut self, id: u32, probe_visible: Option<bool>) {
         let (tree, prep) = (self.tree, self.prep);
-        let n = &tree.nodes[id as usize];
+        let n = &tree.hot[id as usize];
         let weight = match self.accept(id, n) {
             Verdict::Hidden => return,
             Verdict::Accept(w, mu, h) => Some((w, mu, h)),
@@ -843,22 +887,23 @@ impl Walk<'_, '_, '_> {
             let v = if !vis {
                 Some(true)
             } else {
-                let own = probe_visible.unwrap_or_else(|| self.probe(n.probe, n.probe_tri));
+                let own = probe_visible
+                    .unwrap_or_else(|| self.probe(tree.nodes[id as usize].probe, n.probe_tri));
                 if n.left == NONE {
                     Some(own)
                 } else {
-                    let (cl, cr) = (&tree.nodes[n.left as usize], &tree.nodes[n.right as usize]);
-                    let (pl, pr) = (cl.probe, cr.probe);
+                    let (cl, cr) = (n.left as usize, n.right as usize);
+                    let (tl, tr) = (tree.hot[cl].probe_tri, tree.hot[cr].probe_tri);
                     // A child's probe may be the node's own (the nearer one is inherited).
-                    let vl = if pl == n.probe {
+                    let vl = if tl == n.probe_tri {
                         own
                     } else {
-                        self.probe(pl, cl.probe_tri)
+                        self.probe(tree.nodes[cl].probe, tl)
                     };
-                    let vr = if pr == n.probe {
+                    let vr = if tr == n.probe_tri {
                         own
                     } else {
-                        self.probe(pr, cr.probe_tri)
+                        self.probe(tree.nodes[cr].probe, tr)
                     };
                     if vl == own && vr == own {
                         Some(own)
@@ -886,7 +931,7 @@ impl Walk<'_, '_, '_> {
         let (l, r) = (n.left, n.right);
         // A child whose probe is this node's inherits its known visibility.
         let pass = |c: u32| {
-            (tree.nodes[c as usize].probe == n.probe)
+            (tree.hot[c as usize].probe_tri == n.probe_tri)
                 .then_some(probe_visible)
                 .flatten()
         };
@@ -920,7 +965,7 @@ impl Walk<'_, '_, '_> {
     /// tests 1–3 of the module docs; [`Verdict::Hidden`] when it lies on a closed surface
     /// and is wholly turned away from l or s.
     #[inline]
-    fn accept(&self, id: u32, n: &Node) -> Verdict {
+    fn accept(&self, id: u32, n: &Hot) -> Verdict {
         let prep = self.prep;
         let pair = &self.ctx.pair;
         let c = n.centroid;
@@ -995,7 +1040,7 @@ impl Walk<'_, '_, '_> {
             // triangles turned away from l or s (relative to the axis' side) are the
             // surface's far side, occluded by the near side; they are culled below.
             None if n.oriented
-                && n.cone < PI
+                && n.coned
                 && t.object_cos_laser
                 && t.object_cos_sensor
                 && t.visibility =>
@@ -1013,6 +1058,8 @@ impl Walk<'_, '_, '_> {
             return Verdict::Hidden;
         }
         // Time footprint: path gradient g = −(ω_l + ω_s), variance gᵀ C g.
+        // The moments, read only here.
+        let n = &self.tree.nodes[id as usize];
         let g = -(wl + ws);
         let var = sym_form(&n.cov, g, g).max(0.0);
         let h = (6.0 * var).sqrt();
