@@ -227,7 +227,12 @@ fn bunny_reference(grid: usize) -> Option<(RenderJob, RenderOutput)> {
         max_solid_angle_sr: 1e-3,
         max_footprint_bins: 8.0,
     };
-    let job = bunny_job(det, grid)?;
+    let mut job = bunny_job(det, grid)?;
+    // `NLOS_NO_VISIBILITY=1`: v = 1 everywhere (separates the geometric from the
+    // visibility errors of the hierarchical method).
+    if std::env::var("NLOS_NO_VISIBILITY").is_ok_and(|v| v == "1") {
+        job.settings.terms.visibility = false;
+    }
     let cpu0 = cpu_seconds();
     let reference = render(&job, &|_, _| {}).expect("reference");
     eprintln!(
