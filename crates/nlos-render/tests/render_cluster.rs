@@ -422,5 +422,27 @@ fn probe_cache_matches_exact_probes_across_shadow_edges() {
                 "{name} at {threads} threads"
             );
         }
+        // Slices of the transients (checkpoints, shards) fill the cache in another order:
+        // the same bits as one render.
+        let r =
+            nlos_render::partial::Renderer::new(&j, &RenderOptions::default()).expect("renderer");
+        let k = r
+            .outputs()
+            .iter()
+            .position(|o| o.0 == nlos_render::partial::OutputKind::Expected);
+        let k = k.expect("expected output");
+        let n = j.setup.lasers.len();
+        let mut joined = Vec::new();
+        for range in [n / 2..n, 0..n / 3, n / 3..n / 2] {
+            let rows = r.render_rows(range.clone(), &quiet).expect("rows");
+            joined.push((range.start, rows.data[k].clone()));
+        }
+        joined.sort_by_key(|b| b.0);
+        let sliced: Vec<u32> = joined
+            .into_iter()
+            .flat_map(|b| b.1)
+            .map(f32::to_bits)
+            .collect();
+        assert_eq!(sliced, bits(&cached.expected), "{name} in slices");
     }
 }
