@@ -1614,8 +1614,10 @@ fn sweep_rejects_bad_spec_fields_by_name() {
 fn an_exhaustive_render_over_its_memory_limit_streams_to_the_same_files() {
     // scenes/exhaustive_small.json: 256 transients x 512 bins, a 512 KiB capture. At
     // --memory-limit 64K the render takes blocks of 4 transients and the final HDF5 write
-    // slices of 16 (nlos_io::h5stream): the files must be those of a default render, and
-    // H must hold the rows of the render's row file bit for bit.
+    // holds a chunk of 16 KiB (a quarter of the limit: 8 transients) and slices of 8
+    // (nlos_io::h5stream): the files must be those of a 1G render that asks for 16 KiB
+    // chunks, and H must hold the rows of the render's row file bit for bit; a default
+    // 1G render (one 512 KiB chunk) holds the same values.
     let dir = tempfile::tempdir().unwrap();
     let scene = root().join("scenes/exhaustive_small.json");
     let run = |sub: &str, extra: &[&str]| {
@@ -1631,7 +1633,7 @@ fn an_exhaustive_render_over_its_memory_limit_streams_to_the_same_files() {
         nlos_ok(&refs);
         out
     };
-    let big = run("big", &[]);
+    let big = run("big", &["--h5-chunk", "16K"]);
     let small = run("small", &["--memory-limit", "64K"]);
     let a = output_bytes(&big);
     let b = output_bytes(&small);
@@ -1646,6 +1648,11 @@ fn an_exhaustive_render_over_its_memory_limit_streams_to_the_same_files() {
     let shard = run("shard", &["--shard", "1/1", "--memory-limit", "64K"]);
     let rows = nlos_io::rows::RowsFile::open(shard.join("ex.shard-1-of-1.rows")).unwrap();
     let cap = nlos_io::load_any(big.join("ex.h5")).unwrap();
+    let whole = run("whole", &[]);
+    assert!(nlos_io::load_any(whole.join("ex.h5")).unwrap() == cap);
+    assert!(
+        std::fs::read(whole.join("ex.h5")).unwrap() != std::fs::read(big.join("ex.h5")).unwrap()
+    );
     assert_eq!(cap.mode, nlos_core::CaptureMode::Exhaustive);
     assert_eq!(cap.n_transients(), 256);
     let mut want = vec![0f32; cap.data.len()];
@@ -1668,4 +1675,106 @@ fn an_exhaustive_render_over_its_memory_limit_streams_to_the_same_files() {
         std::fs::read(shard.join("ex.h5")).unwrap() == std::fs::read(big.join("ex.h5")).unwrap(),
         "merged at 64K differs from the render"
     );
+}
+
+#[test]
+fn render_writes_h_chunked_by_default_contiguous_or_deflated_on_request() {
+    // scenes/exhaustive_small.json (H (512, 4, 4, 4, 4) float32, 2 KiB a transient):
+    // default 1G -> one chunk of the whole H; --memory-limit 64K -> 16 KiB chunks
+    // (512, 1, 1, 2, 4); --h5-layout contiguous -> no chunks; --h5-deflate 6 -> shuffle +
+    // gzip level 6, smaller than raw. Every file holds the same capture (our reader),
+    // and h5py reports those layouts.
+    let dir = tempfile::tempdir().unwrap();
+    let scene = root().join("scenes/exhaustive_small.json");
+    let mut files = Vec::new();
+    for (sub, extra) in [
+        ("default", &[][..]),
+        ("small", &["--memory-limit", "64K"][..]),
+        ("contiguous", &["--h5-layout", "contiguous"][..]),
+        ("deflate", &["--h5-deflate", "6"][..]),
+    ] {
+        let out = dir.path().join(sub).join("ex.h5");
+        let mut args: Vec<std::ffi::OsString> = vec![
+            "render".into(),
+            scene.clone().into(),
+            "-o".into(),
+            out.clone().into(),
+        ];
+        args.extend(extra.iter().map(Into::into));
+        let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+        nlos_ok(&refs);
+        files.push(out);
+    }
+    let cap = nlos_io::load_any(&files[0]).unwrap();
+    assert!(cap.total() > 0.0);
+    for f in &files[1..] {
+        assert!(nlos_io::load_any(f).unwrap() == cap, "{}", f.display());
+    }
+    let len = |p: &Path| std::fs::metadata(p).unwrap().len();
+    assert!(len(&files[3]) < len(&files[0]), "deflated is not smaller");
+    let probe = Command::new("python3").args(["-c", "import h5py"]).output();
+    if !matches!(&probe, Ok(o) if o.status.success()) {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI needs python3 with h5py"
+        );
+        eprintln!("SKIPPED: the h5py half (python3 with h5py is not available)");
+        return;
+    }
+    let script = "import sys, h5py\n\
+        got = [(lambda d: (d.chunks, d.compression, d.compression_opts, d.shuffle))\
+        (h5py.File(p, 'r')['H']) for p in sys.argv[1:]]\n\
+        want = [((512, 4, 4, 4, 4), None, None, False), ((512, 1, 1, 2, 4), None, None, False),\
+        (None, None, None, False), ((512, 4, 4, 4, 4), 'gzip', 6, True)]\n\
+        assert got == want, got\n\
+        print('OK')";
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(&files)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success() && String::from_utf8_lossy(&out.stdout).trim() == "OK",
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn bad_h5_layout_flags_fail_before_anything_is_written() {
+    let scene = root().join("scenes/exhaustive_small.json");
+    for (extra, want) in [
+        (&["--h5-deflate", "12"][..], "--h5-deflate 12"),
+        (&["--h5-deflate", "0"][..], "--h5-deflate 0"),
+        (
+            &["--h5-chunk", "1M", "--memory-limit", "1M"][..],
+            "--h5-chunk 1M",
+        ),
+        (&["--h5-chunk", "lots"][..], "--h5-chunk lots"),
+        (
+            &["--h5-layout", "contiguous", "--h5-deflate", "3"][..],
+            "--h5-layout chunked",
+        ),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let st = nlos()
+            .args(["--quiet", "render"])
+            .arg(&scene)
+            .arg("-o")
+            .arg(dir.path().join("x.h5"))
+            .args(extra)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&st.stderr);
+        assert_eq!(st.status.code(), Some(1), "{extra:?}: {err}");
+        assert!(err.contains(want), "{extra:?}: {err}");
+        assert!(!err.contains("panicked"), "{extra:?}: {err}");
+        assert!(
+            files_in(dir.path()).is_empty(),
+            "{extra:?}: {:?}",
+            files_in(dir.path())
+        );
+    }
 }

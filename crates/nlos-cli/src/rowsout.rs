@@ -5,11 +5,74 @@
 
 use crate::output::Staging;
 use anyhow::{bail, Context, Result};
-use nlos_io::h5stream::CaptureStream;
+use nlos_io::h5stream::{CaptureStream, Chunking, HLayout};
 use nlos_io::image::Previews;
 use nlos_io::rows::RowsFile;
 use nlos_render::partial::PointStats;
 use std::path::{Path, PathBuf};
+
+/// How the final step stores H (`nlos render`, `nlos merge`).
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct H5Args {
+    /// Layout of H in the output captures: chunked (all bins x a run of transients a
+    /// chunk, B-tree index; the default) or contiguous (one block, no compression).
+    #[arg(long, value_enum, default_value_t = H5LayoutArg::Chunked)]
+    pub h5_layout: H5LayoutArg,
+    /// Target bytes of one H chunk, e.g. 256K (default: 1M, or a quarter of
+    /// --memory-limit when that is less; at least one transient).
+    #[arg(long, value_name = "BYTES")]
+    pub h5_chunk: Option<String>,
+    /// Compress H's chunks with HDF5's shuffle + deflate filters at this zlib level
+    /// (1-9; default: no compression).
+    #[arg(long, value_name = "LEVEL")]
+    pub h5_deflate: Option<u8>,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum H5LayoutArg {
+    #[default]
+    Chunked,
+    Contiguous,
+}
+
+impl H5Args {
+    /// The layout within `memory_limit`: the writer holds a chunk and its compressed copy,
+    /// so a chunk may take at most a quarter of the budget.
+    pub fn layout(&self, memory_limit: u64) -> Result<HLayout> {
+        if self.h5_layout == H5LayoutArg::Contiguous {
+            if self.h5_chunk.is_some() || self.h5_deflate.is_some() {
+                bail!("--h5-chunk and --h5-deflate need --h5-layout chunked (the default)");
+            }
+            return Ok(HLayout::Contiguous);
+        }
+        let quarter = memory_limit / 4;
+        let target = match &self.h5_chunk {
+            None => (Chunking::DEFAULT_TARGET as u64).min(quarter),
+            Some(t) => {
+                let b = crate::cmd::render::parse_bytes(t).map_err(|_| {
+                    anyhow::anyhow!("--h5-chunk {t}: expected a size like 256K or 1M")
+                })?;
+                if b == 0 || b > quarter {
+                    bail!(
+                        "--h5-chunk {t}: expected more than 0 bytes and at most a quarter of \
+                         --memory-limit ({quarter} bytes)"
+                    );
+                }
+                b
+            }
+        };
+        if let Some(l) = self.h5_deflate {
+            if !(1..=9).contains(&l) {
+                bail!("--h5-deflate {l}: expected a zlib level from 1 to 9");
+            }
+        }
+        Ok(HLayout::Chunked(Chunking {
+            target_bytes: target.max(1) as usize,
+            deflate: self.h5_deflate,
+            shuffle: self.h5_deflate.is_some(),
+        }))
+    }
+}
 
 /// Per-transient counters as stored in a row file.
 pub const EXTRA_PER_TRANSIENT: usize = 7;
@@ -104,8 +167,9 @@ pub fn check_complete(files: &[RowsFile]) -> Result<()> {
 }
 
 /// Writes the final outputs of complete row files beside `dest_dir/stem.ext`.
-/// Memory: the captures stream (`nlos_io::h5stream`) a slice of transients at a time, at
-/// most `memory_limit` bytes of rows (8 bytes a sample: the samples and the bytes read),
+/// Memory: the captures stream (`nlos_io::h5stream`, H stored as `layout` says) a slice
+/// of transients at a time: the writer's chunk and its compressed copy, plus as many rows
+/// as fit the rest of `memory_limit` (8 bytes a sample: the samples and the bytes read),
 /// plus the main capture's previews (`nlos_io::image::Previews`).
 pub fn write_final(
     files: &[RowsFile],
@@ -114,6 +178,7 @@ pub fn write_final(
     ext: &str,
     mut record: serde_json::Value,
     memory_limit: u64,
+    layout: HLayout,
 ) -> Result<Vec<PathBuf>> {
     check_complete(files)?;
     let h0 = &files[0].header;
@@ -133,8 +198,9 @@ pub fn write_final(
             .tag
             .is_empty()
             .then(|| Previews::new(spec.mode, &spec.lasers, &spec.sensors, bins));
-        let step = (memory_limit / (8 * bins as u64)).max(1) as usize;
-        let mut out = CaptureStream::create(staging.path(&name), &head)?;
+        let mut out = CaptureStream::create_with(staging.path(&name), &head, layout)?;
+        let rows_budget = memory_limit.saturating_sub(out.held_bytes() as u64);
+        let step = (rows_budget / (8 * bins as u64)).max(1) as usize;
         let mut rows = Vec::new();
         for f in &order {
             let [a, b] = f.header.range;

@@ -1,6 +1,6 @@
 //! Property-based fuzzing (proptest) of every parser of user files: the scene loader
 //! (parse + compile), the y-tal HDF5 reader on files of both our writers (hdf5-pure's and
-//! the streaming `h5stream`), the MAT v5 and v7.3 readers, `load_any`, the row-file
+//! the streaming `h5stream`, contiguous and chunked + deflated), the MAT v5 and v7.3 readers, `load_any`, the row-file
 //! reader and the calibration JSON. Inputs are valid files under a random list of edits
 //! (bytes set, size-like fields of 1/2/4/8 bytes set to 0, 1, 2^k, 2^32−1, 2^64−1 or
 //! anything, truncation, deleted and duplicated runs); scenes and calibrations also get
@@ -300,18 +300,30 @@ fn hdf5_readers_survive_edited_files_of_both_writers() {
         nlos_core::CaptureMode::Exhaustive,
     ] {
         let cap = small_capture(mode);
-        for streamed in [false, true] {
+        for writer in ["in-memory", "streamed", "chunked"] {
             let f = dir.path().join("valid.h5");
-            if streamed {
-                nlos_io::h5stream::write_capture_streamed(&f, &cap, 5).expect("stream");
-            } else {
-                nlos_io::hdf5::write_capture(&f, &cap).expect("write");
+            match writer {
+                "streamed" => {
+                    nlos_io::h5stream::write_capture_streamed(&f, &cap, 5).expect("stream");
+                }
+                "chunked" => {
+                    // Chunks of 3 transients, shuffle + deflate: the B-tree, the filter
+                    // pipeline and zlib streams are in the edited bytes.
+                    let layout = nlos_io::h5stream::HLayout::Chunked(nlos_io::h5stream::Chunking {
+                        target_bytes: 3 * 4 * cap.time.bins,
+                        deflate: Some(4),
+                        shuffle: true,
+                    });
+                    nlos_io::h5stream::write_capture_streamed_with(&f, &cap, 5, layout)
+                        .expect("stream");
+                }
+                _ => nlos_io::hdf5::write_capture(&f, &cap).expect("write"),
             }
             let valid = std::fs::read(&f).expect("read");
             let (_, refused) = fuzz_bytes(dir.path(), "edited.h5", &valid, 150, |p| {
                 nlos_io::hdf5::read_capture(p)
             });
-            assert!(refused > 0, "{mode:?} streamed={streamed}: nothing refused");
+            assert!(refused > 0, "{mode:?} {writer}: nothing refused");
             fuzz_bytes(dir.path(), "edited_any.h5", &valid, 50, |p| {
                 nlos_io::load_any(p)
             });

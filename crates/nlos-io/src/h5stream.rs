@@ -961,12 +961,20 @@ impl CaptureStream {
         self.next
     }
 
-    /// Bytes the writer holds besides the caller's rows: one chunk and its compressed
-    /// copy when chunked (and 64 keys a B-tree level), one block's bytes when contiguous.
-    pub fn buffer_bytes(&self) -> usize {
+    /// Bytes the writer holds besides the caller's rows, at most: chunked, one chunk and
+    /// (deflated) its compressed copy within zlib's bound (64 keys a B-tree level
+    /// aside); contiguous, 0 (one bin of the block, 4 bytes a transient, is negligible).
+    pub fn held_bytes(&self) -> usize {
         match &self.store {
-            Store::Contiguous { buf, .. } => buf.capacity(),
-            Store::Chunked(c) => c.buf.capacity() + c.zbuf.capacity(),
+            Store::Contiguous { .. } => 0,
+            Store::Chunked(c) => {
+                let b = c.buf.len();
+                if c.filters.iter().any(|f| matches!(f, Filter::Deflate(_))) {
+                    2 * b + b / 1000 + 64
+                } else {
+                    b
+                }
+            }
         }
     }
 

@@ -64,6 +64,7 @@ fn peak_memory_while_streaming_is_a_block_not_the_capture() {
     }
     w.finish().expect("finish");
     let grew = vm_hwm().saturating_sub(before);
+    eprintln!("peak RSS grew by {grew} bytes (capture {capture_bytes})");
     assert!(
         grew < capture_bytes / 4,
         "peak RSS grew by {grew} bytes while streaming a {capture_bytes}-byte capture"

@@ -20,6 +20,8 @@ pub struct Args {
     /// captures stream to HDF5 a slice of transients at a time (docs/scale.md).
     #[arg(long, value_name = "BYTES")]
     memory_limit: Option<String>,
+    #[command(flatten)]
+    h5: crate::rowsout::H5Args,
     /// Delete the shard files once the merged output is in place.
     #[arg(long)]
     remove_shards: bool,
@@ -27,6 +29,11 @@ pub struct Args {
 
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let (dest_dir, stem, ext) = crate::output::h5_output(&args.output)?;
+    let budget = match &args.memory_limit {
+        Some(t) => crate::cmd::render::parse_bytes(t)?,
+        None => 1 << 30,
+    };
+    let layout = args.h5.layout(budget)?;
     let t = Instant::now();
     let files = args
         .shards
@@ -41,11 +48,8 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         .map(|p| p.display().to_string())
         .collect::<Vec<_>>()
         .into();
-    let budget = match &args.memory_limit {
-        Some(t) => crate::cmd::render::parse_bytes(t)?,
-        None => 1 << 30,
-    };
-    let written = crate::rowsout::write_final(&files, &dest_dir, &stem, &ext, record, budget)?;
+    let written =
+        crate::rowsout::write_final(&files, &dest_dir, &stem, &ext, record, budget, layout)?;
     if args.remove_shards {
         for p in &args.shards {
             std::fs::remove_file(p)?;

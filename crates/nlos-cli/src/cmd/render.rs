@@ -47,6 +47,8 @@ pub struct Args {
     /// render's blocks and the final HDF5 write, which streams (see docs/scale.md).
     #[arg(long, value_name = "BYTES")]
     memory_limit: Option<String>,
+    #[command(flatten)]
+    h5: crate::rowsout::H5Args,
     /// Test hook: exit with status 3 after writing this many checkpoint blocks, as if the
     /// process had been killed.
     #[arg(long, hide = true)]
@@ -78,6 +80,7 @@ pub fn render_file(
             resume: true,
             checkpoint_every: None,
             memory_limit: None,
+            h5: Default::default(),
             stop_after_blocks: None,
         },
         quiet,
@@ -130,6 +133,12 @@ pub fn parse_bytes(text: &str) -> Result<u64> {
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let (dest_dir, stem, ext) = crate::output::h5_output(&args.output)?;
     let shard = args.shard.as_deref().map(parse_shard).transpose()?;
+    let budget = match &args.memory_limit {
+        Some(t) => parse_bytes(t)?,
+        None => 1 << 30,
+    };
+    // Checked before anything is rendered or written.
+    let layout = args.h5.layout(budget)?;
 
     let t0 = Instant::now();
     let mut job = crate::calibration::load_job(&args.scene, args.calibration.as_deref(), quiet)?;
@@ -229,10 +238,6 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
 
     // Block size: the working set of one block (its finished rows, their serialised copy
     // and the f64 accumulators) within the memory budget.
-    let budget = match &args.memory_limit {
-        Some(t) => parse_bytes(t)?,
-        None => 1 << 30,
-    };
     let f32_row: u64 = renderer
         .outputs()
         .iter()
@@ -317,7 +322,8 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let mut record = file.header.meta["record"].clone();
     record["threads"] = job.settings.threads.into();
     record["timings_s"] = serde_json::json!({ "load": load_s, "render": render_s });
-    let written = crate::rowsout::write_final(&[file], &dest_dir, &stem, &ext, record, budget)?;
+    let written =
+        crate::rowsout::write_final(&[file], &dest_dir, &stem, &ext, record, budget, layout)?;
     std::fs::remove_file(&partial)
         .with_context(|| format!("cannot remove the checkpoint {}", partial.display()))?;
     if !quiet {
