@@ -19,7 +19,8 @@
 //! background, time zero, pile-up, the falloff/visibility model itself.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use nlos_core::{Capture, ScanPoints, TimeAxis};
+use nlos_core::Capture;
+use nlos_diagnose::recon_scene::pool_capture;
 use nlos_fit::{reconstruct_with_report, Falloff, Method, Operator, ReconParams};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -33,52 +34,6 @@ fn summed(cap: &Capture) -> Vec<f64> {
         }
     }
     h
-}
-
-/// Sums `s × s` neighbouring scan points of a square confocal grid and `t` bins (points:
-/// the mean position and normal of the pooled ones).
-fn pool(cap: &Capture, s: usize, t: usize) -> Capture {
-    let [nx, ny] = cap.sensors.grid.expect("a grid capture");
-    let (mx, my, bins) = (nx / s, ny / s, cap.time.bins / t);
-    let mut pts = Vec::new();
-    let mut nrm = Vec::new();
-    let mut data = vec![0.0f32; mx * my * bins];
-    for ix in 0..mx {
-        for iy in 0..my {
-            let k = ix * my + iy;
-            let (mut p, mut n) = (nlos_core::DVec3::ZERO, nlos_core::DVec3::ZERO);
-            for a in 0..s {
-                for b in 0..s {
-                    let i = (ix * s + a) * ny + iy * s + b;
-                    p += cap.sensors.points[i];
-                    n += cap.sensors.normals[i];
-                    let row = cap.transient(i);
-                    for (j, v) in data[k * bins..(k + 1) * bins].iter_mut().enumerate() {
-                        *v += row[j * t..(j + 1) * t].iter().sum::<f32>();
-                    }
-                }
-            }
-            pts.push(p / (s * s) as f64);
-            nrm.push(n.normalize());
-        }
-    }
-    let scan = ScanPoints::new(pts, nrm, Some([mx, my])).unwrap();
-    let time = TimeAxis {
-        bins,
-        bin_width_m: cap.time.bin_width_m * t as f64,
-        ..cap.time
-    };
-    let mut out = Capture::zeros(
-        cap.mode,
-        cap.laser_origin,
-        cap.sensor_origin,
-        scan.clone(),
-        scan,
-        time,
-    )
-    .unwrap();
-    out.data = data;
-    out
 }
 
 fn main() {
@@ -145,7 +100,7 @@ fn main() {
     }
     for (name, c) in [("nominal", &nominal), ("measured", &cap)] {
         let dest = out.join(format!("{which}.{name}.h5"));
-        nlos_io::hdf5::write_capture(&dest, &pool(c, 2, 4)).unwrap();
+        nlos_io::hdf5::write_capture(&dest, &pool_capture(c, 2, 4).unwrap()).unwrap();
         eprintln!("wrote {} (2 × 2 points, 4 bins pooled)", dest.display());
     }
     eprintln!(

@@ -46,6 +46,7 @@ mod fit;
 pub mod generate;
 pub mod geometry;
 mod locate;
+pub mod recon_scene;
 
 pub use effects::{predict, Effect, ParamSpec, Transform, CATALOGUE, GEOMETRY_EFFECTS};
 pub use error::DiagnoseError;

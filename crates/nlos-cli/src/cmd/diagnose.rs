@@ -59,6 +59,9 @@ pub struct Args {
     /// Parametric bootstrap draws for the region threshold.
     #[arg(long, default_value_t = 400)]
     bootstrap: usize,
+    /// Most effects the greedy search accepts.
+    #[arg(long, default_value_t = 4)]
+    max_effects: usize,
     /// ΔBIC an effect must gain to be accepted.
     #[arg(long, default_value_t = 10.0)]
     bic_threshold: f64,
@@ -467,6 +470,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let opts = DiagnoseOptions {
         fit_time_zero: args.fit_time_zero,
         bic_threshold: args.bic_threshold,
+        max_effects: args.max_effects,
         locate: LocateOptions {
             bootstrap: args.bootstrap,
             alpha: args.alpha,
