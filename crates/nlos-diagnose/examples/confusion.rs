@@ -38,6 +38,33 @@ fn run_with(
 ) {
     let p = with_counts(y);
     let (d, _, _): (Diagnosis, _, _) = diagnose(&p, opts, &|_, _| {}).expect("diagnose");
+    if std::env::var_os("CONFUSION_VERBOSE").is_some() {
+        // One line per step and per found effect: what the greedy search did.
+        eprintln!(
+            "{label}: truth {:?}",
+            inj.iter()
+                .map(|i| (i.effect.name(), &i.params))
+                .collect::<Vec<_>>()
+        );
+        for (k, st) in d.steps.iter().enumerate() {
+            let c: Vec<String> = st
+                .candidates
+                .iter()
+                .take(4)
+                .map(|c| format!("{} {:.1}", c.effect.name(), c.delta_bic))
+                .collect();
+            eprintln!("  step {}: {}", k + 1, c.join(", "));
+        }
+        for f in &d.found {
+            let v: Vec<String> = f
+                .params
+                .iter()
+                .map(|p| format!("{} {:.4} ± {:.4}", p.name, p.value, p.std_err))
+                .collect();
+            eprintln!("  found {}: {}", f.effect.name(), v.join(", "));
+        }
+        eprintln!("  chi2/dof after {:.4}", d.final_fit.chi2_per_dof);
+    }
     let row = match rows.iter_mut().position(|r| r.label == label) {
         Some(i) => &mut rows[i],
         None => {
@@ -71,8 +98,17 @@ fn main() {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(20);
-    let subset = std::env::args().nth(2).as_deref() == Some("geometry");
+    let which = std::env::args().nth(2);
+    let subset = which.as_deref() == Some("geometry");
+    // Any other second argument: a comma-separated list of row labels to run alone.
+    let only: Option<Vec<String>> = which
+        .as_deref()
+        .filter(|w| *w != "geometry")
+        .map(|w| w.split(',').map(str::to_string).collect());
     let keep = |label: &str| {
+        if let Some(only) = &only {
+            return only.iter().any(|o| o == label);
+        }
         !subset
             || label == "none"
             || ["time_zero", "point_delay", "gain"].contains(&label)
@@ -82,12 +118,14 @@ fn main() {
     let mut rows = Vec::new();
     let t0 = std::time::Instant::now();
     for seed in 0..seeds {
-        run(
-            "none",
-            &[],
-            conceal(&nom.problem, nom.scale, &[], 900 + seed),
-            &mut rows,
-        );
+        if keep("none") {
+            run(
+                "none",
+                &[],
+                conceal(&nom.problem, nom.scale, &[], 900 + seed),
+                &mut rows,
+            );
+        }
         for (i, &e) in CATALOGUE
             .iter()
             .filter(|&&e| e != Effect::MeasuredResponse && e.applicable(&nom.problem))
@@ -126,25 +164,28 @@ fn main() {
         }
         // A pure tilt (no offset), with the whole catalogue and with the sensor side only
         // (what the diagnoser could name before the geometry effects).
-        let mut params = random_params(Effect::WallPose, &nom.problem, nom.scale, 5000 + seed, 0);
-        params[2] = 0.0;
-        let inj = [Injection {
-            effect: Effect::WallPose,
-            params,
-        }];
-        let y = conceal(&nom.problem, nom.scale, &inj, 6000 + seed);
-        run("wall_pose (tilt only)", &inj, y.clone(), &mut rows);
-        let mut sensor_side = common::opts(200);
-        sensor_side
-            .candidates
-            .retain(|e| !GEOMETRY_EFFECTS.contains(e));
-        run_with(
-            "wall_pose (tilt only), sensor-side catalogue",
-            &[],
-            y,
-            &sensor_side,
-            &mut rows,
-        );
+        if keep("wall_pose (tilt only)") {
+            let mut params =
+                random_params(Effect::WallPose, &nom.problem, nom.scale, 5000 + seed, 0);
+            params[2] = 0.0;
+            let inj = [Injection {
+                effect: Effect::WallPose,
+                params,
+            }];
+            let y = conceal(&nom.problem, nom.scale, &inj, 6000 + seed);
+            run("wall_pose (tilt only)", &inj, y.clone(), &mut rows);
+            let mut sensor_side = common::opts(200);
+            sensor_side
+                .candidates
+                .retain(|e| !GEOMETRY_EFFECTS.contains(e));
+            run_with(
+                "wall_pose (tilt only), sensor-side catalogue",
+                &[],
+                y,
+                &sensor_side,
+                &mut rows,
+            );
+        }
         eprintln!("seed {seed} done, {:.0} s", t0.elapsed().as_secs_f64());
     }
     let cols: Vec<Effect> = CATALOGUE

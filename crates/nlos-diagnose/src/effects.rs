@@ -271,6 +271,42 @@ impl Effect {
         }
     }
 
+    /// Starting values of this effect when it is added to a fitted model (`effects`,
+    /// starting with [`Effect::Scale`], at natural values `theta`). The starts that are
+    /// scored against the data are scored against that model rather than the nominal
+    /// alone: time zero starts from the lag of the data behind the model's expectation,
+    /// and the wall pose's grid is scored with the model's effects at their values. The
+    /// wall offset and a time-zero shift move every path by nearly the same amount, so a
+    /// start scored against the bare nominal counts the shift the model already has a
+    /// second time (docs/diagnosis.md, "wall_pose + time_zero").
+    pub fn starts_after(self, p: &Problem, effects: &[Effect], theta: &[f64]) -> Vec<Vec<f64>> {
+        let ctx = || {
+            let k = Effect::Scale.params().len();
+            let e: Vec<Effect> = effects
+                .iter()
+                .copied()
+                .filter(|&e| e != Effect::Scale)
+                .collect();
+            (e, theta.get(k..).unwrap_or(&[]).to_vec())
+        };
+        match self {
+            Effect::TimeZero => {
+                let mu = predict(p, effects, theta);
+                let mut out = vec![vec![p.lag_guess_bins_against(&mu) * p.bin_ps]];
+                let bare = self.starts(p);
+                if !out.contains(&bare[0]) {
+                    out.extend(bare);
+                }
+                out
+            }
+            Effect::WallPose => {
+                let (e, th) = ctx();
+                pose_starts_in(p, &e, &th)
+            }
+            _ => self.starts(p),
+        }
+    }
+
     /// Whether this effect can be fitted on `p` (a measured response needs a kernel,
     /// spatial effects need more than one scan point).
     pub fn applicable(self, p: &Problem) -> bool {
@@ -444,6 +480,12 @@ fn matched_deviance(p: &Problem, effects: &[Effect], theta: &[f64]) -> f64 {
 /// scale-matched model. The pose moves transients by a bin or more, further than a fit
 /// from the nominal pose reliably goes (it can stop in another basin).
 fn pose_starts(p: &Problem) -> Vec<Vec<f64>> {
+    pose_starts_in(p, &[], &[])
+}
+
+/// [`pose_starts`] with the grid scored on top of the effects `ctx` (no scale) at their
+/// natural values `ctx_theta`.
+fn pose_starts_in(p: &Problem, ctx: &[Effect], ctx_theta: &[f64]) -> Vec<Vec<f64>> {
     if p.geometry.is_none() {
         return vec![vec![0.0; 3]];
     }
@@ -457,7 +499,13 @@ fn pose_starts(p: &Problem) -> Vec<Vec<f64>> {
     }
     let mut scored: Vec<(f64, Vec<f64>)> = grid
         .into_iter()
-        .map(|th| (matched_deviance(p, &[Effect::WallPose], &th), th))
+        .map(|th| {
+            let mut e = ctx.to_vec();
+            e.push(Effect::WallPose);
+            let mut v = ctx_theta.to_vec();
+            v.extend(&th);
+            (matched_deviance(p, &e, &v), th)
+        })
         .collect();
     scored.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut out = vec![vec![0.0; 3]];

@@ -247,7 +247,12 @@ pub fn fit_from(p: &Problem, warm: Option<&Fit>, extra: &[Effect]) -> Result<Fit
     for &e in extra {
         let mut next = Vec::new();
         for s in &starts {
-            for es in e.starts(p) {
+            // Added to a fitted model, an effect starts from values scored against it.
+            let es = match warm {
+                Some(_) => e.starts_after(p, &effects, s),
+                None => e.starts(p),
+            };
+            for es in es {
                 let mut v = s.clone();
                 v.extend(es);
                 next.push(v);

@@ -253,6 +253,12 @@ impl Problem {
     /// Integer lag (bins) maximising the correlation of the summed measured and simulated
     /// profiles: the starting point of a time-zero fit.
     pub(crate) fn lag_guess_bins(&self) -> f64 {
+        self.lag_guess_bins_against(&self.base)
+    }
+
+    /// Integer lag (bins) maximising the correlation of the summed measured profile with
+    /// the summed profile of `model` (an expectation on this problem's bins).
+    pub(crate) fn lag_guess_bins_against(&self, model: &[f64]) -> f64 {
         let sum = |v: &[f64]| -> Vec<f64> {
             let mut s = vec![0.0; self.bins];
             for r in v.chunks_exact(self.bins) {
@@ -262,7 +268,7 @@ impl Problem {
             s.iter_mut().for_each(|v| *v -= m);
             s
         };
-        let (a, b) = (sum(&self.y), sum(&self.base));
+        let (a, b) = (sum(&self.y), sum(model));
         let max_lag = (self.bins / 4) as i64;
         let mut best = (0i64, f64::NEG_INFINITY);
         for lag in -max_lag..=max_lag {
