@@ -19,9 +19,12 @@
 //! background, time zero, pile-up, the falloff/visibility model itself.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+#[path = "common/real.rs"]
+mod real;
+
 use nlos_core::Capture;
 use nlos_diagnose::recon_scene::pool_capture;
-use nlos_fit::{reconstruct_with_report, Falloff, Method, Operator, ReconParams};
+use nlos_fit::{Falloff, Operator};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -45,27 +48,15 @@ fn main() {
             .unwrap_or("/tmp/linear_nominal"),
     );
     std::fs::create_dir_all(&out).unwrap();
-    // (file, loader, bins the reconstruction uses: the authors' / docs/reconstruction.md's)
-    let (rel, first, last) = match which {
-        "s_u" => ("lct/data_s_u.mat", 600, 2048),
-        "checkerboard" => ("onsite/checkerboard_grid.mat", 400, 2560),
-        other => panic!("unknown capture {other}: s_u or checkerboard"),
+    let Some(real) = real::named(which) else {
+        panic!("unknown capture {which}: s_u or checkerboard");
     };
-    let Some(path) = nlos_core::data::shared_data_file(rel) else {
-        eprintln!("{rel} not found (shared data folder)");
+    let [first, last] = real.bins;
+    let Some(cap) = real.load() else {
         return;
     };
-    let cap = if which == "s_u" {
-        nlos_io::import::load_lct(&path).unwrap()
-    } else {
-        nlos_io::import::load_onsite(&path).unwrap()
-    };
     let t0 = Instant::now();
-    let params = ReconParams {
-        bin_range: Some([first, last]),
-        ..ReconParams::default()
-    };
-    let (vol, _) = reconstruct_with_report(&cap, Method::Lct, &params, &|_, _| {}).unwrap();
+    let vol = real.lct(&cap);
     let f: Vec<f32> = vol.data.iter().map(|&v| v.max(0.0)).collect();
     let positive = f.iter().filter(|&&v| v > 0.0).count();
     eprintln!(

@@ -16,11 +16,10 @@
 //! stays well inside its sample limit; the scene is rendered at the pooled points' means.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use nlos_diagnose::recon_scene::{
-    pool_capture, surface_from_volume, write_scene, SurfaceModel, SurfaceOptions, VolumeView,
-    WallFrame,
-};
-use nlos_fit::{reconstruct_with_report, Method, ReconParams};
+#[path = "common/real.rs"]
+mod real;
+
+use nlos_diagnose::recon_scene::{pool_capture, write_scene};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -33,53 +32,16 @@ fn main() {
             .unwrap_or("/tmp/rendered_nominal"),
     );
     let pool: usize = args.get(3).map(|s| s.parse().unwrap()).unwrap_or(2);
-    // (file, bins the reconstruction uses (docs/reconstruction.md), surface model)
-    let (rel, first, last, model) = match which {
-        "s_u" => ("lct/data_s_u.mat", 600, 2048, SurfaceModel::HeightField),
-        "checkerboard" => (
-            "onsite/checkerboard_grid.mat",
-            400,
-            2560,
-            SurfaceModel::Plane,
-        ),
-        other => panic!("unknown capture {other}: checkerboard or s_u"),
+    let Some(real) = real::named(which) else {
+        panic!("unknown capture {which}: checkerboard or s_u");
     };
-    let Some(path) = nlos_core::data::shared_data_file(rel) else {
-        eprintln!("{rel} not found (shared data folder)");
+    let Some(cap) = real.load() else {
         return;
     };
-    let cap = if which == "s_u" {
-        nlos_io::import::load_lct(&path).unwrap()
-    } else {
-        nlos_io::import::load_onsite(&path).unwrap()
-    };
     let t0 = Instant::now();
-    let params = ReconParams {
-        bin_range: Some([first, last]),
-        ..ReconParams::default()
-    };
-    let (vol, _) = reconstruct_with_report(&cap, Method::Lct, &params, &|_, _| {}).unwrap();
-    let f = nlos_fit::WallFrame::from_capture(&cap).unwrap();
-    let frame = WallFrame {
-        origin: f.origin,
-        u: f.u,
-        v: f.v,
-        n: f.n,
-    };
-    let surface = surface_from_volume(
-        &VolumeView {
-            data: &vol.data,
-            dims: vol.dims,
-            min: vol.bbox.min,
-            max: vol.bbox.max,
-        },
-        &frame,
-        &SurfaceOptions {
-            model,
-            threshold: 0.2,
-        },
-    )
-    .unwrap();
+    let vol = real.lct(&cap);
+    let frame = real::frame(&cap);
+    let surface = real::surface(&vol, &frame, real.model);
     eprintln!(
         "{which}: LCT {:?} over {:?}..{:?} m in {:.1} s; {} of {} columns kept, depths {:.3}..{:.3} m",
         vol.dims,

@@ -5,46 +5,21 @@
 //! and the real counts diagnosed against it — pooled 8 × 8 points and 8 bins so that it
 //! runs in CI time. Skips (`SKIPPED:`) without the shared data folder.
 
-use nlos_core::data::shared_data_file;
-use nlos_diagnose::recon_scene::{
-    pool_capture, surface_from_volume, write_scene, SurfaceModel, SurfaceOptions, VolumeView,
-    WallFrame,
-};
+#[path = "../examples/common/real.rs"]
+mod real;
+
+use nlos_diagnose::recon_scene::{pool_capture, write_scene};
 use nlos_diagnose::{diagnose, DiagnoseOptions, Effect, LocateOptions, Problem};
-use nlos_fit::{reconstruct_with_report, Method, ReconParams};
 
 #[test]
 fn checkerboard_against_its_rendered_plane_finds_the_recorded_floor() {
-    let Some(path) = shared_data_file("onsite/checkerboard_grid.mat") else {
+    let real = real::named("checkerboard").expect("a named capture");
+    let Some(cap) = real.load() else {
         return;
     };
-    let cap = nlos_io::import::load_onsite(&path).expect("checkerboard");
-    let params = ReconParams {
-        bin_range: Some([400, 2560]),
-        ..ReconParams::default()
-    };
-    let (vol, _) = reconstruct_with_report(&cap, Method::Lct, &params, &|_, _| {}).expect("LCT");
-    let f = nlos_fit::WallFrame::from_capture(&cap).expect("frame");
-    let frame = WallFrame {
-        origin: f.origin,
-        u: f.u,
-        v: f.v,
-        n: f.n,
-    };
-    let surface = surface_from_volume(
-        &VolumeView {
-            data: &vol.data,
-            dims: vol.dims,
-            min: vol.bbox.min,
-            max: vol.bbox.max,
-        },
-        &frame,
-        &SurfaceOptions {
-            model: SurfaceModel::Plane,
-            threshold: 0.2,
-        },
-    )
-    .expect("surface");
+    let vol = real.lct(&cap);
+    let frame = real::frame(&cap);
+    let surface = real::surface(&vol, &frame, real.model);
     let plane = surface.plane.expect("a plane");
     eprintln!(
         "plane z = {:.4} + {:.4} x + {:.4} y (tilt {:.1}°, RMS {:.1} mm over {} columns); {} facets",
