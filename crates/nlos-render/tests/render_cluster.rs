@@ -98,10 +98,10 @@ fn flat_patch_matches_the_closed_form_with_few_rays() {
     }
 }
 
-#[test]
-fn occluded_patch_matches_the_subdivision() {
-    // A 20 cm patch at 0.6 m behind a 10 × 20 cm occluder at 0.3 m shifted 10 cm in x
-    // (scenes/occluder.json), 5 × 5 confocal grid: visibility boundaries inside clusters.
+/// A 20 cm patch at 0.6 m behind a 10 × 20 cm occluder at 0.3 m shifted 10 cm in x
+/// (scenes/occluder.json), both made of small triangles so that clusters, not the
+/// fallback, meet the shadow edges.
+fn occluder_scene() -> Geometry {
     let mut g = Geometry::default();
     g.push_mesh(
         tessellated_square(DVec3::new(0.0, 0.0, 0.6), DVec3::Z, 0.2, 24),
@@ -111,6 +111,14 @@ fn occluded_patch_matches_the_subdivision() {
     let half = |y: f64| tessellated_square(DVec3::new(0.1, y, 0.3), DVec3::Z, 0.1, 12);
     let occ: Vec<[Vec3; 3]> = half(-0.05).into_iter().chain(half(0.05)).collect();
     g.push_mesh(occ, Material::Lambertian { albedo: 0.5 }, Role::Hidden);
+    g
+}
+
+#[test]
+fn occluded_patch_matches_the_subdivision() {
+    // A 20 cm patch at 0.6 m behind a 10 × 20 cm occluder at 0.3 m shifted 10 cm in x
+    // (scenes/occluder.json), 5 × 5 confocal grid: visibility boundaries inside clusters.
+    let g = occluder_scene();
     let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.6, 0.6], [5, 5]);
     let time = nlos_core::TimeAxis::new(
         512,
@@ -354,15 +362,7 @@ fn probe_cache_matches_exact_probes_across_shadow_edges() {
     // 64 × 64 grid's spacing: every 4th). The probe cache (the default, fast visibility
     // path) against every probe traced from its own point (`Visibility::ShadowRays`), and
     // the same bits at 1 and 3 threads.
-    let mut g = Geometry::default();
-    g.push_mesh(
-        tessellated_square(DVec3::new(0.0, 0.0, 0.6), DVec3::Z, 0.2, 24),
-        Material::Lambertian { albedo: RHO },
-        Role::Hidden,
-    );
-    let half = |y: f64| tessellated_square(DVec3::new(0.1, y, 0.3), DVec3::Z, 0.1, 12);
-    let occ: Vec<[Vec3; 3]> = half(-0.05).into_iter().chain(half(0.05)).collect();
-    g.push_mesh(occ, Material::Lambertian { albedo: 0.5 }, Role::Hidden);
+    let g = occluder_scene();
     let time = nlos_core::TimeAxis::new(
         512,
         2.0 * 4.0 * nlos_core::M_PER_PS,
