@@ -89,7 +89,7 @@ fn hierarchical_method_parses_with_defaults_and_names_bad_fields() {
             cluster_solid_angle_sr: 8e-3,
             cluster_footprint_bins: nlos_render::scene::DEFAULT_CLUSTER_FOOTPRINT_BINS,
             max_solid_angle_sr: nlos_render::scene::DEFAULT_MAX_SOLID_ANGLE_SR,
-            max_footprint_bins: nlos_render::scene::DEFAULT_MAX_FOOTPRINT_BINS,
+            max_footprint_bins: nlos_render::scene::DEFAULT_HIERARCHICAL_MAX_FOOTPRINT_BINS,
         }
     );
     for (field, x, want) in [

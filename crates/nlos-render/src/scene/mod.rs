@@ -605,6 +605,11 @@ pub const DEFAULT_MAX_FOOTPRINT_BINS: f64 = 0.5;
 /// Default cluster thresholds of the hierarchical integrator (BENCHMARKS.md).
 pub const DEFAULT_CLUSTER_SOLID_ANGLE_SR: f64 = 2e-3;
 pub const DEFAULT_CLUSTER_FOOTPRINT_BINS: f64 = 64.0;
+/// The hierarchical integrator's time-footprint limit for what is not clustered. Wider
+/// than `deterministic`'s: on the bunny 8 bins give the same capture as 0.5 bins to
+/// 3·10⁻⁸ (rel. L2 at 4 ps) in a ninth of the CPU time (BENCHMARKS.md, "Time at equal
+/// error").
+pub const DEFAULT_HIERARCHICAL_MAX_FOOTPRINT_BINS: f64 = 8.0;
 /// Default Monte Carlo settings.
 pub const DEFAULT_SAMPLES_PER_POINT: u64 = 4096;
 pub const DEFAULT_MAX_BOUNCES: u32 = 3;
@@ -686,7 +691,7 @@ fn compile_render(r: &RenderSpec, ctx: &Ctx) -> Result<RenderSettings, SceneErro
                         max_footprint_bins: get(
                             "max_footprint_bins",
                             m.max_footprint_bins,
-                            DEFAULT_MAX_FOOTPRINT_BINS,
+                            DEFAULT_HIERARCHICAL_MAX_FOOTPRINT_BINS,
                         )?,
                     }
                 }
