@@ -1,9 +1,10 @@
 //! A small version of the real-data diagnosis against a rendered scene
-//! (docs/diagnosis.md, "Against a rendered scene"): the Onsite checkerboard capture,
-//! its planar target read off our LCT reconstruction (`recon_scene`), the scene written
-//! with the capture's scan points, device origins and time axis, rendered by nlos-render,
-//! and the real counts diagnosed against it — pooled 8 × 8 points and 8 bins so that it
-//! runs in CI time. Skips (`SKIPPED:`) without the shared data folder.
+//! (docs/diagnosis.md, "The Onsite checkerboard against a rendered scene" and "S-U
+//! against a rendered scene"): the hidden surface read off our LCT reconstruction
+//! (`recon_scene`: the checkerboard's plane, the S-U letters' height field), the scene
+//! written with the capture's scan points, device origins and time axis, rendered by
+//! nlos-render, and the real counts diagnosed against it — pooled 8 × 8 points and 8 bins
+//! so that it runs in CI time. Skips without the shared data folder.
 
 #[path = "../examples/common/real.rs"]
 mod real;
@@ -136,6 +137,112 @@ fn checkerboard_against_its_rendered_plane_finds_the_recorded_floor() {
         "timing response σ {sigma} ps"
     );
     assert!(d.before.any_flagged());
+    assert!(
+        d.final_fit.chi2_per_dof < 0.5 * d.nuisance.chi2_per_dof,
+        "χ²/dof {} -> {}",
+        d.nuisance.chi2_per_dof,
+        d.final_fit.chi2_per_dof
+    );
+}
+
+/// The height-field scene of the S-U letters against the real counts: the render agrees
+/// with the recording in time (no time zero or per-point delay beyond a pooled bin), the
+/// SPAD's slow tail that the sharp facets lack is found as a timing response with a
+/// substantial tail, and the refit at least halves χ²/dof.
+#[test]
+fn s_u_against_its_rendered_height_field_finds_the_spad_tail() {
+    let real = real::named("s_u").expect("a named capture");
+    let Some(cap) = real.load() else {
+        return;
+    };
+    let vol = real.lct(&cap);
+    let frame = real::frame(&cap);
+    let surface = real::surface(&vol, &frame, real.model);
+    eprintln!(
+        "{} of {} columns kept, depths {:.3}..{:.3} m",
+        surface.kept, surface.columns, surface.depth_range[0], surface.depth_range[1]
+    );
+    // docs/reconstruction.md: the S at ≈ 0.58 m, the U at ≈ 1.04 m.
+    assert!(
+        surface.depth_range[0] > 0.45 && surface.depth_range[0] < 0.65,
+        "nearest facet {} m",
+        surface.depth_range[0]
+    );
+    assert!(
+        surface.depth_range[1] > 0.95 && surface.depth_range[1] < 1.2,
+        "farthest facet {} m",
+        surface.depth_range[1]
+    );
+
+    let measured = pool_capture(&cap, 8, 8).expect("pool");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scene = write_scene(dir.path(), "s_u", &surface, &measured, &frame, 16).expect("scene");
+    let job = nlos_render::scene::load_scene(&scene).expect("the written scene loads");
+    let t = std::time::Instant::now();
+    let out = nlos_render::render(&job, &|_, _| {}).expect("render");
+    eprintln!(
+        "rendered {} points x {} bins in {:.1} s",
+        out.expected.n_transients(),
+        out.expected.time.bins,
+        t.elapsed().as_secs_f64()
+    );
+    // Raw bins 1024..2048 (the full run's window), pooled by 8.
+    let p = Problem::from_captures(&out.expected, &measured)
+        .expect("same scan")
+        .crop(128, 256)
+        .expect("crop");
+    let opts = DiagnoseOptions {
+        locate: LocateOptions {
+            bootstrap: 50,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let (d, _, _) = diagnose(&p, &opts, &|_, _| {}).expect("diagnose");
+    for f in &d.found {
+        eprintln!(
+            "found {:?} (ΔBIC {:.0}): {:?}",
+            f.effect, f.delta_bic, f.params
+        );
+    }
+    eprintln!(
+        "χ²/dof {:.2} -> {:.2}",
+        d.nuisance.chi2_per_dof, d.final_fit.chi2_per_dof
+    );
+    assert!(d.before.any_flagged());
+    let tr = d
+        .found
+        .iter()
+        .find(|f| f.effect == Effect::TimingResponse)
+        .expect("the SPAD's slow tail is found as a timing response");
+    // The full run (16 ps bins): a 52 % tail of 223 ps on a σ of one bin.
+    let (tail, decay) = (tr.params[1].value, tr.params[2].value);
+    assert!(tail > 0.2, "timing response tail fraction {tail}");
+    assert!(
+        (100.0..600.0).contains(&decay),
+        "timing response tail decay {decay} ps"
+    );
+    for f in &d.found {
+        if f.effect == Effect::TimeZero {
+            let t = f.params[0].value;
+            assert!(
+                t.abs() < p.bin_ps,
+                "time zero {t} ps (bins of {} ps)",
+                p.bin_ps
+            );
+        }
+        if f.effect == Effect::PointDelay {
+            for q in &f.params {
+                assert!(
+                    q.value.abs() < p.bin_ps,
+                    "per-point delay {} {} ps (bins of {} ps)",
+                    q.name,
+                    q.value,
+                    p.bin_ps
+                );
+            }
+        }
+    }
     assert!(
         d.final_fit.chi2_per_dof < 0.5 * d.nuisance.chi2_per_dof,
         "χ²/dof {} -> {}",
