@@ -12,6 +12,51 @@ mod real;
 use nlos_diagnose::recon_scene::{pool_capture, write_scene};
 use nlos_diagnose::{diagnose, DiagnoseOptions, Effect, LocateOptions, Problem};
 
+/// `surface` written as a scene with `measured`'s scan and time axis (`write_scene`),
+/// loaded back by the scene loader and rendered: the expected counts.
+fn render_written_scene(
+    name: &str,
+    surface: &nlos_diagnose::recon_scene::Surface,
+    measured: &nlos_core::Capture,
+    frame: &nlos_diagnose::recon_scene::WallFrame,
+) -> nlos_core::Capture {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scene = write_scene(dir.path(), name, surface, measured, frame, 16).expect("write scene");
+    let job = nlos_render::scene::load_scene(&scene).expect("the written scene loads");
+    let t = std::time::Instant::now();
+    let out = nlos_render::render(&job, &|_, _| {}).expect("render");
+    eprintln!(
+        "rendered {} points x {} bins in {:.1} s",
+        out.expected.n_transients(),
+        out.expected.time.bins,
+        t.elapsed().as_secs_f64()
+    );
+    out.expected
+}
+
+/// The diagnosis with 50 bootstrap draws (CI time), what it found printed.
+fn diagnose_logged(p: &Problem) -> nlos_diagnose::Diagnosis {
+    let opts = DiagnoseOptions {
+        locate: LocateOptions {
+            bootstrap: 50,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let (d, _, _) = diagnose(p, &opts, &|_, _| {}).expect("diagnose");
+    for f in &d.found {
+        eprintln!(
+            "found {:?} (ΔBIC {:.0}): {:?}",
+            f.effect, f.delta_bic, f.params
+        );
+    }
+    eprintln!(
+        "χ²/dof {:.2} -> {:.2}",
+        d.nuisance.chi2_per_dof, d.final_fit.chi2_per_dof
+    );
+    d
+}
+
 #[test]
 fn checkerboard_against_its_rendered_plane_finds_the_recorded_floor() {
     let real = real::named("checkerboard").expect("a named capture");
@@ -36,22 +81,11 @@ fn checkerboard_against_its_rendered_plane_finds_the_recorded_floor() {
     assert!((0.40..0.56).contains(&plane.z0), "plane depth {}", plane.z0);
 
     let measured = pool_capture(&cap, 8, 8).expect("pool");
-    let dir = tempfile::tempdir().expect("tempdir");
-    let scene = write_scene(dir.path(), "checkerboard", &surface, &measured, &frame, 16)
-        .expect("write scene");
-    let job = nlos_render::scene::load_scene(&scene).expect("the written scene loads");
-    let t = std::time::Instant::now();
-    let out = nlos_render::render(&job, &|_, _| {}).expect("render");
-    eprintln!(
-        "rendered {} points x {} bins in {:.1} s",
-        out.expected.n_transients(),
-        out.expected.time.bins,
-        t.elapsed().as_secs_f64()
-    );
+    let expected = render_written_scene("checkerboard", &surface, &measured, &frame);
     // Raw bins 400..1976: every point's recorded gate ends between raw bins 1985 and
     // 2092 (the rows are shifted to put the direct return at bin 0); pooled 50..247.
     let (first, last) = (50, 247);
-    let p = Problem::from_captures(&out.expected, &measured)
+    let p = Problem::from_captures(&expected, &measured)
         .expect("same scan")
         .crop(first, last)
         .expect("crop");
@@ -86,24 +120,7 @@ fn checkerboard_against_its_rendered_plane_finds_the_recorded_floor() {
         "floor before the first return (pooled bins {first}..{quiet_end}): {floor:.2} counts/bin"
     );
 
-    let opts = DiagnoseOptions {
-        locate: LocateOptions {
-            bootstrap: 50,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
-    let (d, _, _) = diagnose(&p, &opts, &|_, _| {}).expect("diagnose");
-    for f in &d.found {
-        eprintln!(
-            "found {:?} (ΔBIC {:.0}): {:?}",
-            f.effect, f.delta_bic, f.params
-        );
-    }
-    eprintln!(
-        "χ²/dof {:.2} -> {:.2}",
-        d.nuisance.chi2_per_dof, d.final_fit.chi2_per_dof
-    );
+    let d = diagnose_logged(&p);
     let bias = d
         .found
         .iter()
@@ -175,40 +192,13 @@ fn s_u_against_its_rendered_height_field_finds_the_spad_tail() {
     );
 
     let measured = pool_capture(&cap, 8, 8).expect("pool");
-    let dir = tempfile::tempdir().expect("tempdir");
-    let scene = write_scene(dir.path(), "s_u", &surface, &measured, &frame, 16).expect("scene");
-    let job = nlos_render::scene::load_scene(&scene).expect("the written scene loads");
-    let t = std::time::Instant::now();
-    let out = nlos_render::render(&job, &|_, _| {}).expect("render");
-    eprintln!(
-        "rendered {} points x {} bins in {:.1} s",
-        out.expected.n_transients(),
-        out.expected.time.bins,
-        t.elapsed().as_secs_f64()
-    );
+    let expected = render_written_scene("s_u", &surface, &measured, &frame);
     // Raw bins 1024..2048 (the full run's window), pooled by 8.
-    let p = Problem::from_captures(&out.expected, &measured)
+    let p = Problem::from_captures(&expected, &measured)
         .expect("same scan")
         .crop(128, 256)
         .expect("crop");
-    let opts = DiagnoseOptions {
-        locate: LocateOptions {
-            bootstrap: 50,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
-    let (d, _, _) = diagnose(&p, &opts, &|_, _| {}).expect("diagnose");
-    for f in &d.found {
-        eprintln!(
-            "found {:?} (ΔBIC {:.0}): {:?}",
-            f.effect, f.delta_bic, f.params
-        );
-    }
-    eprintln!(
-        "χ²/dof {:.2} -> {:.2}",
-        d.nuisance.chi2_per_dof, d.final_fit.chi2_per_dof
-    );
+    let d = diagnose_logged(&p);
     assert!(d.before.any_flagged());
     let tr = d
         .found
