@@ -3,10 +3,13 @@
 //! is decomposed **once** into components the fit recombines:
 //!
 //! * **cells**: every hidden triangle is bisected (longest edge first) until no edge is
-//!   longer than [`BasisOptions::cell_size_m`], and each cell is rendered alone through
-//!   the nominal sensor (τ∗j of Eq. S18, no bias). Eq. S13 is a sum over hidden surface
-//!   elements, so the cells add up to the nominal signal wherever the hidden surfaces do
-//!   not shadow each other (checked against the full render in the tests).
+//!   longer than [`BasisOptions::cell_size_m`]; pieces smaller than a quarter of that
+//!   (a fine mesh, e.g. the facets read off a reconstruction) are grouped by the cube of
+//!   side `cell_size_m` their centroid falls in, so a cell is about a cell size whatever
+//!   the mesh. Each cell is rendered alone through the nominal sensor (τ∗j of Eq. S18,
+//!   no bias). Eq. S13 is a sum over hidden surface elements, so the cells add up to the
+//!   nominal signal wherever the hidden surfaces do not shadow each other (checked
+//!   against the full render in the tests).
 //! * **Phong lobes**: the nominal scene with every hidden material replaced by a pure
 //!   Phong lobe (kd = 0, ks = the albedo) at a few exponents. f = kd/π + ks·(n+2)/(2π)·cosⁿ
 //!   is linear in (kd, ks), so a hidden surface of lobe fraction w renders exactly as
@@ -173,6 +176,50 @@ fn split(t: [DVec3; 3], max_edge: f64, out: &mut Vec<[DVec3; 3]>) {
     split([m, b, c], max_edge, out);
 }
 
+/// The cells of the basis: every hidden triangle (input index, vertices) bisected to
+/// edges of at most `cell` m; each piece of a coarse triangle is a cell of its own, the
+/// pieces with every edge below `cell` / 4 are grouped by the cube of side `cell` that
+/// their centroid falls in, the cubes centred on the first such piece's centroid (cells
+/// in the order of their first piece). Zero-area pieces are dropped.
+fn cell_groups(hidden: &[(usize, [glam::Vec3; 3])], cell: f64) -> Vec<Vec<(usize, [DVec3; 3])>> {
+    let mut groups: Vec<Vec<(usize, [DVec3; 3])>> = Vec::new();
+    let mut by_cube: std::collections::HashMap<[i64; 3], usize> = Default::default();
+    let mut origin: Option<DVec3> = None;
+    for &(i, t) in hidden {
+        let d = |v: glam::Vec3| v.as_dvec3();
+        let mut own = Vec::new();
+        split([d(t[0]), d(t[1]), d(t[2])], cell, &mut own);
+        for q in own {
+            if (q[1] - q[0]).cross(q[2] - q[0]).length() <= 0.0 {
+                continue;
+            }
+            let longest = (q[1] - q[0])
+                .length()
+                .max((q[2] - q[1]).length())
+                .max((q[0] - q[2]).length());
+            if longest >= 0.25 * cell {
+                groups.push(vec![(i, q)]);
+                continue;
+            }
+            // Cubes centred on the first small piece's centroid: a surface through it
+            // (e.g. a plane parallel to the wall) lies mid-cube, not on a cube face where
+            // rounding would split it.
+            let c = (q[0] + q[1] + q[2]) / 3.0;
+            let o = *origin.get_or_insert(c);
+            let r = ((c - o) / cell).round();
+            let key = [r.x as i64, r.y as i64, r.z as i64];
+            match by_cube.get(&key) {
+                Some(&g) => groups[g].push((i, q)),
+                None => {
+                    by_cube.insert(key, groups.len());
+                    groups.push(vec![(i, q)]);
+                }
+            }
+        }
+    }
+    groups
+}
+
 impl GeometryBasis {
     /// Renders the components of `job` (its own sensor without bias and Poisson draws).
     /// Costs one render per cell and per lobe exponent (plus the diffuse one and the
@@ -228,14 +275,8 @@ impl GeometryBasis {
         }
         let v_axis = normal.cross(u_axis);
         let mut cells = Vec::new();
-        let mut pieces = Vec::new();
-        for (i, t) in hidden {
-            let d = |v: glam::Vec3| v.as_dvec3();
-            let mut own = Vec::new();
-            split([d(t[0]), d(t[1]), d(t[2])], opts.cell_size_m, &mut own);
-            pieces.extend(own.into_iter().map(|q| (i, q)));
-        }
-        let total = (pieces.len()
+        let groups = cell_groups(&hidden, opts.cell_size_m);
+        let total = (groups.len()
             + 1
             + opts.lobe_exponents.len()
             + opts.interreflection_samples.is_some() as usize) as u64;
@@ -244,32 +285,44 @@ impl GeometryBasis {
             done += 1;
             progress(done, total);
         };
-        {
-            for (i, q) in pieces {
+        for group in groups {
+            let mut cj = quiet.clone();
+            let mut geo = wall_only.clone();
+            let (mut area, mut weighted, mut sum_n) = (0.0, DVec3::ZERO, DVec3::ZERO);
+            let mut reference: Option<DVec3> = None;
+            for (i, q) in group {
                 let cr = (q[1] - q[0]).cross(q[2] - q[0]);
-                let area = 0.5 * cr.length();
-                if area <= 0.0 {
-                    continue;
-                }
-                let mut cj = quiet.clone();
-                let mut geo = wall_only.clone();
+                let a = 0.5 * cr.length();
+                // Two-sided surfaces: orient every normal of a cell like its first one.
+                let n = cr.normalize();
+                let n = match reference {
+                    Some(r) if r.dot(n) < 0.0 => -n,
+                    Some(_) => n,
+                    None => {
+                        reference = Some(n);
+                        n
+                    }
+                };
+                area += a;
+                weighted += a * (q[0] + q[1] + q[2]) / 3.0;
+                sum_n += a * n;
                 geo.triangles.push(q.map(|v| v.as_vec3()));
                 geo.material.push(g.material[i]);
                 geo.role.push(Role::Hidden);
-                cj.geometry = geo;
-                let centroid = (q[0] + q[1] + q[2]) / 3.0;
-                let rel = centroid - centre;
-                let mu = render_rows(&cj)?;
-                tick();
-                cells.push(Cell {
-                    support: supports(&mu, time.bins),
-                    centroid,
-                    normal: cr.normalize(),
-                    area_m2: area,
-                    wall_uv: [rel.dot(u_axis), rel.dot(v_axis)],
-                    mu,
-                });
             }
+            cj.geometry = geo;
+            let centroid = weighted / area;
+            let rel = centroid - centre;
+            let mu = render_rows(&cj)?;
+            tick();
+            cells.push(Cell {
+                support: supports(&mu, time.bins),
+                centroid,
+                normal: sum_n.normalize_or(reference.unwrap_or(normal)),
+                area_m2: area,
+                wall_uv: [rel.dot(u_axis), rel.dot(v_axis)],
+                mu,
+            });
         }
         let diffuse = render_rows(&quiet)?;
         tick();

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::nominal;
+use common::{fine, nominal};
 use nlos_core::{ScanPoints, M_PER_PS};
 use nlos_diagnose::effects::shift;
 use nlos_diagnose::{predict, Effect, GeometryBasis};
@@ -36,7 +36,47 @@ fn deviance_at_scale(truth: &[f64], model: &[f64], scale: f64) -> f64 {
 
 #[test]
 fn cells_add_up_to_the_nominal_render() {
-    let nom = nominal();
+    cells_add_up(nominal());
+}
+
+/// A fine mesh (the test scene's rectangles bisected to 2 cm edges) is grouped into
+/// cells of about the cell size — not one render per triangle — and the grouped cells
+/// still add up to the render and follow a tilted, offset wall like the coarse ones.
+#[test]
+fn fine_mesh_is_grouped_into_cells_that_add_up_and_follow_the_wall() {
+    let fine = fine();
+    let g = fine.problem.geometry.as_ref().expect("basis");
+    let hidden = fine
+        .job
+        .geometry
+        .role
+        .iter()
+        .filter(|&&r| r == nlos_render::Role::Hidden)
+        .count();
+    let coarse = nominal()
+        .problem
+        .geometry
+        .as_ref()
+        .expect("basis")
+        .cells
+        .len();
+    eprintln!(
+        "fine mesh: {hidden} hidden triangles in {} cells (coarse mesh: {coarse})",
+        g.cells.len()
+    );
+    assert!(hidden > 200, "{hidden} hidden triangles");
+    // 0.2 × 0.2 m and 0.3 × 0.15 m at 10 cm: at most 3 × 3 + 4 × 3 cubes.
+    assert!(g.cells.len() <= 21, "{} cells", g.cells.len());
+    let area: f64 = g.cells.iter().map(|c| c.area_m2).sum();
+    assert!(
+        (area - (0.2 * 0.2 + 0.3 * 0.15)).abs() < 1e-6,
+        "area {area}"
+    );
+    cells_add_up(fine);
+    pose_case(fine, [4.0, -3.0, 2.0]);
+}
+
+fn cells_add_up(nom: &common::Nominal) {
     let g = nom.problem.geometry.as_ref().expect("basis");
     let mut sum = vec![0.0; g.diffuse.len()];
     for c in &g.cells {
@@ -63,12 +103,11 @@ fn wall_pose_model_matches_a_rerender_of_the_tilted_wall() {
         [0.0, -3.0, 0.0],
         [4.0, -3.0, 2.0],
     ] {
-        pose_case(pose);
+        pose_case(nominal(), pose);
     }
 }
 
-fn pose_case(pose: [f64; 3]) {
-    let nom = nominal();
+fn pose_case(nom: &common::Nominal, pose: [f64; 3]) {
     let g = nom.problem.geometry.as_ref().expect("basis");
     let (n2, q) = g.posed_wall(pose);
     // The true wall: the nominal one turned and moved; the galvo rays through the

@@ -58,6 +58,10 @@ pub struct Nominal {
 fn build(scene: &str, opts: &BasisOptions) -> Nominal {
     let job = nlos_render::scene::parse_scene(scene, std::path::Path::new("."))
         .expect("test scene parses");
+    build_job(job, opts)
+}
+
+fn build_job(job: nlos_render::RenderJob, opts: &BasisOptions) -> Nominal {
     let out = nlos_render::render(&job, &|_, _| {}).expect("render");
     let t = std::time::Instant::now();
     let basis = GeometryBasis::render(&job, opts, &|_, _| {}).expect("basis");
@@ -81,6 +85,49 @@ fn build(scene: &str, opts: &BasisOptions) -> Nominal {
         problem,
         job,
     }
+}
+
+/// [`SCENE`] with every hidden triangle bisected until its edges are at most 2 cm
+/// (a fine mesh, like the facets read off a reconstruction), and its components.
+pub fn fine() -> &'static Nominal {
+    static N: OnceLock<Nominal> = OnceLock::new();
+    N.get_or_init(|| {
+        let mut job = nlos_render::scene::parse_scene(SCENE, std::path::Path::new("."))
+            .expect("test scene parses");
+        let g0 = job.geometry.clone();
+        job.geometry = nlos_render::Geometry {
+            materials: g0.materials.clone(),
+            ..Default::default()
+        };
+        for (i, t) in g0.triangles.iter().enumerate() {
+            let mut pieces = Vec::new();
+            if g0.role[i] == nlos_render::Role::Hidden {
+                bisect(*t, 0.02, &mut pieces);
+            } else {
+                pieces.push(*t);
+            }
+            for q in pieces {
+                job.geometry.triangles.push(q);
+                job.geometry.material.push(g0.material[i]);
+                job.geometry.role.push(g0.role[i]);
+            }
+        }
+        build_job(job, &BasisOptions::default())
+    })
+}
+
+/// Bisects the longest edge until every edge is at most `max_edge`.
+fn bisect(t: [glam::Vec3; 3], max_edge: f32, out: &mut Vec<[glam::Vec3; 3]>) {
+    let e = [t[1] - t[0], t[2] - t[1], t[0] - t[2]].map(|d| d.length());
+    let i = (0..3).max_by(|&a, &b| e[a].total_cmp(&e[b])).unwrap_or(0);
+    if e[i] <= max_edge {
+        out.push(t);
+        return;
+    }
+    let (a, b, c) = (t[i], t[(i + 1) % 3], t[(i + 2) % 3]);
+    let m = 0.5 * (a + b);
+    bisect([a, m, c], max_edge, out);
+    bisect([m, b, c], max_edge, out);
 }
 
 pub fn nominal() -> &'static Nominal {
