@@ -154,8 +154,9 @@ fn render_rows(job: &RenderJob) -> Result<Vec<f64>, DiagnoseError> {
     Ok(out.expected.data.iter().map(|&v| v as f64).collect())
 }
 
-/// Bisects the longest edge until every edge is at most `max_edge`.
-fn split(t: [DVec3; 3], max_edge: f64, out: &mut Vec<[DVec3; 3]>) {
+/// Bisects the longest edge until every edge is at most `max_edge` (how the basis cuts
+/// triangles into cells; at most ~100 000 pieces).
+pub fn split(t: [DVec3; 3], max_edge: f64, out: &mut Vec<[DVec3; 3]>) {
     let e = [
         (t[1] - t[0]).length(),
         (t[2] - t[1]).length(),

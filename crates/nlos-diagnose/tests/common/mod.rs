@@ -102,32 +102,18 @@ pub fn fine() -> &'static Nominal {
         for (i, t) in g0.triangles.iter().enumerate() {
             let mut pieces = Vec::new();
             if g0.role[i] == nlos_render::Role::Hidden {
-                bisect(*t, 0.02, &mut pieces);
+                nlos_diagnose::geometry::split(t.map(|v| v.as_dvec3()), 0.02, &mut pieces);
             } else {
-                pieces.push(*t);
+                pieces.push(t.map(|v| v.as_dvec3()));
             }
             for q in pieces {
-                job.geometry.triangles.push(q);
+                job.geometry.triangles.push(q.map(|v| v.as_vec3()));
                 job.geometry.material.push(g0.material[i]);
                 job.geometry.role.push(g0.role[i]);
             }
         }
         build_job(job, &BasisOptions::default())
     })
-}
-
-/// Bisects the longest edge until every edge is at most `max_edge`.
-fn bisect(t: [glam::Vec3; 3], max_edge: f32, out: &mut Vec<[glam::Vec3; 3]>) {
-    let e = [t[1] - t[0], t[2] - t[1], t[0] - t[2]].map(|d| d.length());
-    let i = (0..3).max_by(|&a, &b| e[a].total_cmp(&e[b])).unwrap_or(0);
-    if e[i] <= max_edge {
-        out.push(t);
-        return;
-    }
-    let (a, b, c) = (t[i], t[(i + 1) % 3], t[(i + 2) % 3]);
-    let m = 0.5 * (a + b);
-    bisect([a, m, c], max_edge, out);
-    bisect([m, b, c], max_edge, out);
 }
 
 pub fn nominal() -> &'static Nominal {
