@@ -16,6 +16,5 @@ pub mod partial;
 mod render;
 
 pub use error::RenderError;
-pub use render::{
-    render, render_with, RenderOptions, RenderOutput, RenderStats, Sampling, Visibility,
-};
+pub use render::{render, render_with, RenderOptions, RenderOutput, RenderStats, Visibility};
+// `Sampling` (from `world`, next to `RenderSettings`) is re-exported by `world::*`.

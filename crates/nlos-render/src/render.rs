@@ -7,7 +7,7 @@
 
 use crate::bvh::Occluders;
 use crate::error::RenderError;
-use crate::world::{Gamma, Material, Method, RenderJob, Role, Terms};
+use crate::world::{Gamma, Material, Method, RenderJob, Role, Sampling, Terms};
 use glam::{DVec3, Vec3};
 use nlos_core::{Capture, TimeAxis};
 use rayon::prelude::*;
@@ -96,21 +96,6 @@ pub enum Visibility {
     /// finer than half of 5 cm): cluster probes decided from a coarse grid of the scan
     /// points where its corners agree (`cluster::ProbeCache`; `resolution` unused).
     DepthMap { resolution: usize },
-}
-
-/// How the Monte Carlo integrator places its samples on the hidden surfaces (both are
-/// unbiased estimators of Eq. S13 with area sampling, pdf_A = 1/A_total).
-/// Set per scene as `render.method.sampling` (→ `RenderSettings::sampling`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Sampling {
-    /// Independent samples; standard errors from the per-sample second moments.
-    #[default]
-    Independent,
-    /// Stratified along the (Morton-ordered) area CDF in independent replicates; standard
-    /// errors from the spread of the replicates (see `montecarlo::render_transient`).
-    /// Far less noise per sample on smooth surfaces (BENCHMARKS.md).
-    Stratified,
 }
 
 /// Implementation choices that do not change the physics (beyond the accuracy of the

@@ -206,6 +206,21 @@ pub enum Method {
     },
 }
 
+/// How the Monte Carlo integrator places its samples on the hidden surfaces (both are
+/// unbiased estimators of Eq. S13 with area sampling, pdf_A = 1/A_total).
+/// Set per scene as `render.method.sampling` (→ `RenderSettings::sampling`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sampling {
+    /// Independent samples; standard errors from the per-sample second moments.
+    #[default]
+    Independent,
+    /// Stratified along the (Morton-ordered) area CDF in independent replicates; standard
+    /// errors from the spread of the replicates (see `montecarlo::render_transient`).
+    /// Far less noise per sample on smooth surfaces (BENCHMARKS.md).
+    Stratified,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RenderSettings {
     pub method: Method,
@@ -216,7 +231,7 @@ pub struct RenderSettings {
     /// Also render the direct (first-bounce) return o → l → d.
     pub direct: bool,
     /// Monte Carlo sample placement (scene: `render.method.sampling`).
-    pub sampling: crate::render::Sampling,
+    pub sampling: Sampling,
 }
 
 /// What a capture is made of, before it is rendered.

@@ -425,7 +425,7 @@ pub struct MethodSpec {
     pub max_bounces: Option<u32>,
     /// Monte Carlo only: `"independent"` (default) or `"stratified"`.
     #[serde(default)]
-    pub sampling: Option<crate::render::Sampling>,
+    pub sampling: Option<crate::world::Sampling>,
 }
 
 fn one() -> f64 {
