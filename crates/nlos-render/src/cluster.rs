@@ -829,16 +829,31 @@ enum Verdict {
     Accept(f64, f64, f64),
 }
 
-/// Eq. S13 for transient `k` over the cluster hierarchy.
+/// The method's thresholds (`Method::Hierarchical`): accepted clusters' solid angle and
+/// time footprint, and those of the exact subdivision below them.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Thresholds {
+    pub cluster_solid_angle_sr: f64,
+    pub cluster_footprint_bins: f64,
+    pub max_solid_angle_sr: f64,
+    pub max_footprint_bins: f64,
+}
+
+/// Eq. S13 for transient `k` over the cluster hierarchy; probes decided from the coarse
+/// grid where `probe_cache` is given and its corners agree.
 pub(crate) fn render_transient(
     prep: &Prepared,
     tree: &ClusterTree,
+    probe_cache: Option<&ProbeCache>,
     k: usize,
-    cluster_sa: f64,
-    cluster_fp_bins: f64,
-    max_sa: f64,
-    max_fp_bins: f64,
+    thresholds: &Thresholds,
 ) -> TransientResult {
+    let &Thresholds {
+        cluster_solid_angle_sr: cluster_sa,
+        cluster_footprint_bins: cluster_fp_bins,
+        max_solid_angle_sr: max_sa,
+        max_footprint_bins: max_fp_bins,
+    } = thresholds;
     let ctx = Ctx::new(prep, k, max_sa, max_fp_bins);
     let (l, s) = (ctx.pair.l, ctx.pair.s);
     let out = |p: DVec3, [lo, hi]: [DVec3; 2]| p.cmplt(lo).any() || p.cmpgt(hi).any();
@@ -847,10 +862,7 @@ pub(crate) fn render_transient(
         .iter()
         .map(|f| prep.terms.visibility && out(l, f.bbox) && out(s, f.bbox))
         .collect();
-    let coarse = prep
-        .probe_cache
-        .as_ref()
-        .and_then(|c| c.cell(k).map(|cell| (c, cell)));
+    let coarse = probe_cache.and_then(|c| c.cell(k).map(|cell| (c, cell)));
     let mut w = Walk {
         ctx,
         outside,

@@ -11,7 +11,8 @@
 //! surface gives a smooth transient.
 
 use crate::bvh::DepthMap;
-use crate::render::{Accumulator, HiddenTri, Pair, Prepared, TransientResult, Visibility};
+use crate::render::{Accumulator, HiddenTri, Pair, Prepared, TransientResult};
+use crate::world::RenderJob;
 use glam::DVec3;
 
 /// Subdivision depth cap: at most 4^MAX_DEPTH pieces per triangle and pair.
@@ -31,21 +32,48 @@ pub(crate) struct Ctx<'p, 'a> {
     maps: Option<(DepthMap, Option<DepthMap>)>,
 }
 
-/// Eq. S13 for transient `k` by adaptive subdivision.
+/// The fast visibility path's input, built once per render: the depth maps' resolution
+/// and every geometry triangle (all roles) they are rasterised from.
+pub(crate) struct DepthMaps {
+    resolution: usize,
+    occluder_tris: Vec<[DVec3; 3]>,
+}
+
+impl DepthMaps {
+    pub fn new(job: &RenderJob, resolution: usize) -> Self {
+        Self {
+            resolution,
+            occluder_tris: job
+                .geometry
+                .triangles
+                .iter()
+                .map(|t| t.map(|v| v.as_dvec3()))
+                .collect(),
+        }
+    }
+}
+
+/// Eq. S13 for transient `k` by adaptive subdivision; visibility from per-transient depth
+/// maps where they decide when `depth_maps` is given, else by exact shadow rays.
 pub(crate) fn render_transient(
     prep: &Prepared,
+    depth_maps: Option<&DepthMaps>,
     k: usize,
     max_sa: f64,
     max_fp_bins: f64,
 ) -> TransientResult {
     let mut ctx = Ctx::new(prep, k, max_sa, max_fp_bins);
-    if let (true, Visibility::DepthMap { resolution }) = (prep.terms.visibility, prep.visibility) {
+    if let Some(&DepthMaps {
+        resolution,
+        ref occluder_tris,
+    }) = depth_maps
+    {
         let pair = ctx.pair;
         let mut ml = DepthMap::new(resolution);
-        ml.build(pair.l, pair.nl, &prep.occluder_tris);
+        ml.build(pair.l, pair.nl, occluder_tris);
         let ms = (!pair.same_point).then(|| {
             let mut m = DepthMap::new(resolution);
-            m.build(pair.s, pair.ns, &prep.occluder_tris);
+            m.build(pair.s, pair.ns, occluder_tris);
             m
         });
         ctx.maps = Some((ml, ms));

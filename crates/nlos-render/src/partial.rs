@@ -10,7 +10,9 @@
 //! thread count; `tests/render_partial.rs` checks it against [`crate::render`].
 
 use crate::error::RenderError;
-use crate::render::{render_point, thread_pool, validate, Prepared, RenderOptions, RenderStats};
+use crate::render::{
+    render_point, thread_pool, validate, MethodState, Prepared, RenderOptions, RenderStats,
+};
 use crate::world::{Method, RenderJob};
 use nlos_core::Capture;
 use rayon::prelude::*;
@@ -89,7 +91,7 @@ pub struct Rows {
 pub struct Renderer<'a> {
     pool: rayon::ThreadPool,
     prep: Prepared<'a>,
-    options: RenderOptions,
+    state: MethodState,
     outputs: Vec<(OutputKind, Capture)>,
     /// Direct return and its counts, whole (cheap: one delta per transient).
     direct: Option<(Capture, Option<Capture>)>,
@@ -104,7 +106,11 @@ impl<'a> Renderer<'a> {
         // only the geometry and time axis.
         let mut empty = job.setup.empty_capture()?;
         let t = std::time::Instant::now();
-        let prep = pool.install(|| Prepared::new(job, &empty, options.visibility))?;
+        let (prep, state) = pool.install(|| -> Result<_, RenderError> {
+            let prep = Prepared::new(job, &empty)?;
+            let state = MethodState::new(&prep, options);
+            Ok((prep, state))
+        })?;
         let bvh_seconds = t.elapsed().as_secs_f64();
         let direct = if job.settings.direct {
             let mut d = crate::direct::render_direct(job, &empty)?;
@@ -148,7 +154,7 @@ impl<'a> Renderer<'a> {
         Ok(Self {
             pool,
             prep,
-            options: *options,
+            state,
             outputs,
             direct,
             bvh_seconds,
@@ -197,7 +203,7 @@ impl<'a> Renderer<'a> {
                 .clone()
                 .into_par_iter()
                 .map(|k| {
-                    let r = render_point(&self.prep, k, &self.options);
+                    let r = render_point(&self.prep, &self.state, k);
                     progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
                     r
                 })

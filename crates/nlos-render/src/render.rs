@@ -6,6 +6,8 @@
 //! per-transient histogram accumulator with exact-overlap binning, and the output types.
 
 use crate::bvh::Occluders;
+use crate::cluster::{ClusterTree, ProbeCache, Thresholds};
+use crate::deterministic::DepthMaps;
 use crate::error::RenderError;
 use crate::world::{Gamma, Material, Method, RenderJob, Role, Sampling, Terms};
 use glam::{DVec3, Vec3};
@@ -148,7 +150,8 @@ fn render_in_pool(
 ) -> Result<RenderOutput, RenderError> {
     let empty = job.setup.empty_capture()?;
     let t_bvh = Instant::now();
-    let prep = Prepared::new(job, &empty, options.visibility)?;
+    let prep = Prepared::new(job, &empty)?;
+    let state = MethodState::new(&prep, options);
     let bvh_seconds = t_bvh.elapsed().as_secs_f64();
 
     let n = empty.n_transients();
@@ -158,7 +161,7 @@ fn render_in_pool(
     let results: Vec<TransientResult> = (0..n)
         .into_par_iter()
         .map(|k| {
-            let r = render_point(&prep, k, options);
+            let r = render_point(&prep, &state, k);
             let d = done.fetch_add(1, Ordering::Relaxed) + 1;
             progress(d, total);
             r
@@ -243,50 +246,109 @@ fn render_in_pool(
     })
 }
 
-/// Eq. S13 for transient `k` by the job's method (also the entry of [`crate::partial`]).
-pub(crate) fn render_point(prep: &Prepared, k: usize, options: &RenderOptions) -> TransientResult {
-    match prep.job.settings.method {
-        Method::Deterministic {
-            max_solid_angle_sr,
-            max_footprint_bins,
-        } => {
-            crate::deterministic::render_transient(prep, k, max_solid_angle_sr, max_footprint_bins)
-        }
-        Method::Hierarchical {
-            cluster_solid_angle_sr,
-            cluster_footprint_bins,
-            max_solid_angle_sr,
-            max_footprint_bins,
-        } => match &prep.clusters {
-            Some(tree) => crate::cluster::render_transient(
-                prep,
-                tree,
-                k,
+/// What only one method uses, built once per render next to [`Prepared`] (which holds
+/// what every integrator shares), with the method's parameters.
+pub(crate) enum MethodState {
+    Deterministic {
+        max_solid_angle_sr: f64,
+        max_footprint_bins: f64,
+        /// The fast visibility path's occluders (with [`Visibility::DepthMap`] and the
+        /// visibility term on).
+        depth_maps: Option<DepthMaps>,
+    },
+    Hierarchical {
+        thresholds: Thresholds,
+        /// The cluster hierarchy over `Prepared::hidden`.
+        tree: ClusterTree,
+        /// Probe visibility shared across the scan grid (with the fast visibility path,
+        /// [`Visibility::DepthMap`], on a confocal grid).
+        probe_cache: Option<ProbeCache>,
+    },
+    MonteCarlo {
+        samples_per_point: u64,
+        max_bounces: u32,
+        /// The job's sampling, or `Stratified` when the options ask for it.
+        sampling: Sampling,
+    },
+}
+
+impl MethodState {
+    /// The state of `prep.job`'s method under `options`.
+    pub fn new(prep: &Prepared, options: &RenderOptions) -> Self {
+        let job = prep.job;
+        let fast = matches!(options.visibility, Visibility::DepthMap { .. });
+        match job.settings.method {
+            Method::Deterministic {
+                max_solid_angle_sr,
+                max_footprint_bins,
+            } => MethodState::Deterministic {
+                max_solid_angle_sr,
+                max_footprint_bins,
+                depth_maps: match options.visibility {
+                    Visibility::DepthMap { resolution } if prep.terms.visibility => {
+                        Some(DepthMaps::new(job, resolution))
+                    }
+                    _ => None,
+                },
+            },
+            Method::Hierarchical {
                 cluster_solid_angle_sr,
                 cluster_footprint_bins,
                 max_solid_angle_sr,
                 max_footprint_bins,
-            ),
-            None => crate::deterministic::render_transient(
-                prep,
-                k,
-                max_solid_angle_sr,
-                max_footprint_bins,
-            ),
-        },
-        Method::MonteCarlo {
-            samples_per_point,
-            max_bounces,
-        } => crate::montecarlo::render_transient(
-            prep,
-            k,
-            samples_per_point,
-            max_bounces,
-            match options.sampling {
-                Sampling::Stratified => Sampling::Stratified,
-                Sampling::Independent => prep.job.settings.sampling,
+            } => MethodState::Hierarchical {
+                thresholds: Thresholds {
+                    cluster_solid_angle_sr,
+                    cluster_footprint_bins,
+                    max_solid_angle_sr,
+                    max_footprint_bins,
+                },
+                tree: ClusterTree::build(&prep.hidden),
+                probe_cache: if fast && prep.terms.visibility {
+                    ProbeCache::new(&job.setup, prep.hidden.len())
+                } else {
+                    None
+                },
             },
+            Method::MonteCarlo {
+                samples_per_point,
+                max_bounces,
+            } => MethodState::MonteCarlo {
+                samples_per_point,
+                max_bounces,
+                sampling: match options.sampling {
+                    Sampling::Stratified => Sampling::Stratified,
+                    Sampling::Independent => job.settings.sampling,
+                },
+            },
+        }
+    }
+}
+
+/// Eq. S13 for transient `k` by the job's method (also the entry of [`crate::partial`]).
+pub(crate) fn render_point(prep: &Prepared, state: &MethodState, k: usize) -> TransientResult {
+    match state {
+        &MethodState::Deterministic {
+            max_solid_angle_sr,
+            max_footprint_bins,
+            ref depth_maps,
+        } => crate::deterministic::render_transient(
+            prep,
+            depth_maps.as_ref(),
+            k,
+            max_solid_angle_sr,
+            max_footprint_bins,
         ),
+        MethodState::Hierarchical {
+            thresholds,
+            tree,
+            probe_cache,
+        } => crate::cluster::render_transient(prep, tree, probe_cache.as_ref(), k, thresholds),
+        &MethodState::MonteCarlo {
+            samples_per_point,
+            max_bounces,
+            sampling,
+        } => crate::montecarlo::render_transient(prep, k, samples_per_point, max_bounces, sampling),
     }
 }
 
@@ -451,25 +513,13 @@ pub(crate) struct Prepared<'a> {
     pub terms: Terms,
     pub time: TimeAxis,
     pub seed: u64,
-    pub visibility: Visibility,
-    /// Every geometry triangle (all roles), for depth maps.
-    pub occluder_tris: Vec<[DVec3; 3]>,
     pairs: Vec<(usize, usize)>,
     gamma: Vec<f64>,
     pub(crate) job: &'a RenderJob,
-    /// The cluster hierarchy (method `Hierarchical` only).
-    pub(crate) clusters: Option<crate::cluster::ClusterTree>,
-    /// Probe visibility shared across the scan grid (`Hierarchical` with the fast
-    /// visibility path, [`Visibility::DepthMap`], on a confocal grid).
-    pub(crate) probe_cache: Option<crate::cluster::ProbeCache>,
 }
 
 impl<'a> Prepared<'a> {
-    pub fn new(
-        job: &'a RenderJob,
-        empty: &Capture,
-        visibility: Visibility,
-    ) -> Result<Self, RenderError> {
+    pub fn new(job: &'a RenderJob, empty: &Capture) -> Result<Self, RenderError> {
         let terms = job.settings.terms;
         let g = &job.geometry;
         let mut hidden = Vec::new();
@@ -511,27 +561,7 @@ impl<'a> Prepared<'a> {
         let occ = Occluders::build_with_plane(&bvh_tris, job.wall.centre, job.wall.normal);
         let pairs = (0..empty.n_transients()).map(|k| empty.pair(k)).collect();
         let gamma = gamma_per_sensor(job)?;
-        let occluder_tris = match visibility {
-            Visibility::ShadowRays => Vec::new(),
-            Visibility::DepthMap { .. } => g
-                .triangles
-                .iter()
-                .map(|t| t.map(|v| v.as_dvec3()))
-                .collect(),
-        };
-        let clusters = matches!(job.settings.method, Method::Hierarchical { .. })
-            .then(|| crate::cluster::ClusterTree::build(&hidden));
-        let probe_cache = match visibility {
-            Visibility::DepthMap { .. } if clusters.is_some() && terms.visibility => {
-                crate::cluster::ProbeCache::new(&job.setup, hidden.len())
-            }
-            _ => None,
-        };
         Ok(Self {
-            clusters,
-            probe_cache,
-            visibility,
-            occluder_tris,
             hidden,
             hidden_of_input,
             occ,

@@ -228,7 +228,7 @@ pub fn pixel_maps(
         )));
     }
     let res = opts.resolution.max(2);
-    let prep = Prepared::new(job, &empty, Visibility::ShadowRays)?;
+    let prep = Prepared::new(job, &empty)?;
     let n = res * res;
     let mut m = PixelMaps {
         resolution: res,
@@ -263,7 +263,7 @@ pub fn algorithm1(job: &RenderJob, opts: &Algorithm1Options) -> Result<Capture, 
     let bins = time.bins;
     let rows: Vec<Vec<f64>> =
         pool(job.settings.threads)?.install(|| -> Result<_, RenderError> {
-            let prep = Prepared::new(job, &empty, Visibility::ShadowRays)?;
+            let prep = Prepared::new(job, &empty)?;
             Ok((0..empty.n_transients())
                 .into_par_iter()
                 .map(|k| {
@@ -364,7 +364,7 @@ impl S22Operator {
         }
         let j = linear_confocal_job(job)?;
         let empty = j.setup.empty_capture()?;
-        let prep = Prepared::new(&j, &empty, Visibility::ShadowRays)?;
+        let prep = Prepared::new(&j, &empty)?;
         let mut pieces = Vec::new();
         let mut albedo = Vec::with_capacity(prep.hidden.len());
         for (u, tri) in prep.hidden.iter().enumerate() {
