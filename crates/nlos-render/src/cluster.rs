@@ -57,7 +57,7 @@
 //! reference; BENCHMARKS.md has the error-versus-time table on the bunny.
 
 use crate::deterministic::Ctx;
-use crate::render::{morton_keys, HiddenTri, Prepared, TransientResult};
+use crate::kit::{morton_keys, HiddenTri, Prepared, TransientResult};
 use crate::world::Material;
 use glam::DVec3;
 use std::f64::consts::PI;

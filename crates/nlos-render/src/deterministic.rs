@@ -11,7 +11,7 @@
 //! surface gives a smooth transient.
 
 use crate::bvh::DepthMap;
-use crate::render::{Accumulator, HiddenTri, Pair, Prepared, TransientResult};
+use crate::kit::{Accumulator, HiddenTri, Pair, Prepared, TransientResult};
 use crate::world::RenderJob;
 use glam::DVec3;
 

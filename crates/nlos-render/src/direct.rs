@@ -13,7 +13,7 @@
 //! latest (room for the jitter's tail).
 
 use crate::error::RenderError;
-use crate::render::Accumulator;
+use crate::kit::Accumulator;
 use crate::world::{Gamma, RenderJob};
 use nlos_core::{Capture, PathTiming, TimeAxis};
 use std::f64::consts::PI;

@@ -11,6 +11,7 @@ mod cluster;
 mod deterministic;
 mod direct;
 pub mod error;
+mod kit;
 mod montecarlo;
 pub mod partial;
 mod render;

@@ -18,7 +18,7 @@
 //!   connection to s adds f(p_k) (ω_p→s·n_p)(ω_s→p·n_s) v / |p_k−s|² at path
 //!   |p1−l| + Σ|p_i−p_i+1| + |s−p_k|. The single-bounce part is also kept separately.
 
-use crate::render::{Accumulator, Pair, Prepared, TransientResult};
+use crate::kit::{Accumulator, Pair, Prepared, TransientResult};
 use crate::world::Sampling;
 use glam::DVec3;
 use nlos_core::rng;

@@ -10,9 +10,8 @@
 //! thread count; `tests/render_partial.rs` checks it against [`crate::render`].
 
 use crate::error::RenderError;
-use crate::render::{
-    render_point, thread_pool, validate, MethodState, Prepared, RenderOptions, RenderStats,
-};
+use crate::kit::{thread_pool, validate, Prepared};
+use crate::render::{render_point, MethodState, RenderOptions, RenderStats};
 use crate::world::{Method, RenderJob};
 use nlos_core::Capture;
 use rayon::prelude::*;

@@ -47,7 +47,8 @@
 //!   [`crate::RenderOutput::transient`]).
 
 use crate::error::RenderError;
-use crate::render::{render_with, Accumulator, Prepared, RenderOptions, Visibility};
+use crate::kit::{Accumulator, Prepared};
+use crate::render::{render_with, RenderOptions, Visibility};
 use crate::world::{Gamma, Material, RenderJob, Terms};
 use glam::DVec3;
 use nlos_core::{Capture, CaptureMode};
