@@ -7,12 +7,9 @@ pub mod scene;
 pub mod simplified;
 
 pub mod bvh;
-mod cluster;
-mod deterministic;
-mod direct;
 pub mod error;
+mod integrators;
 mod kit;
-mod montecarlo;
 pub mod partial;
 mod render;
 

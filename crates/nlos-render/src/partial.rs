@@ -112,7 +112,7 @@ impl<'a> Renderer<'a> {
         })?;
         let bvh_seconds = t.elapsed().as_secs_f64();
         let direct = if job.settings.direct {
-            let mut d = crate::direct::render_direct(job, &empty)?;
+            let mut d = crate::integrators::direct::render_direct(job, &empty)?;
             pool.install(|| job.sensor.apply_expected(&mut d));
             let counts = job.sensor.poisson.then(|| {
                 let mut s = job.sensor.clone();

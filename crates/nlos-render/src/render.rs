@@ -4,9 +4,10 @@
 //! integrator of Eq. S13 over every transient on a local thread pool, and applies the
 //! sensor of Eq. S18. Also here: the options and the output types.
 
-use crate::cluster::{ClusterTree, ProbeCache, Thresholds};
-use crate::deterministic::DepthMaps;
 use crate::error::RenderError;
+use crate::integrators::deterministic::{self, DepthMaps};
+use crate::integrators::hierarchical::{self, ClusterTree, ProbeCache, Thresholds};
+use crate::integrators::{direct, montecarlo};
 use crate::kit::{thread_pool, validate, Prepared, TransientResult};
 use crate::world::{Method, RenderJob, Sampling};
 use nlos_core::Capture;
@@ -93,7 +94,7 @@ pub enum Visibility {
     /// pieces near depth discontinuities, at grazing angles or off the map fall back to
     /// exact shadow rays (see [`crate::bvh::DepthMap`]). `hierarchical` (confocal grids
     /// finer than half of 5 cm): cluster probes decided from a coarse grid of the scan
-    /// points where its corners agree (`cluster::ProbeCache`; `resolution` unused).
+    /// points where its corners agree (`hierarchical::ProbeCache`; `resolution` unused).
     DepthMap { resolution: usize },
 }
 
@@ -206,7 +207,7 @@ fn render_in_pool(
         .poisson
         .then(|| job.sensor.sample_counts(&expected));
     let direct = if job.settings.direct {
-        let mut d = crate::direct::render_direct(job, &empty)?;
+        let mut d = direct::render_direct(job, &empty)?;
         job.sensor.apply_expected(&mut d);
         Some(d)
     } else {
@@ -318,7 +319,7 @@ pub(crate) fn render_point(prep: &Prepared, state: &MethodState, k: usize) -> Tr
             max_solid_angle_sr,
             max_footprint_bins,
             ref depth_maps,
-        } => crate::deterministic::render_transient(
+        } => deterministic::render_transient(
             prep,
             depth_maps.as_ref(),
             k,
@@ -329,11 +330,11 @@ pub(crate) fn render_point(prep: &Prepared, state: &MethodState, k: usize) -> Tr
             thresholds,
             tree,
             probe_cache,
-        } => crate::cluster::render_transient(prep, tree, probe_cache.as_ref(), k, thresholds),
+        } => hierarchical::render_transient(prep, tree, probe_cache.as_ref(), k, thresholds),
         &MethodState::MonteCarlo {
             samples_per_point,
             max_bounces,
             sampling,
-        } => crate::montecarlo::render_transient(prep, k, samples_per_point, max_bounces, sampling),
+        } => montecarlo::render_transient(prep, k, samples_per_point, max_bounces, sampling),
     }
 }

@@ -186,7 +186,7 @@ pub enum Method {
         max_solid_angle_sr: f64,
         max_footprint_bins: f64,
     },
-    /// Hierarchical (clustered) deterministic integration (`cluster.rs`): clusters of
+    /// Hierarchical (clustered) deterministic integration (`integrators/hierarchical.rs`): clusters of
     /// Lambertian triangles whose bounding sphere subtends less than
     /// `cluster_solid_angle_sr` (from l and s), whose normal cone faces both points,
     /// whose time footprint is at most `cluster_footprint_bins` and whose visibility
@@ -216,7 +216,7 @@ pub enum Sampling {
     #[default]
     Independent,
     /// Stratified along the (Morton-ordered) area CDF in independent replicates; standard
-    /// errors from the spread of the replicates (see `montecarlo::render_transient`).
+    /// errors from the spread of the replicates (see `integrators::montecarlo::render_transient`).
     /// Far less noise per sample on smooth surfaces (BENCHMARKS.md).
     Stratified,
 }

@@ -7,7 +7,7 @@
 //! footprint (max − min over its vertices) is below `max_footprint_bins` bins, or the
 //! depth reaches [`MAX_DEPTH`]. Path length is close to linear over a small planar piece,
 //! so its weight is spread with the exact triangular density of a linear function over a
-//! triangle (see [`crate::render`]'s `deposit_triangular`): no temporal aliasing, a flat
+//! triangle (the kit's `Accumulator::deposit_triangular`): no temporal aliasing, a flat
 //! surface gives a smooth transient.
 
 use crate::bvh::DepthMap;

@@ -1,7 +1,7 @@
 //! The hierarchical (clustered) deterministic integrator of Eq. S13: the opposite of the
-//! adaptive subdivision of [`crate::deterministic`]. Once per scene, the Lambertian hidden
-//! triangles (in their Morton order, see `render::sort_spatially`) are grouped into a
-//! binary hierarchy of surface clusters (a linear BVH: each node splits its range where
+//! adaptive subdivision of [`super::deterministic`]. Once per scene, the Lambertian hidden
+//! triangles (in their Morton order, see `kit::prepared::sort_spatially`) are grouped into
+//! a binary hierarchy of surface clusters (a linear BVH: each node splits its range where
 //! the highest differing bit of the Morton keys changes). Per node it keeps
 //!
 //! * the area A, the area-weighted centroid c and a bounding sphere (c, R);
@@ -48,7 +48,7 @@
 //! symmetric triangle of that variance (half-width h = √6 σ) centred on the path at c — a
 //! continuous kernel, so no temporal aliasing. Everything else (non-Lambertian triangles,
 //! grazing or wall-straddling nodes, single triangles that fail the tests) goes down the
-//! exact per-triangle subdivision of [`crate::deterministic`] with exact shadow rays.
+//! exact per-triangle subdivision of [`super::deterministic`] with exact shadow rays.
 //!
 //! The approximation errors are second order in R/|x − c| (the 1/r² and cosine factors
 //! about the centroid, the curvature of the path over the node), so they shrink with the
@@ -56,7 +56,7 @@
 //! accepted node. `tests/render_cluster.rs` measures both against the subdivision
 //! reference; BENCHMARKS.md has the error-versus-time table on the bunny.
 
-use crate::deterministic::Ctx;
+use super::deterministic::Ctx;
 use crate::kit::{morton_keys, HiddenTri, Prepared, TransientResult};
 use crate::world::Material;
 use glam::DVec3;
