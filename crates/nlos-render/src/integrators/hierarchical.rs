@@ -48,7 +48,8 @@
 //! symmetric triangle of that variance (half-width h = √6 σ) centred on the path at c — a
 //! continuous kernel, so no temporal aliasing. Everything else (non-Lambertian triangles,
 //! grazing or wall-straddling nodes, single triangles that fail the tests) goes down the
-//! exact per-triangle subdivision of [`super::deterministic`] with exact shadow rays.
+//! exact per-triangle subdivision (the kit's `Subdivision`, as in [`super::deterministic`])
+//! with exact shadow rays.
 //!
 //! The approximation errors are second order in R/|x − c| (the 1/r² and cosine factors
 //! about the centroid, the curvature of the path over the node), so they shrink with the
@@ -56,8 +57,7 @@
 //! accepted node. `tests/render_cluster.rs` measures both against the subdivision
 //! reference; BENCHMARKS.md has the error-versus-time table on the bunny.
 
-use super::deterministic::Ctx;
-use crate::kit::{morton_keys, HiddenTri, Prepared, TransientResult};
+use crate::kit::{morton_keys, HiddenTri, Prepared, Subdivision, TransientResult};
 use crate::world::Material;
 use glam::DVec3;
 use std::f64::consts::PI;
@@ -802,7 +802,7 @@ impl ClusterTree {
 /// One transient's traversal: the subdivision state for the exact fallback, plus the
 /// accepted clusters.
 struct Walk<'c, 'p, 'a> {
-    ctx: Ctx<'p, 'a>,
+    ctx: Subdivision<'p, 'a>,
     prep: &'p Prepared<'a>,
     tree: &'c ClusterTree,
     max_sa: f64,
@@ -854,7 +854,7 @@ pub(crate) fn render_transient(
         max_solid_angle_sr: max_sa,
         max_footprint_bins: max_fp_bins,
     } = thresholds;
-    let ctx = Ctx::new(prep, k, max_sa, max_fp_bins);
+    let ctx = Subdivision::new(prep, k, max_sa, max_fp_bins);
     let (l, s) = (ctx.pair.l, ctx.pair.s);
     let out = |p: DVec3, [lo, hi]: [DVec3; 2]| p.cmplt(lo).any() || p.cmpgt(hi).any();
     let outside = tree

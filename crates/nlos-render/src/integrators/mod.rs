@@ -1,6 +1,7 @@
 //! The integrators, one per `Method`, each computing one transient from the kit's
 //! `Prepared` (and, for some, the per-method state the dispatcher built next to it).
-//! They import the kit, `bvh` and `world`, never the dispatcher (`render.rs`).
+//! They import the kit, `bvh` and `world`, never the dispatcher (`render.rs`) nor each
+//! other: the piece subdivision the hierarchical method falls back to is the kit's.
 //!
 //! * [`deterministic`]: Eq. S13 by adaptive subdivision, noise-free.
 //! * [`hierarchical`]: Eq. S13 over a hierarchy of surface clusters, subdividing only

@@ -7,11 +7,16 @@
 //!   (l, s) `Pair`s with Γ(s) of Eq. S14, and the single-bounce integrand of Eq. S13/S15.
 //! * [`accumulator`]: the per-transient histogram with exact-overlap binning
 //!   (`Accumulator`) and what one transient's integration returns (`TransientResult`).
+//! * [`subdivision`]: the adaptive subdivision of a triangle into pieces
+//!   (`Subdivision`), the deterministic integrator's whole method and the hierarchical
+//!   one's exact fallback.
 
 pub(crate) mod accumulator;
 pub(crate) mod prepared;
 pub(crate) mod setup;
+pub(crate) mod subdivision;
 
 pub(crate) use accumulator::{Accumulator, TransientResult};
 pub(crate) use prepared::{morton_keys, HiddenTri, Pair, Prepared};
 pub(crate) use setup::{thread_pool, validate};
+pub(crate) use subdivision::Subdivision;
