@@ -2,7 +2,7 @@
 
 use thiserror::Error;
 
-/// Everything [`crate::render`] can refuse or fail on, with the context needed to fix it.
+/// Everything [`crate::render()`] can refuse or fail on, with the context needed to fix it.
 #[derive(Debug, Error)]
 pub enum RenderError {
     /// A capture could not be allocated or a sensor model is invalid.

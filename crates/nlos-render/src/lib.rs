@@ -10,7 +10,7 @@
 //! 1. [`scene`] parses a scene file and compiles it into a [`RenderJob`] (the types of
 //!    [`world`]: triangles with materials, the relay wall, the capture setup, Γ(s), the
 //!    sensor and the [`RenderSettings`], among them the Monte Carlo [`Sampling`]).
-//! 2. [`render`] / [`render_with`] (the dispatcher, `render.rs`) validates the job and
+//! 2. [`render()`] / [`render_with`] (the dispatcher, `render.rs`) validates the job and
 //!    builds, once, what every integrator shares — the kit's `Prepared`: the hidden
 //!    triangles in Morton order, the [`bvh`] of every occluder, the (l, s) pairs with
 //!    Γ(s) of Eq. S14 — and what only the job's method uses (`MethodState`: the

@@ -6,8 +6,8 @@
 //! (`rng::stream(seed, PATH_SAMPLING, k)`), the sensor of Eq. S18 treats each transient on
 //! its own (jitter convolution along time, Poisson stream keyed by k) and the direct
 //! return is per transient too. So the rows of transients `a..b` computed here are the
-//! same bits as rows `a..b` of [`crate::render`]'s output, whatever the slicing and the
-//! thread count; `tests/render_partial.rs` checks it against [`crate::render`].
+//! same bits as rows `a..b` of [`crate::render()`]'s output, whatever the slicing and the
+//! thread count; `tests/render_partial.rs` checks it against [`crate::render()`].
 
 use crate::error::RenderError;
 use crate::kit::{thread_pool, validate, Prepared};
@@ -63,7 +63,7 @@ impl OutputKind {
 }
 
 /// The counters of one transient; [`sum_stats`] adds them up in transient order exactly
-/// as [`crate::render`] does.
+/// as [`crate::render()`] does.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct PointStats {
     pub shadow_rays: u64,
@@ -278,7 +278,7 @@ impl<'a> Renderer<'a> {
 }
 
 /// The render's counters from per-transient stats listed in transient order (the same
-/// additions in the same order as [`crate::render`], so the same bits).
+/// additions in the same order as [`crate::render()`], so the same bits).
 pub fn sum_stats(points: &[PointStats]) -> RenderStats {
     let mut s = RenderStats::default();
     for p in points {

@@ -481,8 +481,8 @@ impl ProbeCache {
     }
 }
 
-/// What the culling walk ([`Walk::turned_away`]) reads of a node, packed apart from the
-/// rest (a third of a [`Node`]'s bytes: the walk is memory-bound).
+/// What the culling walk ([`ClusterTree::turned_away`]) reads of a node, packed apart
+/// from the rest (a third of a [`Node`]'s bytes: the walk is memory-bound).
 #[derive(Debug, Clone, Copy)]
 struct CullNode {
     axis: DVec3,
