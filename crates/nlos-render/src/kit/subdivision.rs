@@ -1,23 +1,25 @@
-//! The deterministic integrator of Eq. S13: per (hidden triangle, scan pair), adaptive
-//! subdivision into pieces, the integrand at each piece's centroid times its area, one
-//! visibility test per piece, and each piece's weight spread over its time footprint.
+//! Adaptive subdivision of one hidden triangle for one (l, s) pair: the integrand at each
+//! piece's centroid times its area, one visibility test per piece, and each piece's
+//! weight spread over its time footprint. The deterministic integrator runs it over every
+//! triangle; the hierarchical one over the triangles no cluster covers.
 //!
 //! A piece is split into four (edge midpoints) until its solid angle seen from l and
 //! from s, approximated by A/|x−p|², is below `max_solid_angle_sr` and its path-length
 //! footprint (max − min over its vertices) is below `max_footprint_bins` bins, or the
 //! depth reaches [`MAX_DEPTH`]. Path length is close to linear over a small planar piece,
 //! so its weight is spread with the exact triangular density of a linear function over a
-//! triangle (see [`crate::render`]'s `deposit_triangular`): no temporal aliasing, a flat
+//! triangle (the kit's `Accumulator::deposit_triangular`): no temporal aliasing, a flat
 //! surface gives a smooth transient.
 
 use crate::bvh::DepthMap;
-use crate::render::{Accumulator, HiddenTri, Pair, Prepared, TransientResult, Visibility};
+use crate::kit::{Accumulator, HiddenTri, Pair, Prepared, TransientResult};
 use glam::DVec3;
 
 /// Subdivision depth cap: at most 4^MAX_DEPTH pieces per triangle and pair.
 pub const MAX_DEPTH: u32 = 9;
 
-pub(crate) struct Ctx<'p, 'a> {
+/// The subdivision state of one transient: its pair, thresholds, histogram and counters.
+pub(crate) struct Subdivision<'p, 'a> {
     prep: &'p Prepared<'a>,
     pub pair: Pair,
     max_sa: f64,
@@ -27,40 +29,16 @@ pub(crate) struct Ctx<'p, 'a> {
     pub rays: u64,
     pub pieces: u64,
     map_hits: u64,
-    /// Depth maps at l and at s (one when l = s), with the fast visibility path.
-    maps: Option<(DepthMap, Option<DepthMap>)>,
+    /// Depth maps at l and at s (one when l = s), with the fast visibility path (set by
+    /// the deterministic integrator; `None`: exact shadow rays only).
+    pub maps: Option<(DepthMap, Option<DepthMap>)>,
 }
 
-/// Eq. S13 for transient `k` by adaptive subdivision.
-pub(crate) fn render_transient(
-    prep: &Prepared,
-    k: usize,
-    max_sa: f64,
-    max_fp_bins: f64,
-) -> TransientResult {
-    let mut ctx = Ctx::new(prep, k, max_sa, max_fp_bins);
-    if let (true, Visibility::DepthMap { resolution }) = (prep.terms.visibility, prep.visibility) {
-        let pair = ctx.pair;
-        let mut ml = DepthMap::new(resolution);
-        ml.build(pair.l, pair.nl, &prep.occluder_tris);
-        let ms = (!pair.same_point).then(|| {
-            let mut m = DepthMap::new(resolution);
-            m.build(pair.s, pair.ns, &prep.occluder_tris);
-            m
-        });
-        ctx.maps = Some((ml, ms));
-    }
-    for tri in &prep.hidden {
-        ctx.triangle(tri);
-    }
-    ctx.finish()
-}
-
-impl<'p, 'a> Ctx<'p, 'a> {
+impl<'p, 'a> Subdivision<'p, 'a> {
     /// The subdivision state of transient `k`, visibility by exact shadow rays.
     pub fn new(prep: &'p Prepared<'a>, k: usize, max_sa: f64, max_fp_bins: f64) -> Self {
         let time = prep.time;
-        Ctx {
+        Subdivision {
             prep,
             pair: prep.pair(k),
             max_sa,
@@ -115,7 +93,7 @@ pub(crate) fn facing_normal(tri: &HiddenTri, pair: &Pair) -> Option<DVec3> {
     Some(if sl > 0.0 { tri.n } else { -tri.n })
 }
 
-impl Ctx<'_, '_> {
+impl Subdivision<'_, '_> {
     fn piece(
         &mut self,
         tri: &HiddenTri,

@@ -1,7 +1,7 @@
 //! The hierarchical (clustered) deterministic integrator of Eq. S13: the opposite of the
-//! adaptive subdivision of [`crate::deterministic`]. Once per scene, the Lambertian hidden
-//! triangles (in their Morton order, see `render::sort_spatially`) are grouped into a
-//! binary hierarchy of surface clusters (a linear BVH: each node splits its range where
+//! adaptive subdivision of [`super::deterministic`]. Once per scene, the Lambertian hidden
+//! triangles (in their Morton order, see `kit::prepared::sort_spatially`) are grouped into
+//! a binary hierarchy of surface clusters (a linear BVH: each node splits its range where
 //! the highest differing bit of the Morton keys changes). Per node it keeps
 //!
 //! * the area A, the area-weighted centroid c and a bounding sphere (c, R);
@@ -48,7 +48,8 @@
 //! symmetric triangle of that variance (half-width h = √6 σ) centred on the path at c — a
 //! continuous kernel, so no temporal aliasing. Everything else (non-Lambertian triangles,
 //! grazing or wall-straddling nodes, single triangles that fail the tests) goes down the
-//! exact per-triangle subdivision of [`crate::deterministic`] with exact shadow rays.
+//! exact per-triangle subdivision (the kit's `Subdivision`, as in [`super::deterministic`])
+//! with exact shadow rays.
 //!
 //! The approximation errors are second order in R/|x − c| (the 1/r² and cosine factors
 //! about the centroid, the curvature of the path over the node), so they shrink with the
@@ -56,8 +57,7 @@
 //! accepted node. `tests/render_cluster.rs` measures both against the subdivision
 //! reference; BENCHMARKS.md has the error-versus-time table on the bunny.
 
-use crate::deterministic::Ctx;
-use crate::render::{morton_keys, HiddenTri, Prepared, TransientResult};
+use crate::kit::{morton_keys, HiddenTri, Prepared, Subdivision, TransientResult};
 use crate::world::Material;
 use glam::DVec3;
 use std::f64::consts::PI;
@@ -481,8 +481,8 @@ impl ProbeCache {
     }
 }
 
-/// What the culling walk ([`Walk::turned_away`]) reads of a node, packed apart from the
-/// rest (a third of a [`Node`]'s bytes: the walk is memory-bound).
+/// What the culling walk ([`ClusterTree::turned_away`]) reads of a node, packed apart
+/// from the rest (a third of a [`Node`]'s bytes: the walk is memory-bound).
 #[derive(Debug, Clone, Copy)]
 struct CullNode {
     axis: DVec3,
@@ -802,7 +802,7 @@ impl ClusterTree {
 /// One transient's traversal: the subdivision state for the exact fallback, plus the
 /// accepted clusters.
 struct Walk<'c, 'p, 'a> {
-    ctx: Ctx<'p, 'a>,
+    ctx: Subdivision<'p, 'a>,
     prep: &'p Prepared<'a>,
     tree: &'c ClusterTree,
     max_sa: f64,
@@ -829,17 +829,32 @@ enum Verdict {
     Accept(f64, f64, f64),
 }
 
-/// Eq. S13 for transient `k` over the cluster hierarchy.
+/// The method's thresholds (`Method::Hierarchical`): accepted clusters' solid angle and
+/// time footprint, and those of the exact subdivision below them.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Thresholds {
+    pub cluster_solid_angle_sr: f64,
+    pub cluster_footprint_bins: f64,
+    pub max_solid_angle_sr: f64,
+    pub max_footprint_bins: f64,
+}
+
+/// Eq. S13 for transient `k` over the cluster hierarchy; probes decided from the coarse
+/// grid where `probe_cache` is given and its corners agree.
 pub(crate) fn render_transient(
     prep: &Prepared,
     tree: &ClusterTree,
+    probe_cache: Option<&ProbeCache>,
     k: usize,
-    cluster_sa: f64,
-    cluster_fp_bins: f64,
-    max_sa: f64,
-    max_fp_bins: f64,
+    thresholds: &Thresholds,
 ) -> TransientResult {
-    let ctx = Ctx::new(prep, k, max_sa, max_fp_bins);
+    let &Thresholds {
+        cluster_solid_angle_sr: cluster_sa,
+        cluster_footprint_bins: cluster_fp_bins,
+        max_solid_angle_sr: max_sa,
+        max_footprint_bins: max_fp_bins,
+    } = thresholds;
+    let ctx = Subdivision::new(prep, k, max_sa, max_fp_bins);
     let (l, s) = (ctx.pair.l, ctx.pair.s);
     let out = |p: DVec3, [lo, hi]: [DVec3; 2]| p.cmplt(lo).any() || p.cmpgt(hi).any();
     let outside = tree
@@ -847,10 +862,7 @@ pub(crate) fn render_transient(
         .iter()
         .map(|f| prep.terms.visibility && out(l, f.bbox) && out(s, f.bbox))
         .collect();
-    let coarse = prep
-        .probe_cache
-        .as_ref()
-        .and_then(|c| c.cell(k).map(|cell| (c, cell)));
+    let coarse = probe_cache.and_then(|c| c.cell(k).map(|cell| (c, cell)));
     let mut w = Walk {
         ctx,
         outside,
