@@ -10,14 +10,18 @@ settings, hash every output, and compare the hashes with a manifest recorded bef
 random and spiral patterns to a few dozen points), renders each shipped scene, and runs
 merge, info, convert, compare, reconstruct (every method), calibrate, validate, diagnose,
 sweep and dataset on the results (and on the real S-U capture when $NLOS_DATA has it).
-Every file each command writes is hashed (SHA-256). JSON files are hashed after removing
-what may differ between runs of the same code: timings, CPU seconds, thread counts, the
-nlos version and absolute paths. Stdout is hashed for the commands whose stdout is their
+Every file each command writes is hashed (SHA-256). What may differ between runs of the
+same code is removed first: in JSON files (and JSON strings inside HDF5 attributes and
+datasets) timings, CPU seconds, thread counts, the nlos version and absolute paths; in
+CSV files the columns of those names. HDF5 files are hashed by content (every dataset's
+bytes and every attribute, by name), not by layout. Stdout is hashed for the commands whose stdout is their
 result (`info`). The manifest maps "case/file" to the hash.
 
 `compare` exits 1 and lists every file whose hash differs, is missing or is new.
 """
 import argparse
+import csv
+import io
 import hashlib
 import json
 import os
@@ -47,17 +51,67 @@ def scrub(v, work):
     return v
 
 
+def scrub_text(s, work):
+    """A string that holds JSON is scrubbed as JSON; any other loses the work path."""
+    try:
+        return json.dumps(scrub(json.loads(s), work), sort_keys=True)
+    except ValueError:
+        return s.replace(str(work), "<W>")
+
+
+def h5_digest(path, work, h):
+    """Every dataset's bytes and every attribute of an HDF5 file, in name order, with
+    JSON strings scrubbed (reconstruction files embed timings; dataset captures the
+    scene's path). Layout and chunking are not hashed: the data are."""
+    import h5py
+    import numpy as np
+
+    def feed(name, v):
+        h.update(name.encode())
+        if isinstance(v, bytes):
+            v = v.decode("utf-8", "replace")
+        if isinstance(v, str):
+            h.update(scrub_text(v, work).encode())
+            return
+        a = np.asarray(v)
+        if a.dtype.kind in "OSU":
+            for x in a.ravel():
+                feed("", x)
+        else:
+            h.update(a.dtype.str.encode() + str(a.shape).encode() + a.tobytes())
+
+    with h5py.File(path, "r") as f:
+        items = []
+        f.visititems(lambda name, obj: items.append((name, obj)))
+        for k in sorted(f.attrs):
+            feed(f"/@{k}", f.attrs[k])
+        for name, obj in sorted(items, key=lambda t: t[0]):
+            for k in sorted(obj.attrs):
+                feed(f"{name}@{k}", obj.attrs[k])
+            if isinstance(obj, h5py.Dataset):
+                feed(name, obj[()])
+
+
 def file_hash(path, work):
+    h = hashlib.sha256()
     data = path.read_bytes()
+    if path.suffix == ".h5" and data[:8] == b"\x89HDF\r\n\x1a\n":
+        h5_digest(path, work, h)
+        return h.hexdigest()
     if path.suffix == ".json":
         try:
             obj = scrub(json.loads(data), work)
             data = json.dumps(obj, sort_keys=True).encode()
         except ValueError:
             pass
-    elif path.suffix in (".txt", ".csv", ".md"):
+    elif path.suffix == ".csv":
+        rows = list(csv.reader(io.StringIO(data.decode(errors="replace").replace(str(work), "<W>"))))
+        keep = [i for i, c in enumerate(rows[0]) if not VOLATILE.match(c.strip())] if rows else []
+        data = json.dumps([[r[i] for i in keep if i < len(r)] for r in rows]).encode()
+    elif path.suffix in (".txt", ".md"):
         data = data.replace(str(work).encode(), b"<W>")
-    return hashlib.sha256(data).hexdigest()
+    h.update(data)
+    return h.hexdigest()
 
 
 def shrink_scan(scan):
@@ -92,6 +146,7 @@ class Runner:
         self.threads = threads
         self.hashes = {}
         self.failures = []
+        self.outputs = []
 
     def run(self, case, args, outputs=(), stdout=False, expect_ok=True):
         """Runs `nlos ARGS` (from WORK) and hashes the files and folders in `outputs`."""
@@ -114,11 +169,16 @@ class Runner:
             text = p.stdout.replace(str(self.work).encode(), b"<W>")
             self.hashes[f"{case}/stdout"] = hashlib.sha256(text).hexdigest()
         for o in outputs:
+            self.outputs.append((case, o))
+            self.hash_output(case, o)
+
+    def hash_output(self, case, o):
+        if True:
             path = self.work / o
             files = sorted(x for x in path.rglob("*") if x.is_file()) if path.is_dir() else [path]
             if not files or not files[0].exists():
                 self.hashes[f"{case}/{o}"] = "missing"
-                continue
+                return
             for f in files:
                 rel = f.relative_to(self.work)
                 self.hashes[f"{case}/{rel}"] = file_hash(f, self.work)
@@ -207,6 +267,9 @@ def main():
     a.add_argument("--out", default=str(ROOT / "out/bitident"))
     a.add_argument("--manifest", required=True)
     a.add_argument("--threads", default="2")
+    rh = sub.add_parser("rehash", help="hash the outputs of an earlier run again (after a "
+                        "change of the scrub rules)")
+    rh.add_argument("manifest")
     c = sub.add_parser("compare")
     c.add_argument("before")
     c.add_argument("after")
@@ -222,6 +285,17 @@ def main():
                 print(f"DIFFERS {k}: {b} -> {x}")
         print(f"{len(before)} before, {len(after)} after, {bad} differ")
         sys.exit(1 if bad else 0)
+    if args.cmd == "rehash":
+        m = json.loads(Path(args.manifest).read_text())
+        r = Runner(Path(m["nlos"]), Path(m["work"]), "1")
+        old = m["hashes"]
+        r.hashes = {k: v for k, v in old.items() if k.endswith("/exit") or k.endswith("/stdout")}
+        for case, o in m["outputs"]:
+            r.hash_output(case, o)
+        m["hashes"] = r.hashes
+        Path(args.manifest).write_text(json.dumps(m, indent=1, sort_keys=True))
+        print(f"{len(r.hashes)} hashes -> {args.manifest}")
+        return
     work = Path(args.out).resolve()
     if work.exists():
         shutil.rmtree(work)
@@ -230,7 +304,8 @@ def main():
     data = Path(os.environ.get("NLOS_DATA", ROOT.parent / "shared" / "data"))
     r = Runner(Path(args.nlos).resolve(), work, args.threads)
     cases(r, data if data.exists() else None)
-    manifest = {"nlos": str(args.nlos), "hashes": r.hashes, "failures": r.failures}
+    manifest = {"nlos": str(args.nlos), "work": str(work), "hashes": r.hashes,
+                "failures": r.failures, "outputs": r.outputs}
     Path(args.manifest).write_text(json.dumps(manifest, indent=1, sort_keys=True))
     print(f"{len(r.hashes)} hashes -> {args.manifest}; {len(r.failures)} unexpected exits")
     sys.exit(1 if r.failures else 0)
