@@ -143,6 +143,19 @@ pub struct ConfocalCube {
     pub data: Vec<f32>,
 }
 
+/// A planar regular `nx × ny` scan grid in the wall frame: point `(ix, iy)` (frame +x/+y
+/// order) lies at `(x0 + ix·pitch, y0 + iy·pitch)` and is the capture's point `order[ix·ny
+/// + iy]`. `nx` counts the frame-x direction.
+#[derive(Debug, Clone)]
+pub(crate) struct GridLayout {
+    pub nx: usize,
+    pub ny: usize,
+    pub x0: f64,
+    pub y0: f64,
+    pub pitch: f64,
+    pub order: Vec<usize>,
+}
+
 /// Checks that `pts` form a square regular grid in `frame` and returns, for each grid
 /// index `(ix, iy)` in the frame's +x/+y order, the capture's point index.
 fn grid_order(
@@ -150,22 +163,42 @@ fn grid_order(
     frame: &WallFrame,
     method: &'static str,
 ) -> Result<(usize, f64, f64, Vec<usize>), FitError> {
-    let [nx, ny] = pts.grid.ok_or_else(|| FitError::Unsupported {
+    if let Some([nx, ny]) = pts.grid {
+        if nx != ny || nx < 2 {
+            return Err(FitError::Unsupported {
+                method,
+                need: "a square grid of at least 2×2",
+                got: format!("is a {nx}×{ny} grid"),
+            });
+        }
+    }
+    let g = regular_grid(pts, frame, method)?;
+    Ok((g.nx, g.x0, g.pitch, g.order))
+}
+
+/// Checks that `pts` form a regular grid (at least 2×2) with equal pitch along the
+/// frame's x and y, and returns its layout.
+pub(crate) fn regular_grid(
+    pts: &ScanPoints,
+    frame: &WallFrame,
+    method: &'static str,
+) -> Result<GridLayout, FitError> {
+    let [n0, n1] = pts.grid.ok_or_else(|| FitError::Unsupported {
         method,
         need: "a regular grid scan",
         got: format!("has {} scan points with no grid", pts.len()),
     })?;
-    if nx != ny || nx < 2 {
+    if n0 < 2 || n1 < 2 {
         return Err(FitError::Unsupported {
             method,
-            need: "a square grid of at least 2×2",
-            got: format!("is a {nx}×{ny} grid"),
+            need: "a grid of at least 2×2",
+            got: format!("is a {n0}×{n1} grid"),
         });
     }
     let w: Vec<DVec3> = pts.points.iter().map(|&p| frame.to_wall(p)).collect();
-    // Steps along grid axis 0 (index ny) and axis 1 (index 1); one must lie along the
+    // Steps along grid axis 0 (index n1) and axis 1 (index 1); one must lie along the
     // frame's x, the other along y, with equal pitch.
-    let a0 = w[ny] - w[0];
+    let a0 = w[n1] - w[0];
     let a1 = w[1] - w[0];
     let pitch = a0.length();
     let tol = 1e-3 * pitch;
@@ -183,6 +216,7 @@ fn grid_order(
             got: format!("has steps {a0:?} and {a1:?} in the wall frame"),
         });
     }
+    let (nx, ny) = if axis0_is_x { (n0, n1) } else { (n1, n0) };
     let x0 = w.iter().map(|p| p.x).fold(f64::INFINITY, f64::min);
     let y0 = w.iter().map(|p| p.y).fold(f64::INFINITY, f64::min);
     let mut order = vec![usize::MAX; nx * ny];
@@ -208,7 +242,14 @@ fn grid_order(
         }
         order[cell] = k;
     }
-    Ok((nx, x0, pitch, order))
+    Ok(GridLayout {
+        nx,
+        ny,
+        x0,
+        y0,
+        pitch,
+        order,
+    })
 }
 
 /// Builds the confocal cube used by LCT and f-k: bins outside `bin_range` are dropped,

@@ -10,6 +10,9 @@
 //! - Backprojection and filtered backprojection ([`backprojection`]).
 //! - LCT (O'Toole et al., Nature 2018) and f-k migration (Lindell et al., SIGGRAPH 2019)
 //!   for confocal square grids ([`fourier`]), with rustfft and rayon.
+//! - Phasor fields (Liu et al., Nature 2019) with the fast Rayleigh–Sommerfeld
+//!   propagation of Liu et al. (Nat. Commun. 2020) for confocal and single-laser grids,
+//!   and an exact phasor-field backprojection for any capture ([`phasor`]).
 //!
 //! Everything works in the [`WallFrame`]: x, y over the wall, z = depth into the hidden
 //! scene. The result is a [`Volume`] with maximum-intensity projections and a depth map.
@@ -47,6 +50,7 @@ mod fft3;
 pub mod fourier;
 pub mod frame;
 pub mod operator;
+pub mod phasor;
 pub mod poisson_tv;
 pub mod volume;
 
@@ -54,6 +58,7 @@ pub use confocal_op::ConfocalOperator;
 pub use error::FitError;
 pub use frame::WallFrame;
 pub use operator::{Falloff, LinearModel, Operator};
+pub use phasor::{PfAlgorithm, PhasorParams, VirtualWave};
 pub use poisson_tv::{LambdaSearch, LambdaTrial, PoissonTvSettings, SolveReport};
 pub use volume::{correlation, Image, Projection, Volume, VolumeBox};
 
@@ -77,6 +82,9 @@ pub enum Method {
     Fk,
     /// Eq. S23: Poisson NLL + λ TV with f ≥ 0 (any scan pattern).
     PoissonTv,
+    /// Phasor fields, |Σ_ω RSD(virtual wave ∗ τ)|² ([`phasor`]; any scan pattern, fast
+    /// for confocal and single-laser grids).
+    Pf,
 }
 
 impl Method {
@@ -87,6 +95,7 @@ impl Method {
             Method::Lct => "lct",
             Method::Fk => "fk",
             Method::PoissonTv => "poisson-tv",
+            Method::Pf => "pf",
         }
     }
 }
@@ -131,6 +140,11 @@ pub struct ReconParams {
     pub psi: PsiAlgorithm,
     /// Seed (the solvers are deterministic; kept for reproducible randomised variants).
     pub seed: u64,
+    /// Phasor fields' virtual wavelength, cycles and propagation ([`Method::Pf`]).
+    /// Left out of the JSON when default, so parameter files without phasor fields read
+    /// and write exactly as before.
+    #[serde(default, skip_serializing_if = "PhasorParams::is_default")]
+    pub phasor: PhasorParams,
 }
 
 /// How [`Method::PoissonTv`] chooses λ.
@@ -191,6 +205,7 @@ impl Default for ReconParams {
             backprojection: BpAlgorithm::Auto,
             psi: PsiAlgorithm::Auto,
             seed: 0,
+            phasor: PhasorParams::default(),
         }
     }
 }
@@ -553,6 +568,18 @@ pub fn reconstruct_with_report(
         }
         Method::PoissonTv => {
             poisson_tv_exact(capture, frame, range, bbox, factor, params, progress)?
+        }
+        Method::Pf => {
+            let vol = phasor::phasor_field(
+                capture,
+                &frame,
+                range,
+                bbox,
+                params.resolution,
+                &params.phasor,
+                progress,
+            )?;
+            (vol, None)
         }
     };
     progress(1, 1);
