@@ -35,14 +35,31 @@ fn points(
     sensors: ScanPoints,
     targets: &[(DVec3, f64)],
 ) -> Capture {
-    let t = time();
-    let mut cap = Capture::zeros(mode, DVec3::ZERO, DVec3::ZERO, lasers, sensors, t).unwrap();
+    timed_points(mode, lasers, sensors, targets, time(), DVec3::ZERO)
+}
+
+/// [`points`] on time axis `t` with the device at `origin` (its legs |l−o| + |o−s| are
+/// on the path when `t` counts them).
+fn timed_points(
+    mode: CaptureMode,
+    lasers: ScanPoints,
+    sensors: ScanPoints,
+    targets: &[(DVec3, f64)],
+    t: TimeAxis,
+    origin: DVec3,
+) -> Capture {
+    let mut cap = Capture::zeros(mode, origin, origin, lasers, sensors, t).unwrap();
     for k in 0..cap.n_transients() {
         let ((l, _), (s, _)) = cap.pair_points(k);
+        let legs = if t.timing.includes_device_legs() {
+            (l - origin).length() + (origin - s).length()
+        } else {
+            0.0
+        };
         let row = cap.transient_mut(k);
         for &(p, a) in targets {
             let (rl, rs) = ((p - l).length(), (p - s).length());
-            let b = t.bin_coord(rl + rs) - 0.5;
+            let b = t.bin_coord(legs + rl + rs) - 0.5;
             let i = b.floor() as usize;
             let fr = b - i as f64;
             let v = a / (rl * rl * rs * rs);
@@ -207,6 +224,34 @@ fn the_fast_rsd_agrees_with_the_direct_backprojection() {
             worst <= 0.02 * peak,
             "{what}: worst {worst:e} vs peak {peak:e}"
         );
+    }
+}
+
+#[test]
+fn device_legs_on_the_time_axis_are_removed_per_transient() {
+    // The same scene with the legs |l−o| + |o−s| counted (o off-centre, 0.8 m before the
+    // wall: up to 0.4 m more path at the grid's corners than at its centre) gives the
+    // volume of the wall-to-wall capture: the legs are removed as a phase per transient.
+    let plain = confocal(16, &scene());
+    let legs = timed_points(
+        CaptureMode::Confocal,
+        grid(16),
+        grid(16),
+        &scene(),
+        TimeAxis::from_ps(720, 16.0, 0.0, PathTiming::IncludeDeviceLegs),
+        DVec3::new(0.1, 0.0, -0.8),
+    );
+    for alg in [PfAlgorithm::Rsd, PfAlgorithm::Direct] {
+        let a = reconstruct(&plain, Method::Pf, &params(alg), &|_, _| {}).unwrap();
+        let b = reconstruct(&legs, Method::Pf, &params(alg), &|_, _| {}).unwrap();
+        let r = correlation(&a.data, &b.data);
+        eprintln!(
+            "{alg:?}: NCC {r:.6}, peaks {:?} {:?}",
+            a.argmax().0,
+            b.argmax().0
+        );
+        assert!(r >= 0.999, "{alg:?}: NCC {r}");
+        assert_eq!(a.argmax().0, b.argmax().0, "{alg:?}");
     }
 }
 
