@@ -23,6 +23,7 @@ pub mod data;
 mod error;
 pub mod mutate;
 pub mod rng;
+pub mod rows;
 pub mod sensor;
 mod time;
 

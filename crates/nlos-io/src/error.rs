@@ -59,6 +59,53 @@ pub enum IoError {
         #[source]
         source: nlos_core::CoreError,
     },
+    /// No row files to assemble a capture from.
+    #[error("no row files given")]
+    NoRowFiles,
+    /// Row files of different renders (scene, seed or settings) given together.
+    #[error("{} is from another run than {} (fingerprint {fingerprint} vs {first_fingerprint}: different scene, seed or settings)", path.display(), first.display())]
+    OtherRun {
+        path: PathBuf,
+        first: PathBuf,
+        fingerprint: String,
+        first_fingerprint: String,
+    },
+    /// A row file with another number of per-transient counters than the caller expects.
+    #[error("{}: {got} counters per transient, expected {expected}", path.display())]
+    RowCounters {
+        path: PathBuf,
+        got: usize,
+        expected: usize,
+    },
+    /// A row file whose blocks do not yet hold every transient of its range.
+    #[error("{} is incomplete: transients {start}..{end} missing ({ranges} ranges); finish it with `nlos render --resume`", path.display())]
+    IncompleteRows {
+        path: PathBuf,
+        start: usize,
+        end: usize,
+        ranges: usize,
+    },
+    /// Transients that none of the row files holds.
+    #[error("transients {start}..{end} are in none of the files{}: a shard is missing", of_shards.map(|n| format!(" (of {n} shards)")).unwrap_or_default())]
+    RowsGap {
+        start: usize,
+        end: usize,
+        of_shards: Option<usize>,
+    },
+    /// Two row files holding the same transients.
+    #[error("{} overlaps another file (transients {start}..{end}): the same shard given twice?", path.display())]
+    RowsOverlap {
+        path: PathBuf,
+        start: usize,
+        end: usize,
+    },
+    /// Writing one output capture of a render failed.
+    #[error("writing output `{tag}`")]
+    Output {
+        tag: String,
+        #[source]
+        source: Box<IoError>,
+    },
     /// An image could not be encoded or its arguments are inconsistent.
     #[error("{}: image: {detail}", path.display())]
     Image { path: PathBuf, detail: String },

@@ -7,6 +7,8 @@
 //!   confocal captures and the Onsite checkerboard capture, plus [`import::load_any`].
 //! - [`hdf5`]: captures in y-tal 0.20's HDF5 layout (readable by `tal.io.read_capture`).
 //! - [`image`]: PNG previews with a perceptual colour map and single-channel EXR.
+//! - [`rows`] and [`assemble`]: row files (checkpoints, shards) and the final captures,
+//!   previews and record written from them.
 //! - [`describe`]: the human-readable summary behind `nlos info FILE`.
 //!
 //! Every function returns `Result<_, IoError>`; errors name the file and, where it
@@ -31,6 +33,7 @@
 //! assert!(nlos_io::describe(&back).contains("confocal"));
 //! ```
 
+pub mod assemble;
 mod describe;
 mod error;
 pub mod h5stream;

@@ -29,31 +29,7 @@ const FORMAT: &str = "nlos rows";
 /// Largest header accepted (it holds scan points: 64 MiB is ~1M points).
 const MAX_HEADER: u64 = 64 << 20;
 
-/// FNV-1a 64, streaming (checksums here, run fingerprints in the CLI).
-#[derive(Debug, Clone, Copy)]
-pub struct Fnv64(pub u64);
-
-impl Default for Fnv64 {
-    fn default() -> Self {
-        Fnv64(0xcbf2_9ce4_8422_2325)
-    }
-}
-
-impl Fnv64 {
-    pub fn update(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 ^= b as u64;
-            self.0 = self.0.wrapping_mul(0x100_0000_01b3);
-        }
-    }
-}
-
-impl std::fmt::Write for Fnv64 {
-    fn write_str(&mut self, s: &str) -> std::fmt::Result {
-        self.update(s.as_bytes());
-        Ok(())
-    }
-}
+pub use nlos_core::rows::{Fnv64, RowBlock};
 
 /// One output capture of a row file, without its samples.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -129,17 +105,6 @@ pub struct RowsHeader {
     pub extra_per_transient: usize,
     /// Free-form provenance carried to the final files (scene text, seeds, ...).
     pub meta: serde_json::Value,
-}
-
-/// One block of finished transients.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RowBlock {
-    pub start: usize,
-    pub len: usize,
-    /// Per output, `len * bins` samples.
-    pub data: Vec<Vec<f32>>,
-    /// `len * extra_per_transient` values.
-    pub extra: Vec<u64>,
 }
 
 /// Where a block sits in its file.
@@ -593,5 +558,13 @@ impl RowsWriter {
         self.file.write_all(&bytes).map_err(io)?;
         self.file.sync_data().map_err(io)?;
         Ok(())
+    }
+}
+
+/// The render driver's sink (`nlos_render::driver`): each block is appended and synced.
+impl nlos_core::rows::RowSink for RowsWriter {
+    type Error = IoError;
+    fn append(&mut self, block: &RowBlock) -> Result<(), IoError> {
+        RowsWriter::append(self, block)
     }
 }
