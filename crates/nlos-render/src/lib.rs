@@ -10,6 +10,7 @@ pub mod bvh;
 mod cluster;
 mod deterministic;
 mod direct;
+pub mod driver;
 pub mod error;
 mod montecarlo;
 pub mod partial;
