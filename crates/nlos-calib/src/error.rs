@@ -20,6 +20,12 @@ pub enum CalibError {
     /// A singular normal matrix: the scan geometry does not constrain the parameters.
     #[error("degenerate geometry in {what}: {detail}")]
     Degenerate { what: &'static str, detail: String },
+    /// A calibration whose time zero is not a finite path length.
+    #[error("calibration time_zero_m is {value}: expected a finite path length (m)")]
+    TimeZero { value: f64 },
+    /// A calibration of another scan than the capture it is applied to.
+    #[error("calibration has {calibration} scan points, the capture {capture}: they must come from the same scan")]
+    OtherScan { calibration: usize, capture: usize },
     /// Errors from nlos-core objects (time axis, sensor model).
     #[error(transparent)]
     Core(#[from] nlos_core::CoreError),

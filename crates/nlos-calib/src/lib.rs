@@ -16,6 +16,8 @@
 //!   direct-return counts, Eq. S17 with the area Jacobian S16 leaves out.
 //! * **Wall mis-calibration** ([`miscal`]): the wall rotated about the scanner (the
 //!   supplement's Fig. S3 ablation), and the scan-point displacement it causes.
+//! * **Applying** a calibration to a measured capture ([`apply`]): scan points onto the
+//!   calibrated wall, time zero, the Γ map, and the calibration's delay uncertainty.
 //! * **[`calibrate`]** ties these together into a serialisable [`Calibration`]
 //!   (`calibration.json`).
 //!
@@ -52,6 +54,7 @@
 //! assert!(json.contains("\"normal\""));
 //! ```
 
+pub mod apply;
 mod calibration;
 mod error;
 pub mod gamma;
