@@ -12,7 +12,7 @@
 //!    operator on the rendered expectation ([`effects`]); each candidate is fitted by
 //!    maximum likelihood ([`fit()`]), ranked by BIC, and accepted greedily while ΔBIC
 //!    exceeds a threshold. Uncertainties come from the Fisher information.
-//! 3. **Report**: [`Diagnosis`] (serde) holds what was found, its parameters with
+//! 3. **Report**: [`Diagnosis`] (serde; [`report`] turns it into text) holds what was found, its parameters with
 //!    standard errors, where it shows, deviance and χ²/dof before and after.
 //!
 //! [`generate`] conceals effects in a rendered expectation to test all of this.
@@ -47,6 +47,7 @@ pub mod generate;
 pub mod geometry;
 mod locate;
 pub mod recon_scene;
+pub mod report;
 
 pub use effects::{predict, Effect, ParamSpec, Transform, CATALOGUE, GEOMETRY_EFFECTS};
 pub use error::DiagnoseError;
