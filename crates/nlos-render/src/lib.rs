@@ -15,6 +15,7 @@ pub mod error;
 mod montecarlo;
 pub mod partial;
 mod render;
+pub mod validation;
 
 pub use error::RenderError;
 pub use render::{
