@@ -8,6 +8,7 @@ pub mod simplified;
 
 pub mod bvh;
 mod cluster;
+pub mod dataset;
 mod deterministic;
 mod direct;
 pub mod driver;
