@@ -5,11 +5,11 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod args;
 mod calibration;
 mod cmd;
 mod output;
 mod progress;
-mod rowsout;
 
 #[derive(Parser)]
 #[command(

@@ -98,3 +98,31 @@ pub fn h5_output(path: &Path) -> Result<(PathBuf, String, String)> {
         .to_path_buf();
     Ok((dir, stem, ext.to_string()))
 }
+
+/// The final outputs of complete row files (`nlos_io::assemble`), staged and moved into
+/// place together beside `dest_dir/stem.ext`; the record's `stats` add up the render's
+/// per-transient counters (`nlos_render::driver`). Shared by `nlos render` and
+/// `nlos merge`, so a merged sharded render writes exactly what one render writes.
+pub fn assemble(
+    files: &[nlos_io::rows::RowsFile],
+    dest_dir: &Path,
+    stem: &str,
+    ext: &str,
+    record: serde_json::Value,
+    memory_limit: u64,
+    layout: nlos_io::h5stream::HLayout,
+) -> Result<Vec<PathBuf>> {
+    use nlos_render::driver::{stats_record, EXTRA_PER_TRANSIENT};
+    nlos_io::assemble::check_complete(files, EXTRA_PER_TRANSIENT)?;
+    let staging = Staging::new(dest_dir)?;
+    let out = nlos_io::assemble::FinalOutputs {
+        dir: staging.dir(),
+        stem,
+        ext,
+        memory_limit,
+        layout,
+        extra_per_transient: EXTRA_PER_TRANSIENT,
+    };
+    nlos_io::assemble::write_final(files, &out, record, stats_record)?;
+    staging.commit()
+}

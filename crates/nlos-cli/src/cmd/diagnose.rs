@@ -6,11 +6,9 @@ use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use nlos_core::{Capture, TimeAxis, M_PER_PS};
 use nlos_diagnose::{
-    diagnose, BasisOptions, DiagnoseOptions, Diagnosis, Effect, Fit, GeometryBasis, LocateOptions,
-    Problem,
+    diagnose, BasisOptions, DiagnoseOptions, Fit, GeometryBasis, LocateOptions, Problem,
 };
 use nlos_io::image::{steady_image, upscale, write_png, xt_image, PngOptions, Scale};
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -206,175 +204,6 @@ fn write_fits(path: &Path, p: &Problem, points: &[usize], before: &Fit, after: &
     Ok(())
 }
 
-fn fmt_params(d: &Diagnosis, e: Effect) -> String {
-    d.final_fit
-        .params
-        .iter()
-        .find(|(x, _)| *x == e)
-        .map(|(_, ps)| {
-            ps.iter()
-                .map(|p| {
-                    format!(
-                        "{} = {:.4e} ± {:.2e}{}",
-                        p.name,
-                        p.value,
-                        p.std_err,
-                        if p.unit.is_empty() {
-                            String::new()
-                        } else {
-                            format!(" {}", p.unit)
-                        }
-                    )
-                })
-                .collect::<Vec<_>>()
-                .join(", ")
-        })
-        .unwrap_or_default()
-}
-
-/// The report for people.
-pub fn text_report(d: &Diagnosis, simulation: &str, measured: &str) -> String {
-    let mut s = String::new();
-    let _ = writeln!(s, "nlos diagnose: {simulation} against {measured}");
-    let _ = writeln!(
-        s,
-        "{} transients x {} bins of {:.3} ps; regions flagged at family-wise alpha = {} (bootstrap {} draws, z > {:.2})",
-        d.n_transients, d.bins, d.bin_ps, d.before.alpha, d.before.bootstrap, d.before.threshold_z
-    );
-    let loc = |s: &mut String,
-               name: &str,
-               f: &nlos_diagnose::FitSummary,
-               l: &nlos_diagnose::Location| {
-        let _ = writeln!(
-            s,
-            "{name}: model [{}]: deviance {:.1} ({:.3} of its expectation), chi2/dof {:.4} (dof {:.0}); flagged {} of {} scan points{}",
-            f.effects.iter().map(|e| e.name()).collect::<Vec<_>>().join(", "),
-            f.deviance,
-            l.deviance / l.point_expected.iter().sum::<f64>().max(1e-300),
-            f.chi2_per_dof,
-            f.dof,
-            l.flagged_points.len(),
-            l.point_z.len(),
-            if l.flagged_time_ranges_ps.is_empty() {
-                ", no time window".to_string()
-            } else {
-                format!(
-                    ", time {}",
-                    l.flagged_time_ranges_ps
-                        .iter()
-                        .map(|r| format!("{:.0}–{:.0} ps", r[0], r[1]))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            }
-        );
-    };
-    loc(&mut s, "before", &d.nuisance, &d.before);
-    for (i, st) in d.steps.iter().enumerate() {
-        let _ = writeln!(
-            s,
-            "step {}: {}",
-            i + 1,
-            st.candidates
-                .iter()
-                .map(|c| format!("{} ΔBIC {:.1}", c.effect.name(), c.delta_bic))
-                .collect::<Vec<_>>()
-                .join("; ")
-        );
-    }
-    if d.found.is_empty() {
-        let _ = writeln!(
-            s,
-            "found: nothing the catalogue explains (ΔBIC ≤ {})",
-            d.bic_threshold
-        );
-    }
-    for (i, f) in d.found.iter().enumerate() {
-        let _ = writeln!(
-            s,
-            "found {}: {} (ΔBIC {:.1})\n    {}\n    shows most at scan points {:?}, {:.0}–{:.0} ps",
-            i + 1,
-            f.description,
-            f.delta_bic,
-            fmt_params(d, f.effect),
-            f.top_points,
-            f.time_range_ps[0],
-            f.time_range_ps[1]
-        );
-    }
-    let _ = writeln!(s, "nuisance: {}", fmt_params(d, Effect::Scale));
-    loc(&mut s, "after", &d.final_fit, &d.after);
-    s
-}
-
-/// What the calibration's own uncertainty allows (wall-pose covariance, time zero), and
-/// whether each fitted delay effect lies within it: text lines and JSON.
-fn calibration_report(
-    cal: &nlos_calib::Calibration,
-    measured: &Capture,
-    p: &Problem,
-    d: &Diagnosis,
-) -> (String, serde_json::Value) {
-    let w = &cal.wall;
-    let mut s = format!(
-        "calibration: wall normal σ {:.4}° per axis, offset σ {:.3} mm, time zero σ {:.2} ps (pose χ²/dof {:.2})\n",
-        w.normal_sigma_deg,
-        w.offset_sigma_m * 1e3,
-        cal.time_zero_sigma_m / M_PER_PS,
-        w.chi2_per_dof
-    );
-    let Some(u) = crate::calibration::delay_uncertainty(cal, measured, &p.xy) else {
-        s.push_str(
-            "    (the measured time axis excludes the device legs: a pose error moves scan points, not arrival times)\n",
-        );
-        return (
-            s,
-            serde_json::json!({ "delay_sigma_ps": null, "effects": [] }),
-        );
-    };
-    let _ = writeln!(
-        s,
-        "    allows 1σ delays of t0 {:.3} ps, d_x {:.3} ps, d_y {:.3} ps (RMS per point {:.3} ps)",
-        u.time_zero_ps, u.d_x_ps, u.d_y_ps, u.rms_ps
-    );
-    let mut effects = Vec::new();
-    for (e, sig) in [
-        (Effect::TimeZero, vec![u.time_zero_ps]),
-        (Effect::PointDelay, vec![u.d_x_ps, u.d_y_ps]),
-    ] {
-        let Some((_, ps)) = d.final_fit.params.iter().find(|(x, _)| *x == e) else {
-            continue;
-        };
-        for (pv, sc) in ps.iter().zip(sig) {
-            // Both uncertainties: the fit's own and the calibration's.
-            let z = pv.value / (sc * sc + pv.std_err * pv.std_err).sqrt().max(1e-300);
-            let within = z.abs() < 3.0;
-            let _ = writeln!(
-                s,
-                "    {} {} = {:.3} ps is {:.1} σ of the calibration + fit uncertainty: {}",
-                e.name(),
-                pv.name,
-                pv.value,
-                z.abs(),
-                if within {
-                    "explained by calibration uncertainty"
-                } else {
-                    "beyond what the calibration's uncertainty explains"
-                }
-            );
-            effects.push(serde_json::json!({
-                "effect": e.name(), "parameter": pv.name, "value_ps": pv.value,
-                "fit_sigma_ps": pv.std_err, "calibration_sigma_ps": sc, "z": z,
-                "explained_by_calibration_uncertainty": within,
-            }));
-        }
-    }
-    (
-        s,
-        serde_json::json!({ "delay_sigma_ps": u, "effects": effects }),
-    )
-}
-
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     if args.output.exists() && !args.output.is_dir() {
         bail!("report folder {} is a file", args.output.display());
@@ -396,7 +225,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let mut cal = None;
     if let Some(c) = &args.calibration {
         let loaded = crate::calibration::load(c)?;
-        crate::calibration::apply_to_capture(&loaded, &mut measured).with_context(|| {
+        nlos_calib::apply::apply_to_capture(&loaded, &mut measured).with_context(|| {
             format!("calibration {} on {}", c.display(), args.measured.display())
         })?;
         cal = Some(loaded);
@@ -434,7 +263,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                     anyhow::anyhow!("{} against {}: {e}", n.display(), args.measured.display())
                 })?;
                 let time = nominal.time;
-                crate::calibration::apply_to_capture(c, &mut nominal)?;
+                nlos_calib::apply::apply_to_capture(c, &mut nominal)?;
                 nominal.time = time;
             }
             (nominal, n.display().to_string())
@@ -447,10 +276,8 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         p = p.with_geometry(b).context("--geometry")?;
     }
     if let Some(b) = &args.bins {
-        let [a, z] = b.as_slice() else {
-            bail!("--bins: expected FIRST,LAST, got {b:?}");
-        };
-        p = p.crop(*a, *z).context("--bins")?;
+        let [a, z] = crate::args::bin_window(b)?;
+        p = p.crop(a, z).context("--bins")?;
     }
     if p.y.len() > MAX_SAMPLES {
         bail!(
@@ -483,10 +310,11 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let cb = bar.callback();
     let (d, before, after) = diagnose(&p, &opts, &cb)?;
     bar.finish();
-    let mut text = text_report(&d, &sim_name, &args.measured.display().to_string());
+    let mut text =
+        nlos_diagnose::report::text_report(&d, &sim_name, &args.measured.display().to_string());
     let cal_report = cal
         .as_ref()
-        .map(|c| calibration_report(c, &measured, &p, &d));
+        .map(|c| nlos_diagnose::report::calibration_report(c, &measured, &p, &d));
     if let Some((t, _)) = &cal_report {
         text.push_str(t);
     }

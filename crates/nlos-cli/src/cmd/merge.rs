@@ -2,6 +2,7 @@
 //! into the captures, previews and record one unsharded render would have written
 //! (the same bits: see docs/scale.md).
 
+use crate::args::{memory_limit, H5Args};
 use anyhow::Result;
 use nlos_io::rows::RowsFile;
 use std::path::PathBuf;
@@ -21,7 +22,7 @@ pub struct Args {
     #[arg(long, value_name = "BYTES")]
     memory_limit: Option<String>,
     #[command(flatten)]
-    h5: crate::rowsout::H5Args,
+    h5: H5Args,
     /// Delete the shard files once the merged output is in place.
     #[arg(long)]
     remove_shards: bool,
@@ -29,10 +30,7 @@ pub struct Args {
 
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let (dest_dir, stem, ext) = crate::output::h5_output(&args.output)?;
-    let budget = match &args.memory_limit {
-        Some(t) => crate::cmd::render::parse_bytes(t)?,
-        None => 1 << 30,
-    };
+    let budget = memory_limit(args.memory_limit.as_deref())?;
     let layout = args.h5.layout(budget)?;
     let t = Instant::now();
     let files = args
@@ -40,7 +38,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         .iter()
         .map(RowsFile::open)
         .collect::<Result<Vec<_>, _>>()?;
-    crate::rowsout::check_complete(&files)?;
+    nlos_io::assemble::check_complete(&files, nlos_render::driver::EXTRA_PER_TRANSIENT)?;
     let mut record = files[0].header.meta["record"].clone();
     record["merged_from"] = args
         .shards
@@ -48,8 +46,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         .map(|p| p.display().to_string())
         .collect::<Vec<_>>()
         .into();
-    let written =
-        crate::rowsout::write_final(&files, &dest_dir, &stem, &ext, record, budget, layout)?;
+    let written = crate::output::assemble(&files, &dest_dir, &stem, &ext, record, budget, layout)?;
     if args.remove_shards {
         for p in &args.shards {
             std::fs::remove_file(p)?;

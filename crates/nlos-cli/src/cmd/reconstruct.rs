@@ -1,9 +1,10 @@
 //! `nlos reconstruct CAPTURE --method ... -o volume.h5`: hidden-scene volumes (nlos-fit)
 //! with maximum-intensity projections and a depth map as PNG.
 
+use crate::args::{check_lengths, parse_lambda, Lambda};
 use crate::output::Staging;
 use crate::progress::Progress;
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use nlos_fit::{reconstruct_with_report, LambdaRule, Method, Projection, ReconParams, VolumeBox};
 use nlos_io::hdf5::{write_volume, VolumeFile};
 use nlos_io::image::{upscale, write_png, PngOptions, Scale};
@@ -64,22 +65,6 @@ pub struct Args {
     calibration: Option<PathBuf>,
 }
 
-#[derive(Clone, Copy)]
-enum Lambda {
-    Auto,
-    Fixed(f64),
-}
-
-fn parse_lambda(s: &str) -> Result<Lambda, String> {
-    if s == "auto" {
-        return Ok(Lambda::Auto);
-    }
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v >= 0.0 => Ok(Lambda::Fixed(v)),
-        _ => Err(format!("expected `auto` or a number >= 0, got `{s}`")),
-    }
-}
-
 fn peak_memory_mb() -> Option<f64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
@@ -96,17 +81,11 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         MethodArg::Lct => Method::Lct,
         MethodArg::Fk => Method::Fk,
     };
-    for (name, v, n) in [
+    check_lengths(&[
         ("--resolution", args.resolution.as_ref().map(Vec::len), 3),
         ("--volume", args.volume.as_ref().map(Vec::len), 6),
         ("--bins", args.bins.as_ref().map(Vec::len), 2),
-    ] {
-        if let Some(got) = v {
-            if got != n {
-                bail!("{name} takes {n} comma-separated values, got {got}");
-            }
-        }
-    }
+    ])?;
     let mut p = ReconParams::default();
     if let Some(r) = &args.resolution {
         p.resolution = [r[0], r[1], r[2]];
@@ -139,7 +118,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let mut gain_note = None;
     if let Some(cp) = &args.calibration {
         let cal = crate::calibration::load(cp)?;
-        crate::calibration::apply_to_capture(&cal, &mut cap)
+        nlos_calib::apply::apply_to_capture(&cal, &mut cap)
             .with_context(|| format!("applying {} to {}", cp.display(), args.capture.display()))?;
         p.jitter = Some(cal.jitter);
         if args.bias.is_none() {
@@ -153,7 +132,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                     .into(),
             )
         } else {
-            crate::calibration::flatten_gain(&cal, &mut cap).map(|mean| {
+            nlos_calib::apply::flatten_gain(&cal, &mut cap).map(|mean| {
                 gain_note = Some(mean);
                 format!("Γ map applied: each transient divided by Γ(s)/{mean:.4e}")
             })
