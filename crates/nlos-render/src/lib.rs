@@ -89,11 +89,14 @@ pub mod scene;
 pub mod simplified;
 
 pub mod bvh;
+pub mod dataset;
+pub mod driver;
 pub mod error;
 mod integrators;
 mod kit;
 pub mod partial;
 mod render;
+pub mod validation;
 
 pub use error::RenderError;
 pub use render::{render, render_with, RenderOptions, RenderOutput, RenderStats, Visibility};
