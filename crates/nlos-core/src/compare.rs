@@ -3,6 +3,7 @@
 //! Poisson deviance. Captures on different time axes are rebinned onto a common axis
 //! first (exact overlap of histogram bins, which conserves energy).
 
+pub use crate::numerics::poisson_deviance; // until nlos-diagnose imports it from numerics
 use crate::{Capture, TimeAxis};
 use serde::Serialize;
 
@@ -17,7 +18,8 @@ pub struct Metrics {
     pub energy_ratio: f64,
     /// ⟨a − ā, b − b̄⟩ / (‖a − ā‖‖b − b̄‖).
     pub ncc: f64,
-    /// 2 Σ [y ln(y/μ) − (y − μ)] with y the counts side and μ the model side.
+    /// 2 Σ [y ln(y/μ) − (y − μ)] with y the counts side and μ the model side
+    /// ([`poisson_deviance`], μ floored at [`crate::numerics::DEVIANCE_FLOOR`]).
     pub poisson_deviance: Option<f64>,
 }
 
@@ -110,21 +112,6 @@ fn peak(x: &[f64]) -> f64 {
     } else {
         i as f64 + 0.5 * (l - r) / den
     }
-}
-
-/// Poisson deviance of counts y against expectation μ (terms with μ ≤ 0 and y = 0 are 0).
-pub fn poisson_deviance(y: &[f64], mu: &[f64]) -> f64 {
-    y.iter()
-        .zip(mu)
-        .map(|(&y, &m)| {
-            let m = m.max(1e-12);
-            if y > 0.0 {
-                2.0 * (y * (y / m).ln() - (y - m))
-            } else {
-                2.0 * m
-            }
-        })
-        .sum()
 }
 
 /// Metrics of a against the reference b.

@@ -2,7 +2,9 @@
 //!
 //! The vocabulary every other nlos crate speaks: the time axis (optical path length in
 //! metres inside, picoseconds only at the edges), the relay-wall scan geometry, the
-//! [`Capture`] container of transients, and the SPAD/TCSPC sensor model of Eq. S18–S21.
+//! [`Capture`] container of transients, and the SPAD/TCSPC sensor model of Eq. S18–S21,
+//! plus the small numerics every crate shares ([`numerics`]: erfc, small matrix
+//! inverses, the Poisson deviance, binned kernels and their convolution).
 //! This crate does no I/O.
 //!
 //! ```
@@ -22,6 +24,7 @@ pub mod compare;
 pub mod data;
 mod error;
 pub mod mutate;
+pub mod numerics;
 pub mod rng;
 pub mod sensor;
 mod time;

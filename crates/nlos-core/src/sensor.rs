@@ -1,6 +1,7 @@
 //! The SPAD + TCSPC sensor model: τ^SPAD = Pois(τ * j + b) (Eq. S18) with the timing
 //! response j of Eq. S19–S21.
 
+use crate::numerics::{convolve_delay_f32, midpoint_kernel};
 use crate::rng;
 use crate::{Capture, CoreError, M_PER_PS};
 use rand_distr::{Distribution, Poisson};
@@ -117,7 +118,6 @@ impl JitterModel {
     /// `weights[i]` is the probability of a delay of `first_delay_bins + i` bins.
     /// The support runs from μ−6σ to where the tail falls below 1e−7 of the peak.
     pub fn kernel(&self, bin_ps: f64) -> (i64, Vec<f64>) {
-        const SUB: usize = 8;
         let lo = ((-6.0 * self.sigma_ps) / bin_ps).floor() as i64;
         let mut hi = ((6.0 * self.sigma_ps) / bin_ps).ceil() as i64;
         if self.gamma > 0.0 {
@@ -128,19 +128,8 @@ impl JitterModel {
                 hi += 1;
             }
         }
-        let mut w = Vec::with_capacity((hi - lo + 1) as usize);
-        for k in lo..=hi {
-            let mut acc = 0.0;
-            for s in 0..SUB {
-                let t = self.mu_ps + (k as f64 - 0.5 + (s as f64 + 0.5) / SUB as f64) * bin_ps;
-                acc += self.eval(t);
-            }
-            w.push(acc);
-        }
-        let sum: f64 = w.iter().sum();
-        if sum > 0.0 {
-            w.iter_mut().for_each(|v| *v /= sum);
-        }
+        // Eq. S19 integrated over each bin by the midpoint rule (8 samples a bin).
+        let w = midpoint_kernel(lo, hi, 8, |x| self.eval(self.mu_ps + x * bin_ps));
         (lo, w)
     }
 }
@@ -193,7 +182,7 @@ impl SensorModel {
         let bias = self.bias as f32;
         rows.par_chunks_mut(bins).for_each(|row| {
             if let Some((lo, w)) = &kernel {
-                let out = convolve_delay(row, *lo, w);
+                let out = convolve_delay_f32(row, *lo, w);
                 row.copy_from_slice(&out);
             }
             if bias != 0.0 {
@@ -230,26 +219,6 @@ impl SensorModel {
             }
         });
     }
-}
-
-/// out[t] = Σ_i w[i] · x[t − (lo + i)]: convolution with a delay kernel, truncated to
-/// the window (energy delayed past the last bin is lost, as in a real histogram).
-pub fn convolve_delay(x: &[f32], lo: i64, w: &[f64]) -> Vec<f32> {
-    let n = x.len() as i64;
-    let mut out = vec![0.0f64; x.len()];
-    for (s, &xv) in x.iter().enumerate() {
-        if xv == 0.0 {
-            continue;
-        }
-        let xv = xv as f64;
-        for (i, &wi) in w.iter().enumerate() {
-            let t = s as i64 + lo + i as i64;
-            if t >= 0 && t < n {
-                out[t as usize] += wi * xv;
-            }
-        }
-    }
-    out.into_iter().map(|v| v as f32).collect()
 }
 
 #[cfg(test)]
@@ -312,8 +281,85 @@ mod tests {
         let (lo, w) = j.kernel(4.0);
         let mut x = vec![0.0f32; 4096];
         x[100] = 1000.0;
-        let y = convolve_delay(&x, lo, &w);
+        let y = convolve_delay_f32(&x, lo, &w);
         let s: f64 = y.iter().map(|&v| v as f64).sum();
         assert!((s - 1000.0).abs() < 1e-2, "sum {s}");
+    }
+
+    /// The kernel and convolution as they were written inline here before they moved to
+    /// `numerics` (issue #14): the rendered outputs depend on these bits.
+    fn former_kernel(j: &JitterModel, bin_ps: f64) -> (i64, Vec<f64>) {
+        const SUB: usize = 8;
+        let lo = ((-6.0 * j.sigma_ps) / bin_ps).floor() as i64;
+        let mut hi = ((6.0 * j.sigma_ps) / bin_ps).ceil() as i64;
+        if j.gamma > 0.0 {
+            let peak = j.eval(j.mu_ps);
+            let cap = (10_000.0 / bin_ps).ceil() as i64;
+            while hi < cap && j.eval(j.mu_ps + hi as f64 * bin_ps) > 1e-7 * peak {
+                hi += 1;
+            }
+        }
+        let mut w = Vec::with_capacity((hi - lo + 1) as usize);
+        for k in lo..=hi {
+            let mut acc = 0.0;
+            for s in 0..SUB {
+                let t = j.mu_ps + (k as f64 - 0.5 + (s as f64 + 0.5) / SUB as f64) * bin_ps;
+                acc += j.eval(t);
+            }
+            w.push(acc);
+        }
+        let sum: f64 = w.iter().sum();
+        if sum > 0.0 {
+            w.iter_mut().for_each(|v| *v /= sum);
+        }
+        (lo, w)
+    }
+
+    fn former_convolve(x: &[f32], lo: i64, w: &[f64]) -> Vec<f32> {
+        let n = x.len() as i64;
+        let mut out = vec![0.0f64; x.len()];
+        for (s, &xv) in x.iter().enumerate() {
+            if xv == 0.0 {
+                continue;
+            }
+            let xv = xv as f64;
+            for (i, &wi) in w.iter().enumerate() {
+                let t = s as i64 + lo + i as i64;
+                if t >= 0 && t < n {
+                    out[t as usize] += wi * xv;
+                }
+            }
+        }
+        out.into_iter().map(|v| v as f32).collect()
+    }
+
+    #[test]
+    fn kernel_and_convolution_keep_their_former_bits() {
+        let models = [
+            JitterModel::gaussian(40.0),
+            JitterModel::gaussian(0.7),
+            JitterModel::from_bins(300.0, 10.0, 30.0, 0.05, 2.0, 4.0),
+            JitterModel::from_authors_convention(300.54, 13.5, -29.8, -0.0492, 4.78, 4.0),
+        ];
+        let x: Vec<f32> = (0..1500)
+            .map(|i| {
+                if i % 5 == 0 {
+                    0.0
+                } else {
+                    ((i as f32) * 0.013).cos().abs() * 7.0
+                }
+            })
+            .collect();
+        for j in &models {
+            for bin_ps in [4.0, 16.0, 32.0] {
+                let (lo, w) = j.kernel(bin_ps);
+                let (lo0, w0) = former_kernel(j, bin_ps);
+                assert_eq!(lo, lo0);
+                assert!(w.iter().zip(&w0).all(|(a, b)| a.to_bits() == b.to_bits()));
+                assert_eq!(w.len(), w0.len());
+                let (a, b) = (convolve_delay_f32(&x, lo, &w), former_convolve(&x, lo, &w));
+                assert!(a.iter().zip(&b).all(|(a, b)| a.to_bits() == b.to_bits()));
+            }
+        }
     }
 }

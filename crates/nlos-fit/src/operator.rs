@@ -3,7 +3,7 @@
 use crate::frame::{pair_geometry, PairGeom, WallFrame};
 use crate::volume::{Volume, VolumeBox};
 use crate::FitError;
-use nlos_core::{sensor::convolve_delay, Capture, JitterModel, TimeAxis};
+use nlos_core::{numerics::convolve_delay_f32, Capture, JitterModel, TimeAxis};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -234,7 +234,7 @@ impl Operator {
                 }
                 let mut r: Vec<f32> = acc.into_iter().map(|v| v as f32).collect();
                 if let Some((lo, w)) = &self.jitter {
-                    r = convolve_delay(&r, *lo, w);
+                    r = convolve_delay_f32(&r, *lo, w);
                 }
                 for (i, (o, v)) in row.iter_mut().zip(r).enumerate() {
                     *o = if self.in_range(i) { v } else { 0.0 };
