@@ -48,7 +48,7 @@
 
 use crate::error::RenderError;
 use crate::render::{render_with, Accumulator, Prepared, RenderOptions, Visibility};
-use crate::world::{Gamma, Material, RenderJob, Terms};
+use crate::world::{Gamma, RenderJob, Terms};
 use glam::DVec3;
 use nlos_core::{Capture, CaptureMode};
 use rayon::prelude::*;
@@ -368,13 +368,7 @@ impl S22Operator {
         let mut pieces = Vec::new();
         let mut albedo = Vec::with_capacity(prep.hidden.len());
         for (u, tri) in prep.hidden.iter().enumerate() {
-            albedo.push(match tri.material {
-                Material::Lambertian { albedo } => albedo,
-                m => match m.diffuse_only() {
-                    Material::Lambertian { albedo } => albedo,
-                    _ => 0.0,
-                },
-            });
+            albedo.push(tri.material.diffuse_albedo());
             let edge = (0..3)
                 .map(|i| (tri.v[i] - tri.v[(i + 1) % 3]).length())
                 .fold(0.0, f64::max);

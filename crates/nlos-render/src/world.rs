@@ -45,11 +45,17 @@ impl Material {
 
     /// The view-independent (diffuse) part, for the "BRDF view dependence off" toggle.
     pub fn diffuse_only(&self) -> Material {
+        Material::Lambertian {
+            albedo: self.diffuse_albedo(),
+        }
+    }
+
+    /// The albedo of the diffuse part: ρ of a Lambertian surface, kd of the lobed ones
+    /// (f = albedo/π is [`Self::diffuse_only`]'s BRDF).
+    pub fn diffuse_albedo(&self) -> f64 {
         match *self {
-            Material::Lambertian { albedo } => Material::Lambertian { albedo },
-            Material::Phong { kd, .. } | Material::Retroreflective { kd, .. } => {
-                Material::Lambertian { albedo: kd }
-            }
+            Material::Lambertian { albedo } => albedo,
+            Material::Phong { kd, .. } | Material::Retroreflective { kd, .. } => kd,
         }
     }
 }
