@@ -3,7 +3,7 @@
 //! Poisson deviance. Captures on different time axes are rebinned onto a common axis
 //! first (exact overlap of histogram bins, which conserves energy).
 
-pub use crate::numerics::poisson_deviance; // until nlos-diagnose imports it from numerics
+use crate::numerics::poisson_deviance;
 use crate::{Capture, TimeAxis};
 use serde::Serialize;
 

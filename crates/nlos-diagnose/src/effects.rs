@@ -12,6 +12,7 @@
 //! recombine components of the nominal scene rendered once ([`crate::geometry`]).
 
 use crate::Problem;
+use nlos_core::numerics::{convolve_delay, gaussian_kernel, poisson_deviance, DEVIANCE_FLOOR};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -380,41 +381,6 @@ pub fn n_params(effects: &[Effect]) -> usize {
     effects.iter().map(|e| e.params().len()).sum()
 }
 
-/// A Gaussian of standard deviation `sigma` bins integrated over each bin, as delays
-/// `lo..` (Eq. S20 binned); a Dirac when σ is far below a bin. The support is ±5σ,
-/// at most ±`max_half` bins (a window's length: wider kernels are truncated).
-pub fn gaussian_kernel(sigma: f64, max_half: usize) -> (i64, Vec<f64>) {
-    if sigma.is_nan() || sigma <= 1e-3 {
-        return (0, vec![1.0]);
-    }
-    let half = (5.0 * sigma + 1.0).ceil().min(max_half.max(1) as f64) as i64;
-    let cdf = |x: f64| 0.5 * nlos_calib::optim::erfc(-x / (sigma * std::f64::consts::SQRT_2));
-    let mut w: Vec<f64> = (-half..=half)
-        .map(|i| (cdf(i as f64 + 0.5) - cdf(i as f64 - 0.5)).max(0.0))
-        .collect();
-    let s: f64 = w.iter().sum();
-    w.iter_mut().for_each(|v| *v /= s);
-    (-half, w)
-}
-
-/// out[t] = Σ_i w[i] · x[t − (lo + i)] in f64, truncated to the window.
-pub fn convolve(x: &[f64], lo: i64, w: &[f64]) -> Vec<f64> {
-    let n = x.len() as i64;
-    let mut out = vec![0.0; x.len()];
-    for (s, &xv) in x.iter().enumerate() {
-        if xv == 0.0 {
-            continue;
-        }
-        for (i, &wi) in w.iter().enumerate() {
-            let t = s as i64 + lo + i as i64;
-            if t >= 0 && t < n {
-                out[t as usize] += wi * xv;
-            }
-        }
-    }
-    out
-}
-
 /// h(t) = Σ_{t' ≤ t − lag} x(t') (1−ρ) ρ^{t−lag−t'}: causal exponential smoothing of mean
 /// delay ≈ `decay` bins (ρ = e^{−1/decay}) with the kernel starting at `lag` (0 or 1).
 fn exp_filter(x: &[f64], decay: f64, lag: usize) -> Vec<f64> {
@@ -472,7 +438,7 @@ fn matched_deviance(p: &Problem, effects: &[Effect], theta: &[f64]) -> f64 {
     let mut mu = predict(p, &all, &th);
     let s = p.y.iter().sum::<f64>() / mu.iter().sum::<f64>().max(1e-300);
     mu.iter_mut().for_each(|v| *v = (*v * s).max(MU_FLOOR));
-    nlos_core::compare::poisson_deviance(&p.y, &mu)
+    poisson_deviance(&p.y, &mu)
 }
 
 /// Starting poses for [`Effect::WallPose`]: the nominal pose and the best two of a
@@ -555,6 +521,9 @@ fn occluder_starts(p: &Problem) -> Vec<Vec<f64>> {
 /// Floor of every predicted bin, so the Poisson likelihood stays finite.
 pub const MU_FLOOR: f64 = 1e-9;
 
+// Predictions sit above the deviance's own floor, which therefore never acts on them.
+const _: () = assert!(MU_FLOOR > DEVIANCE_FLOOR);
+
 /// The expected counts of the model `effects` with natural parameters `theta` on
 /// problem `p`: μ₀ with every effect applied (see the module docs for the order).
 pub fn predict(p: &Problem, effects: &[Effect], theta: &[f64]) -> Vec<f64> {
@@ -592,7 +561,7 @@ pub fn predict(p: &Problem, effects: &[Effect], theta: &[f64]) -> Vec<f64> {
             let g = r.scale * gain_at(&r.gain, xy).max(0.01);
             row.iter_mut().for_each(|v| *v *= g);
             if let (Some((_, f, decay)), Some((lo, w))) = (r.timing, &timing_kernel) {
-                let blurred = convolve(&row, *lo, w);
+                let blurred = convolve_delay(&row, *lo, w);
                 let tail = exp_filter(&blurred, decay, 0);
                 row = blurred
                     .iter()
@@ -602,7 +571,7 @@ pub fn predict(p: &Problem, effects: &[Effect], theta: &[f64]) -> Vec<f64> {
             }
             if r.measured {
                 if let Some((lo, w)) = &p.response {
-                    row = convolve(&row, *lo, w);
+                    row = convolve_delay(&row, *lo, w);
                 }
             }
             if r.bias != 0.0 {
@@ -666,23 +635,6 @@ mod tests {
         ] {
             assert!(predict(&p, &effects, &theta).iter().all(|v| v.is_finite()));
         }
-    }
-
-    #[test]
-    fn gaussian_kernel_has_unit_mass_zero_mean_and_the_s20_variance() {
-        let (lo, w) = gaussian_kernel(4.0, 100);
-        let m: f64 = w
-            .iter()
-            .enumerate()
-            .map(|(i, v)| (lo + i as i64) as f64 * v)
-            .sum();
-        let var: f64 = w
-            .iter()
-            .enumerate()
-            .map(|(i, v)| ((lo + i as i64) as f64 - m).powi(2) * v)
-            .sum();
-        assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12 && m.abs() < 1e-12);
-        assert!((var - (16.0 + 1.0 / 12.0)).abs() < 0.02, "{var}");
     }
 
     #[test]

@@ -4,6 +4,7 @@ use crate::effects::{Effect, CATALOGUE};
 use crate::fit::{fit_from, Fit};
 use crate::locate::{locate, LocateOptions, Location};
 use crate::{DiagnoseError, Problem};
+use nlos_core::numerics::poisson_deviance_term;
 use serde::Serialize;
 
 #[derive(Debug, Clone)]
@@ -128,17 +129,10 @@ pub struct Diagnosis {
 
 /// Where adding an effect helped: top points and the best time window.
 fn where_it_shows(p: &Problem, before: &Fit, after: &Fit) -> (Vec<usize>, [f64; 2]) {
-    let unit = |y: f64, m: f64| {
-        if y > 0.0 {
-            2.0 * (y * (y / m).ln() - (y - m))
-        } else {
-            2.0 * m
-        }
-    };
     let mut per_point = vec![0.0; p.n];
     let mut per_bin = vec![0.0; p.bins];
     for (i, &y) in p.y.iter().enumerate() {
-        let g = unit(y, before.mu[i]) - unit(y, after.mu[i]);
+        let g = poisson_deviance_term(y, before.mu[i]) - poisson_deviance_term(y, after.mu[i]);
         per_point[i / p.bins] += g;
         per_bin[i % p.bins] += g;
     }

@@ -4,6 +4,7 @@
 
 use crate::effects::{n_params, predict, Effect, Transform};
 use crate::{DiagnoseError, Problem};
+use nlos_core::numerics::{invert_spd, poisson_deviance};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -75,10 +76,6 @@ fn transforms(effects: &[Effect]) -> Vec<(Transform, &'static str)> {
         .collect()
 }
 
-fn deviance(y: &[f64], mu: &[f64]) -> f64 {
-    nlos_core::compare::poisson_deviance(y, mu)
-}
-
 /// Pearson χ² over the bins with μ ≥ 1, and their number.
 fn pearson(y: &[f64], mu: &[f64]) -> (f64, usize) {
     y.par_iter()
@@ -132,7 +129,7 @@ pub fn fit(p: &Problem, effects: &[Effect], theta0: &[f64]) -> Result<Fit, Diagn
         .map(|(&v, (t, _))| t.to_internal(v))
         .collect();
     let mut mu = predict(p, effects, &to_theta(&u));
-    let mut dev = deviance(&p.y, &mu);
+    let mut dev = poisson_deviance(&p.y, &mu);
     if !dev.is_finite() {
         return Err(DiagnoseError::FitFailed {
             what: name(),
@@ -180,7 +177,7 @@ pub fn fit(p: &Problem, effects: &[Effect], theta0: &[f64]) -> Result<Fit, Diagn
             for d in 0..k {
                 a[d * k + d] += lambda * info[d * k + d].max(1e-12) + 1e-12;
             }
-            let Some(inv) = nlos_calib::optim::invert_spd(&a, k) else {
+            let Some(inv) = invert_spd(&a, k) else {
                 lambda *= 10.0;
                 continue;
             };
@@ -190,7 +187,7 @@ pub fn fit(p: &Problem, effects: &[Effect], theta0: &[f64]) -> Result<Fit, Diagn
                 .collect();
             let un: Vec<f64> = u.iter().zip(&delta).map(|(a, b)| a + b).collect();
             let mn = predict(p, effects, &to_theta(&un));
-            let dn = deviance(&p.y, &mn);
+            let dn = poisson_deviance(&p.y, &mn);
             if dn.is_finite() && dn <= dev {
                 let gain = dev - dn;
                 u = un;
@@ -207,7 +204,7 @@ pub fn fit(p: &Problem, effects: &[Effect], theta0: &[f64]) -> Result<Fit, Diagn
         }
     }
     let theta = to_theta(&u);
-    let std_err = match nlos_calib::optim::invert_spd(&info, k) {
+    let std_err = match invert_spd(&info, k) {
         Some(cov) => (0..k)
             .map(|i| {
                 let v = cov[i * k + i];

@@ -336,10 +336,7 @@ impl GeometryBasis {
             }
             let mut lj = quiet.clone();
             for m in lj.geometry.materials.iter_mut() {
-                let a = match *m {
-                    Material::Lambertian { albedo } => albedo,
-                    Material::Phong { kd, .. } | Material::Retroreflective { kd, .. } => kd,
-                };
+                let a = m.diffuse_albedo();
                 *m = Material::Phong {
                     kd: 0.0,
                     ks: a,

@@ -4,6 +4,7 @@
 //! family-wise false-alarm rate over all regions is α.
 
 use crate::Problem;
+use nlos_core::numerics::poisson_deviance_term;
 use rand_distr::{Distribution, Poisson};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -82,16 +83,6 @@ fn ln_factorial(m: u64) -> f64 {
     }
 }
 
-/// Deviance of one bin, d(y; μ) = 2 [y ln(y/μ) − (y − μ)].
-#[inline]
-fn unit_deviance(y: f64, m: f64) -> f64 {
-    if y > 0.0 {
-        2.0 * (y * (y / m).ln() - (y - m))
-    } else {
-        2.0 * m
-    }
-}
-
 /// Exact mean and variance of d(Y; μ) for Y ~ Pois(μ), by summing the pmf over
 /// μ ± 12√μ (asymptotic 1 + 1/(6μ) and 2 beyond μ = 10⁵).
 pub fn deviance_moments(mu: f64) -> (f64, f64) {
@@ -105,7 +96,7 @@ pub fn deviance_moments(mu: f64) -> (f64, f64) {
     let p_mode = (mode as f64 * mu.ln() - mu - ln_factorial(mode)).exp();
     let (mut s1, mut s2) = (0.0, 0.0);
     let mut add = |y: u64, p: f64| {
-        let d = unit_deviance(y as f64, mu);
+        let d = poisson_deviance_term(y as f64, mu);
         s1 += p * d;
         s2 += p * d * d;
     };
@@ -152,7 +143,7 @@ fn region_sums(p: &Problem, reg: &Regions, y: &[f64], mu: &[f64]) -> (Vec<f64>, 
         .map(|(yr, mr)| {
             let mut win = vec![0.0; reg.windows.len() + 1];
             for (t, (&y, &m)) in yr.iter().zip(mr).enumerate() {
-                let d = unit_deviance(y, m);
+                let d = poisson_deviance_term(y, m);
                 win[reg.window_of_bin[t]] += d;
                 win[reg.windows.len()] += d;
             }
@@ -280,7 +271,7 @@ mod tests {
             // Direct sum with the pmf from lgamma-free recursion from y = 0.
             let (mut p, mut s1, mut s2) = ((-mu).exp(), 0.0, 0.0);
             for y in 0..5000u64 {
-                let d = unit_deviance(y as f64, mu);
+                let d = poisson_deviance_term(y as f64, mu);
                 s1 += p * d;
                 s2 += p * d * d;
                 p *= mu / (y + 1) as f64;

@@ -20,6 +20,7 @@
 //! independent render of Eq. S13 (visibility, cosines, 1/r² on both legs) — not Ψf̂.
 
 use crate::DiagnoseError;
+use nlos_core::numerics::invert_spd;
 use nlos_core::{Capture, CaptureMode, DVec3, PathTiming};
 use std::path::{Path, PathBuf};
 
@@ -116,7 +117,7 @@ fn fit_plane(pts: &[(f64, f64, f64, f64)]) -> Option<[f64; 3]> {
             }
         }
     }
-    let inv = nlos_calib::optim::invert_spd(&a, 3)?;
+    let inv = invert_spd(&a, 3)?;
     Some([0, 1, 2].map(|i| (0..3).map(|j| inv[i * 3 + j] * r[j]).sum()))
 }
 

@@ -5,6 +5,7 @@
 mod common;
 
 use common::{fine, nominal};
+use nlos_core::numerics::poisson_deviance_term;
 use nlos_core::{ScanPoints, M_PER_PS};
 use nlos_diagnose::effects::shift;
 use nlos_diagnose::{predict, Effect, GeometryBasis};
@@ -23,14 +24,7 @@ fn deviance_at_scale(truth: &[f64], model: &[f64], scale: f64) -> f64 {
     truth
         .iter()
         .zip(model)
-        .map(|(&t, &m)| {
-            let (t, m) = (t * scale, (m * scale).max(1e-9));
-            if t > 0.0 {
-                2.0 * (t * (t / m).ln() - (t - m))
-            } else {
-                2.0 * m
-            }
-        })
+        .map(|(&t, &m)| poisson_deviance_term(t * scale, (m * scale).max(1e-9)))
         .sum()
 }
 
