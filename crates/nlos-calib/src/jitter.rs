@@ -13,7 +13,8 @@
 //! parameters only.
 
 use crate::error::{invalid, CalibError};
-use crate::optim::{invert_spd, ln_erfc, nelder_mead_restarts};
+use crate::optim::nelder_mead_restarts;
+use nlos_core::numerics::{invert_spd, ln_erfc, poisson_deviance_term};
 use nlos_core::JitterModel;
 use serde::{Deserialize, Serialize};
 
@@ -397,7 +398,8 @@ impl Window<'_> {
         (a, b)
     }
 
-    /// Deviance, Pearson χ², per-bin expectations.
+    /// Deviance, Pearson χ², per-bin expectations. λ = A·k + b ≥ b ≥ 1e-9 (the
+    /// profile's clamp), above the deviance's floor, which therefore never acts here.
     fn stats(&self, k: &[f64], a: f64, b: f64) -> (f64, f64) {
         let (mut dev, mut chi) = (0.0, 0.0);
         for (i, (&y, &ki)) in self.y.iter().zip(k).enumerate() {
@@ -410,24 +412,6 @@ impl Window<'_> {
         }
         (dev, chi)
     }
-}
-
-/// 2[y ln(y/λ) − (y − λ)], the contribution of one bin to the Poisson deviance.
-pub fn poisson_deviance_term(y: f64, lambda: f64) -> f64 {
-    let l = lambda.max(1e-300);
-    if y > 0.0 {
-        2.0 * (y * (y / l).ln() - (y - l))
-    } else {
-        2.0 * l
-    }
-}
-
-/// Poisson deviance of expected counts `lambda` against counts `y` (same length).
-pub fn poisson_deviance(y: &[f64], lambda: &[f64]) -> f64 {
-    y.iter()
-        .zip(lambda)
-        .map(|(&y, &l)| poisson_deviance_term(y, l))
-        .sum()
 }
 
 /// Fits Eq. S19–S21 (+ bias b, a time shift and an amplitude, Eq. S18) to a measured

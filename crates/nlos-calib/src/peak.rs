@@ -2,7 +2,7 @@
 //! the jitter template (Eq. S18: λ_i = A·K_i(x) + b), not by argmax.
 
 use crate::error::{invalid, CalibError};
-use crate::optim::invert_spd;
+use nlos_core::numerics::invert_spd;
 use nlos_core::JitterModel;
 use serde::{Deserialize, Serialize};
 

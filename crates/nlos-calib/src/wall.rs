@@ -3,8 +3,8 @@
 //! optionally of time zero) directly against the measured path lengths.
 
 use crate::error::{invalid, CalibError};
-use crate::optim::{invert_spd, sym3_eigen};
 use glam::DVec3;
+use nlos_core::numerics::{invert_spd, sym3_eigen};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 

@@ -1,9 +1,10 @@
 //! Eq. S19–S21 fitted to real instrument responses: the Onsite system's 16 wall-spot
 //! histograms (compared with the authors' own fit) and the CMU SPAD response.
 
-use nlos_calib::jitter::{model_expectation, poisson_deviance};
+use nlos_calib::jitter::model_expectation;
 use nlos_calib::{fit_jitter, AuthorsJitterFit, JitterFitOptions, ModelFit, TailModel};
 use nlos_core::data::shared_data_file;
+use nlos_core::numerics::poisson_deviance;
 use nlos_io::mat::read_mat;
 use rayon::prelude::*;
 
