@@ -146,12 +146,13 @@ mod tests {
 
     #[test]
     fn adjugate_inverse_of_a_3x3_times_the_matrix_is_identity() {
-        let m = [[2.0, 0.5, -1.0], [0.3, 4.0, 0.2], [-0.7, 0.1, 3.0]];
+        let m = [[4.0, 1.0, -2.0], [0.5, 3.0, 1.0], [-1.0, 2.0, 5.0]];
         let inv = invert3(m).expect("regular");
-        for i in 0..3 {
+        for (i, row) in m.iter().enumerate() {
             for j in 0..3 {
-                let s: f64 = (0..3).map(|k| m[i][k] * inv[k][j]).sum();
-                assert!((s - f64::from(u8::from(i == j))).abs() < 1e-12);
+                let v: f64 = row.iter().zip(&inv).map(|(a, r)| a * r[j]).sum();
+                let want = if i == j { 1.0 } else { 0.0 };
+                assert!((v - want).abs() < 1e-12, "({i}, {j}): {v}");
             }
         }
         assert!(invert3([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]]).is_none());
