@@ -206,7 +206,7 @@ fn bad_output_name_and_missing_scene_are_errors() {
 
 #[test]
 fn info_reads_the_real_lct_capture() {
-    let Some(p) = nlos_core::data::shared_data_file("lct/data_s_u.mat") else {
+    let Some(p) = nlos_testkit::data::shared_data_file("lct/data_s_u.mat") else {
         return;
     };
     let st = nlos().arg("info").arg(&p).output().unwrap();
@@ -221,7 +221,7 @@ fn info_reads_the_real_lct_capture() {
 
 #[test]
 fn convert_writes_the_real_lct_capture_as_ytal_hdf5() {
-    let Some(p) = nlos_core::data::shared_data_file("lct/data_s_u.mat") else {
+    let Some(p) = nlos_testkit::data::shared_data_file("lct/data_s_u.mat") else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
@@ -563,7 +563,7 @@ fn calibrate_from_galvo_voltages_and_rejects_bad_voltage_files() {
     };
     let good = write_csv("volts.csv", &volts);
     let mut gfiles = vec![gpath.clone()];
-    if let Some(m) = nlos_core::data::shared_data_file("onsite/galvo_parameters.mat") {
+    if let Some(m) = nlos_testkit::data::shared_data_file("onsite/galvo_parameters.mat") {
         gfiles.push(m);
     }
     for g in &gfiles {

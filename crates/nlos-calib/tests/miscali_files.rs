@@ -5,9 +5,9 @@
 
 use nlos_calib::miscal::{aimed_at_believed_grid, Miscalibration, Rotation};
 use nlos_calib::Plane;
-use nlos_core::data::shared_data_file;
 use nlos_core::DVec3;
 use nlos_io::mat::{read_mat, MatFile};
+use nlos_testkit::data::shared_data_file;
 
 /// (file, rotation, angle): `miscali_<+α>` is ccw, `miscali_<−α>` cw, `miscali_fwd-<α>`
 /// forward.

@@ -3,9 +3,9 @@
 
 use nlos_calib::synth::{direct_return_capture, SynthOptions};
 use nlos_calib::{calibrate, AuthorsJitterFit, CalibrateOptions, GalvoModel, Plane, PointStatus};
-use nlos_core::data::shared_data_file;
 use nlos_core::{DVec3, PathTiming, TimeAxis};
 use nlos_io::mat::read_mat;
+use nlos_testkit::data::shared_data_file;
 
 #[test]
 fn recovers_the_onsite_wall_from_synthetic_direct_returns_on_its_real_scan() {

@@ -3,9 +3,9 @@
 
 use nlos_calib::jitter::model_expectation;
 use nlos_calib::{fit_jitter, AuthorsJitterFit, JitterFitOptions, ModelFit, TailModel};
-use nlos_core::data::shared_data_file;
 use nlos_core::numerics::poisson_deviance;
 use nlos_io::mat::read_mat;
+use nlos_testkit::data::shared_data_file;
 use rayon::prelude::*;
 
 fn describe(m: &ModelFit) -> String {

@@ -343,7 +343,7 @@ fn mat_readers_survive_edited_files() {
         "jitter/cmu_spad_jitter_info.mat",
         "jitter/cmu_spad_jitter.mat",
     ] {
-        let Some(src) = nlos_core::data::shared_data_file(rel) else {
+        let Some(src) = nlos_testkit::data::shared_data_file(rel) else {
             eprintln!("skipping {rel}: no data folder");
             continue;
         };

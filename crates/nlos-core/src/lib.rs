@@ -21,9 +21,7 @@
 
 mod capture;
 pub mod compare;
-pub mod data;
 mod error;
-pub mod mutate;
 pub mod numerics;
 pub mod rng;
 pub mod sensor;

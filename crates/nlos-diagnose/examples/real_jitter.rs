@@ -6,8 +6,8 @@
 //! cargo run --release -p nlos-diagnose --example real_jitter
 
 use nlos_calib::AuthorsJitterFit;
-use nlos_core::data::shared_data_file;
 use nlos_diagnose::{diagnose, DiagnoseOptions, Effect, LocateOptions, Problem};
+use nlos_testkit::data::shared_data_file;
 
 fn main() {
     let (Some(hp), Some(rp)) = (

@@ -5,9 +5,9 @@
 mod common;
 
 use common::{nominal, with_counts};
-use nlos_core::data::shared_data_file;
 use nlos_diagnose::generate::{conceal, Injection};
 use nlos_diagnose::{diagnose, Effect};
+use nlos_testkit::data::shared_data_file;
 
 fn cmu_curve() -> Option<(Vec<f64>, f64)> {
     let p = shared_data_file("jitter/cmu_spad_jitter.mat")?;

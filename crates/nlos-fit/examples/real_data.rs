@@ -122,7 +122,7 @@ fn main() {
             .collect(),
         None => vec![Method::Lct, Method::Fk, Method::Fbp],
     };
-    let Ok(dir) = nlos_core::data::shared_data_dir() else {
+    let Ok(dir) = nlos_testkit::data::shared_data_dir() else {
         eprintln!("no shared data folder; nothing to do");
         return;
     };

@@ -5,8 +5,8 @@
 
 #![allow(clippy::unwrap_used)]
 
-use nlos_core::data::shared_data_file;
 use nlos_fit::{correlation, reconstruct, Method, Projection, ReconParams, Volume, VolumeBox};
+use nlos_testkit::data::shared_data_file;
 
 fn params(half: f64, z: [f64; 2], bins: [usize; 2]) -> ReconParams {
     ReconParams {

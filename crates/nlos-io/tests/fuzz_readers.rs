@@ -1,15 +1,15 @@
-//! Hostile input for every capture reader: seeded mutations (`nlos_core::mutate`:
+//! Hostile input for every capture reader: seeded mutations (`nlos_testkit::mutate`:
 //! truncation, bit flips, random runs, size fields set to 0 / 2^k / all-ones, deleted and
 //! duplicated ranges) of valid files. Each reader must return `Ok` or an error naming the
 //! file — never panic, never allocate what a size field asks for beyond the file.
-//! A failing case prints `(seed, case)`; `nlos_core::mutate::mutate(bytes, seed, case)`
+//! A failing case prints `(seed, case)`; `nlos_testkit::mutate::mutate(bytes, seed, case)`
 //! rebuilds the file.
 //!
 //! A fixed, reproducible set of cases per run; the proptest-driven fuzzer of the same
 //! readers (and the scene and calibration parsers) is `crates/nlos-cli/tests/fuzz_props.rs`. More cases: `NLOS_FUZZ_CASES=20000 cargo test -p nlos-io --test fuzz_readers`.
 
-use nlos_core::mutate::mutate;
 use nlos_io::rows::{OutputSpec, RowBlock, RowsFile, RowsHeader, RowsWriter};
+use nlos_testkit::mutate::mutate;
 use std::path::Path;
 
 mod common;
@@ -97,7 +97,7 @@ fn mat_readers_survive_damaged_files() {
     .iter()
     .enumerate()
     {
-        let Some(src) = nlos_core::data::shared_data_file(rel) else {
+        let Some(src) = nlos_testkit::data::shared_data_file(rel) else {
             eprintln!("skipping {rel}: no data folder");
             continue;
         };

@@ -181,7 +181,7 @@ fn a_failed_write_leaves_no_file() {
 /// and the same geometry.
 #[test]
 fn d_ytal_reads_the_lct_recording_we_export() {
-    let Some(src) = nlos_core::data::shared_data_file("lct/data_s_u.mat") else {
+    let Some(src) = nlos_testkit::data::shared_data_file("lct/data_s_u.mat") else {
         return;
     };
     let cap = nlos_io::import::load_lct(&src).expect("load");

@@ -1,9 +1,9 @@
 //! The real recordings through `load_lct`, `load_onsite` and `load_any`. Expected numbers
 //! are from scipy.io.loadmat on the same files (see tests/mat_data.rs).
 
-use nlos_core::data::shared_data_file;
 use nlos_core::{CaptureMode, DVec3, PathTiming, M_PER_PS};
 use nlos_io::import::{load_any, load_lct, load_onsite, load_onsite_with_coordinates};
+use nlos_testkit::data::shared_data_file;
 
 #[test]
 fn lct_s_u_capture() {

@@ -6,7 +6,7 @@
 use nlos_io::mat::{read_mat, MatFile};
 
 fn open(rel: &str) -> Option<MatFile> {
-    let p = nlos_core::data::shared_data_file(rel)?;
+    let p = nlos_testkit::data::shared_data_file(rel)?;
     Some(read_mat(&p).unwrap_or_else(|e| panic!("{e}")))
 }
 
@@ -1669,7 +1669,7 @@ fn damaged_real_files_never_panic() {
         "jitter/cmu_spad_jitter_info.mat",
         "jitter/cmu_spad_jitter.mat",
     ] {
-        let Some(p) = nlos_core::data::shared_data_file(rel) else {
+        let Some(p) = nlos_testkit::data::shared_data_file(rel) else {
             return;
         };
         let bytes = std::fs::read(&p).expect("read");

@@ -13,8 +13,7 @@ use nlos_core::{CaptureMode, PathTiming, SensorModel, TimeAxis};
 use nlos_render::*;
 use std::f64::consts::PI;
 
-mod common;
-use common::*;
+use nlos_testkit::render::*;
 
 /// Eq. S14 evaluated independently.
 fn gamma_at(s: DVec3) -> f64 {

@@ -12,8 +12,7 @@ use nlos_core::{CaptureMode, ScanPoints};
 use nlos_render::*;
 use std::f64::consts::PI;
 
-mod common;
-use common::*;
+use nlos_testkit::render::*;
 
 fn hier(cluster_sa: f64, cluster_fp: f64) -> Method {
     Method::Hierarchical {

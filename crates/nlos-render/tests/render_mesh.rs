@@ -10,8 +10,7 @@ use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};
 use nlos_render::bvh::Occluders;
 use nlos_render::*;
 
-mod common;
-use common::{load, mesh_file};
+use nlos_testkit::render::{load, mesh_file};
 use rand::{Rng, SeedableRng};
 
 fn uniform(r: &mut impl Rng) -> f64 {

@@ -5,8 +5,7 @@ use nlos_core::{CaptureMode, JitterModel, PathTiming, TimeAxis};
 use nlos_render::partial::{sum_stats, OutputKind, Renderer};
 use nlos_render::*;
 
-mod common;
-use common::*;
+use nlos_testkit::render::*;
 
 /// A Phong square behind a tilted Lambertian one, confocal scan of 7 points, with jitter
 /// (Eq. S19), bias, Poisson counts (Eq. S18) and the direct return.

@@ -5,8 +5,7 @@ use glam::{DVec3, Vec3};
 use nlos_core::{CaptureMode, PathTiming, TimeAxis};
 use nlos_render::*;
 
-mod common;
-use common::*;
+use nlos_testkit::render::*;
 
 /// Sum of bins whose centres lie within ±`half` metres of path `t`.
 fn window_sum(cap: &nlos_core::Capture, k: usize, t: f64, half: f64) -> f64 {

@@ -8,7 +8,7 @@ use glam::{DVec3, Vec3};
 use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};
 use nlos_render::*;
 
-mod common;
+use nlos_testkit::render as common;
 
 /// CPU seconds used by this process so far (user + system), from /proc/self/stat.
 fn cpu_seconds() -> f64 {

@@ -1,12 +1,10 @@
 //! Every bad input is an error that names the file and the field, never a panic.
 #![allow(clippy::unwrap_used)]
 
-mod scene_common;
-
 use std::fs;
 
 use nlos_render::scene::{load_scene, parse_scene, SceneError};
-use scene_common::*;
+use nlos_testkit::scene::*;
 use serde_json::json;
 
 #[test]

@@ -1,10 +1,10 @@
-//! Hostile scene files: seeded mutations (`nlos_core::mutate`, incl. numbers replaced by
+//! Hostile scene files: seeded mutations (`nlos_testkit::mutate`, incl. numbers replaced by
 //! 1e308, -1, 0, 2^32, NaN, 1e999) of every shipped scene, parsed and compiled. Each must
 //! give a scene or a `SceneError` naming the file — never a panic, never an allocation
 //! driven by a size field beyond the capture limit. A failing case prints
 //! `(seed, case)`. More cases: `NLOS_FUZZ_CASES=5000 cargo test -p nlos-render --test scene_fuzz`.
 
-use nlos_core::mutate::mutate;
+use nlos_testkit::mutate::mutate;
 use std::path::PathBuf;
 
 #[test]

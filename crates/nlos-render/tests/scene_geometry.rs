@@ -1,12 +1,10 @@
 //! Transforms, procedural shapes and mesh files do what docs/scene-format.md says.
 #![allow(clippy::unwrap_used)]
 
-mod scene_common;
-
 use glam::{DVec3, Vec3};
 use nlos_render::scene::{load_mesh, shape_triangles, ShapeKind, ShapeSpec};
 use nlos_render::{Material, Role};
-use scene_common::*;
+use nlos_testkit::scene::*;
 use serde_json::{json, Value};
 
 /// The hidden triangles of a scene with one object `obj`.

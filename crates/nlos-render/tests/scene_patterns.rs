@@ -1,14 +1,12 @@
 //! Scan patterns: the right counts, on the wall, with the wall normal, reproducible.
 #![allow(clippy::unwrap_used)]
 
-mod scene_common;
-
 use std::fs;
 
 use glam::DVec3;
 use nlos_core::ScanPoints;
 use nlos_render::Wall;
-use scene_common::*;
+use nlos_testkit::scene::*;
 use serde_json::{json, Value};
 
 /// A tilted wall: centre (1, 2, 3), normal in the y-z plane, u along x.

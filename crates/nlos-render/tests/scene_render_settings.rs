@@ -2,10 +2,8 @@
 //! parsed into the job, rejected by name when invalid, and rendering what they say.
 #![allow(clippy::unwrap_used)]
 
-mod scene_common;
-
 use nlos_render::{render, render_with, RenderOptions, Sampling};
-use scene_common::*;
+use nlos_testkit::scene::*;
 use serde_json::json;
 
 fn mc(sampling: Option<&str>) -> serde_json::Value {

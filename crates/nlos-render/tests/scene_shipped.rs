@@ -1,13 +1,11 @@
 //! Every scene in scenes/ loads, and compiles to what its description says.
 #![allow(clippy::unwrap_used)]
 
-mod scene_common;
-
 use glam::DVec3;
 use nlos_core::{CaptureMode, PathTiming, M_PER_PS};
 use nlos_render::scene::load_scene;
 use nlos_render::{Gamma, Material, Method, Role};
-use scene_common::scenes_dir;
+use nlos_testkit::scene::scenes_dir;
 
 fn load(name: &str) -> nlos_render::RenderJob {
     let p = scenes_dir().join(name);

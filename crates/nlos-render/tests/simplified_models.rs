@@ -13,8 +13,7 @@ use nlos_render::simplified::{self, Algorithm1Options, BinRule, S22Operator};
 use nlos_render::*;
 use std::f64::consts::PI;
 
-mod common;
-use common::{axis_at, det, rel, RHO};
+use nlos_testkit::render::{self as common, axis_at, det, rel, RHO};
 
 /// A square of side `a` centred at `c` with unit normal `n` (as two triangles).
 fn square(c: DVec3, n: DVec3, a: f64) -> Vec<[Vec3; 3]> {

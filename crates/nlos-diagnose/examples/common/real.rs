@@ -42,7 +42,7 @@ impl Real {
     /// The capture, imported with its geometry; `None` (and a message) when the shared
     /// data folder does not have it.
     pub fn load(&self) -> Option<Capture> {
-        let Some(path) = nlos_core::data::shared_data_file(self.rel) else {
+        let Some(path) = nlos_testkit::data::shared_data_file(self.rel) else {
             eprintln!("{} not found (shared data folder)", self.rel);
             return None;
         };

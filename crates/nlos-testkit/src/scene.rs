@@ -1,5 +1,6 @@
-//! Helpers shared by the scene_* tests.
-#![allow(dead_code, clippy::unwrap_used)]
+//! Scene-file helpers of the scene tests (`crates/nlos-render/tests/scene_*.rs`): a
+//! minimal valid scene as JSON, edits by JSON pointer, and parsing that must fail.
+#![allow(clippy::unwrap_used)] // test support: a bad pointer is a bug in the test
 
 use std::path::{Path, PathBuf};
 

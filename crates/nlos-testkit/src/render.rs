@@ -1,6 +1,5 @@
-//! Fixtures shared by the render_* integration tests: a wall, Lambertian squares,
-//! scan points and a RenderJob builder.
-#![allow(dead_code)]
+//! Fixtures of the render tests (`crates/nlos-render/tests/render_*.rs`): a wall, Lambertian squares, scan points, a `RenderJob` builder, meshes from
+//! `$NLOS_MESHES`, and the error metrics of BENCHMARKS.md's tables.
 
 use glam::{DVec3, Vec3};
 use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};

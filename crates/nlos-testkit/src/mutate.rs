@@ -5,7 +5,7 @@
 //! random bytes, size fields overwritten with huge or zero values, deleted and duplicated
 //! ranges, and (for text) numbers replaced by extreme ones.
 
-use crate::rng;
+use nlos_core::rng;
 use rand::RngExt;
 
 /// Domain tag of the mutation streams.
