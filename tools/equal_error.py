@@ -249,7 +249,7 @@ def main(argv=None):
     r.add_argument("--out", required=True)
     r.add_argument("--nlos-settings", default="3e-2:256",
                    help="hierarchical SOLID_ANGLE:FOOTPRINT_BINS[:MAX_SOLID_ANGLE:MAX_FOOTPRINT_BINS] (the last two, "
-                        "for what is not clustered, default 1e-3:8 as the render_timing studies), comma-separated")
+                        "for what is not clustered, default 1e-3:8 as the nlos-render equal-error examples), comma-separated")
     r.add_argument("--mt-seeds", default="1,2,4", help="mitransient renders averaged per run, comma-separated")
     r.add_argument("--spp", type=int, default=16384, help="mitransient spp per render")
     r.add_argument("--repeat", type=int, default=1)

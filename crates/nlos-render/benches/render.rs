@@ -1,108 +1,22 @@
-//! Criterion benches of the Eq. S13 integrators on the bunny scene (69k triangles,
-//! scenes/bunny.json geometry) at a reduced 4 × 4 confocal grid, 2048 bins of 4 ps, and
-//! of raw shadow-ray throughput. Throughput is reported per shadow ray (rays/s) or per
-//! Monte Carlo path (paths/s). Fixed seeds. Run with
-//! `cargo bench -p nlos-render --bench render` (needs ../shared/meshes/stanford-bunny.obj
-//! or `NLOS_MESHES`; skips otherwise).
+//! Criterion benches of shadow rays and the Eq. S13 integrators on the bunny scene
+//! (`nlos_testkit::bunny`: scenes/bunny.json geometry, 69k triangles) at a reduced 4 × 4
+//! confocal grid, 2048 bins of 4 ps. Throughput is reported per shadow ray (rays/s),
+//! per Monte Carlo path (paths/s) or per triangle built into a BVH. Fixed seeds. Run
+//! with `cargo bench -p nlos-render --bench render` (needs
+//! ../shared/meshes/stanford-bunny.obj or `NLOS_MESHES`; skips otherwise). The whole
+//! captures of BENCHMARKS.md are `--bench bunny_grid`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use glam::{DVec3, Vec3};
-use nlos_core::{CaptureMode, PathTiming, ScanPoints, SensorModel, TimeAxis};
 use nlos_render::bvh::Occluders;
 use nlos_render::*;
-use std::path::PathBuf;
+use nlos_testkit::bunny;
+use obvhs::{cwbvh::builder::build_cwbvh_from_tris, ray::Ray, triangle::Triangle, BvhBuildParams};
 
-fn bunny() -> Option<Vec<[Vec3; 3]>> {
-    let dir = std::env::var_os("NLOS_MESHES")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/meshes")
-        });
-    let p = dir.join("stanford-bunny.obj");
-    let (models, _) = tobj::load_obj(
-        &p,
-        &tobj::LoadOptions {
-            triangulate: true,
-            single_index: true,
-            ..Default::default()
-        },
-    )
-    .ok()?;
-    let mut tris = Vec::new();
-    for m in &models {
-        let q = &m.mesh.positions;
-        let v = |i: u32| {
-            DVec3::new(
-                q[3 * i as usize] as f64,
-                q[3 * i as usize + 1] as f64,
-                q[3 * i as usize + 2] as f64,
-            )
-        };
-        for f in m.mesh.indices.chunks_exact(3) {
-            tris.push([v(f[0]), v(f[1]), v(f[2])]);
-        }
-    }
-    let (mut lo, mut hi) = (DVec3::splat(f64::MAX), DVec3::splat(f64::MIN));
-    for t in &tris {
-        for &v in t {
-            lo = lo.min(v);
-            hi = hi.max(v);
-        }
-    }
-    let s = 0.6 / (hi - lo).max_element();
-    let mid = (lo + hi) * 0.5;
-    Some(
-        tris.iter()
-            .map(|t| t.map(|v| ((v - mid) * s + DVec3::new(0.0, 0.0, 0.5)).as_vec3()))
-            .collect(),
-    )
-}
-
-fn job(tris: &[[Vec3; 3]], method: Method, grid: usize) -> RenderJob {
-    let mut g = Geometry::default();
-    g.push_mesh(
-        tris.iter().copied(),
-        Material::Lambertian { albedo: 1.0 },
-        Role::Hidden,
-    );
-    let pts = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.8, 0.8], [grid, grid]);
-    RenderJob {
-        geometry: g,
-        wall: Wall {
-            centre: DVec3::ZERO,
-            normal: DVec3::Z,
-            u_axis: DVec3::X,
-            size: [2.0, 2.0],
-            albedo: 0.8,
-        },
-        setup: CaptureSetup {
-            mode: CaptureMode::Confocal,
-            laser_origin: DVec3::new(1.5, 0.0, 0.5),
-            sensor_origin: DVec3::new(1.5, 0.0, 0.5),
-            lasers: pts.clone(),
-            sensors: pts,
-            time: TimeAxis::from_ps(2048, 4.0, 0.0, PathTiming::ExcludeDeviceLegs),
-        },
-        gamma: Gamma::FromGeometry {
-            photons_per_pulse: 1e14,
-            detector_area_m2: 5e-4,
-            spot_area_m2: 1e-5,
-        },
-        sensor: SensorModel::default(),
-        settings: RenderSettings {
-            method,
-            seed: 0,
-            threads: 0,
-            terms: Terms::default(),
-            direct: false,
-            sampling: Sampling::Independent,
-        },
-    }
-}
+/// Shadow rays per iteration of the ray benches.
+const N_RAYS: u64 = 200_000;
 
 fn benches(c: &mut Criterion) {
-    let Some(tris) = bunny() else {
-        eprintln!("SKIPPED: stanford-bunny.obj not found (set NLOS_MESHES)");
+    let Some(tris) = bunny::triangles() else {
         return;
     };
     let mut g = c.benchmark_group("bunny");
@@ -112,29 +26,14 @@ fn benches(c: &mut Criterion) {
     // bunny-only BVH (obvhs's raw throughput on this workload), through one BVH holding
     // the wall too (the renderer before the wall plane), through the renderer's structure
     // (wall behind its plane, out of the way), and the same traced wall → surface.
-    let wall = job(
-        &tris,
-        Method::MonteCarlo {
-            samples_per_point: 1,
-            max_bounces: 1,
-        },
-        1,
-    )
-    .wall;
+    let wall = bunny::wall();
     let mut with_wall = tris.clone();
     with_wall.extend(wall.triangles());
-    let n_rays = 200_000u64;
-    g.throughput(Throughput::Elements(n_rays));
+    g.throughput(Throughput::Elements(N_RAYS));
     let shadow = |occ: &Occluders, reversed: bool| {
         let mut vis = 0u32;
-        for i in 0..n_rays as usize {
-            let t = tris[(i * 7919) % tris.len()];
-            let p = (t[0].as_dvec3() + t[1].as_dvec3() + t[2].as_dvec3()) / 3.0;
-            let s = DVec3::new(
-                ((i % 64) as f64 / 63.0 - 0.5) * 0.8,
-                ((i / 64 % 64) as f64 / 63.0 - 0.5) * 0.8,
-                0.0,
-            );
+        for i in 0..N_RAYS as usize {
+            let (p, s) = bunny::segment(&tris, i);
             vis += u32::from(if reversed {
                 occ.visible(s, p)
             } else {
@@ -155,11 +54,13 @@ fn benches(c: &mut Criterion) {
         g.bench_function(name, |b| b.iter(|| shadow(occ, rev)));
     }
 
+    // BVH builds, throughput in triangles.
+    for (name, t) in [("bvh_build", &tris), ("bvh_build_with_wall", &with_wall)] {
+        g.throughput(Throughput::Elements(t.len() as u64));
+        g.bench_function(name, |b| b.iter(|| Occluders::build(t)));
+    }
+
     // Whole renders, 4 × 4 points; throughput in shadow rays (deterministic) or paths (MC).
-    let det = Method::Deterministic {
-        max_solid_angle_sr: 1e-3,
-        max_footprint_bins: 8.0,
-    };
     for (name, vis) in [
         (
             "deterministic_depth_map",
@@ -167,7 +68,7 @@ fn benches(c: &mut Criterion) {
         ),
         ("deterministic_shadow_rays", Visibility::ShadowRays),
     ] {
-        let j = job(&tris, det, 4);
+        let j = bunny::job(&tris, bunny::reference_method(), 4, 0.8);
         let opts = RenderOptions {
             visibility: vis,
             ..Default::default()
@@ -186,13 +87,14 @@ fn benches(c: &mut Criterion) {
         });
     }
     let spp = 4096;
-    let j = job(
+    let j = bunny::job(
         &tris,
         Method::MonteCarlo {
             samples_per_point: spp,
             max_bounces: 1,
         },
         4,
+        0.8,
     );
     g.throughput(Throughput::Elements(spp * 16));
     for (name, sampling) in [
@@ -215,5 +117,66 @@ fn benches(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(render_benches, benches);
+/// obvhs's CWBVH alone (no wall plane, no renderer) under its three build presets: the
+/// same shadow rays as `bunny/shadow_rays`, single-threaded. The tree's size and the
+/// triangle tests per ray are printed once per preset.
+fn obvhs_presets(c: &mut Criterion) {
+    let Some(tris) = bunny::triangles() else {
+        return;
+    };
+    let input: Vec<Triangle> = tris
+        .iter()
+        .map(|t| Triangle {
+            v0: t[0].into(),
+            v1: t[1].into(),
+            v2: t[2].into(),
+        })
+        .collect();
+    let mut g = c.benchmark_group("obvhs");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(N_RAYS));
+    for (name, params) in [
+        ("fast_build", BvhBuildParams::fast_build()),
+        ("medium_build", BvhBuildParams::medium_build()),
+        ("very_slow_build", BvhBuildParams::very_slow_build()),
+    ] {
+        let bvh = build_cwbvh_from_tris(&input, params, &mut std::time::Duration::default());
+        let ordered: Vec<Triangle> = bvh
+            .primitive_indices
+            .iter()
+            .map(|&i| input[i as usize])
+            .collect();
+        let trace = |calls: &mut u64| {
+            let mut vis = 0u32;
+            for i in 0..N_RAYS as usize {
+                let (p, s) = bunny::segment(&tris, i);
+                let d = s - p;
+                let len = d.length();
+                let ray = Ray::new(
+                    p.as_vec3a(),
+                    (d / len).as_vec3a(),
+                    1e-4,
+                    (len - 1e-4) as f32,
+                );
+                vis += u32::from(bvh.ray_traverse_miss(ray, |r, id| {
+                    *calls += 1;
+                    ordered[id].intersect(r)
+                }));
+            }
+            vis
+        };
+        let mut calls = 0;
+        let vis = trace(&mut calls);
+        eprintln!(
+            "obvhs {name}: {} nodes, {} primitives, {:.1} triangle tests per ray, {vis} of {N_RAYS} visible",
+            bvh.nodes.len(),
+            bvh.primitive_indices.len(),
+            calls as f64 / N_RAYS as f64
+        );
+        g.bench_function(name, |b| b.iter(|| trace(&mut 0)));
+    }
+    g.finish();
+}
+
+criterion_group!(render_benches, benches, obvhs_presets);
 criterion_main!(render_benches);

@@ -9,6 +9,9 @@
 //! * `render` (feature `render`): the render tests' fixtures (a wall, Lambertian squares,
 //!   a `RenderJob` builder, meshes from `$NLOS_MESHES`, error metrics).
 //! * `scene` (feature `render`): building and breaking JSON scene files.
+//! * `bunny` (feature `render`): the supplement's bunny scene of the benches and studies.
+//! * [`study`]: CPU seconds and environment-variable knobs of the timing and accuracy
+//!   studies.
 //!
 //! ```
 //! let valid = b"{\"time\": {\"bins\": 256}}";
@@ -16,9 +19,12 @@
 //! assert_eq!(damaged, nlos_testkit::mutate::mutate(valid, 1, 7));
 //! ```
 
+#[cfg(feature = "render")]
+pub mod bunny;
 pub mod data;
 pub mod mutate;
 #[cfg(feature = "render")]
 pub mod render;
 #[cfg(feature = "render")]
 pub mod scene;
+pub mod study;

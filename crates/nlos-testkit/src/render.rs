@@ -1,4 +1,5 @@
-//! Fixtures of the render tests (`crates/nlos-render/tests/render_*.rs`): a wall, Lambertian squares, scan points, a `RenderJob` builder, meshes from
+//! Fixtures of the render tests (`crates/nlos-render/tests/render_*.rs`) and the
+//! studies: a wall, Lambertian squares, scan points, a `RenderJob` builder, meshes from
 //! `$NLOS_MESHES`, and the error metrics of BENCHMARKS.md's tables.
 
 use glam::{DVec3, Vec3};
