@@ -137,7 +137,7 @@ pub fn delay_uncertainty(
             }
         }
     }
-    let inv = invert3(ata)?;
+    let inv = nlos_core::numerics::invert3(ata)?;
     let c = &cal.wall.covariance;
     let t0_var = (cal.time_zero_sigma_m / M_PER_PS).powi(2);
     // Coefficient covariance: (P J) C (P J)ᵀ, plus time zero's own variance on t₀.
@@ -163,26 +163,6 @@ pub fn delay_uncertainty(
         d_y_ps: quad(&pj[2]).max(0.0).sqrt(),
         rms_ps: rms,
     })
-}
-
-/// Inverse of a 3×3 matrix by its adjugate. Kept beside `optim::invert` because that
-/// Gauss–Jordan inverse differs from this one in the last bits (285 of 495 entries on
-/// grids and random scans), and `delay_uncertainty` keeps the bits it had in the CLI.
-fn invert3(m: [[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
-    let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
-    if det.abs() <= 1e-300 || !det.is_finite() {
-        return None;
-    }
-    // Adjugate: inv[i][j] is the cofactor of m[j][i] over det.
-    let inv = std::array::from_fn(|i| {
-        std::array::from_fn(|j| {
-            let (a, b, c, d) = ((j + 1) % 3, (j + 2) % 3, (i + 1) % 3, (i + 2) % 3);
-            (m[a][c] * m[b][d] - m[a][d] * m[b][c]) / det
-        })
-    });
-    Some(inv)
 }
 
 #[cfg(test)]
@@ -347,19 +327,5 @@ mod tests {
             assert!(why.contains("Γ map"), "{why}");
             assert_eq!(same.data, cap.data);
         }
-    }
-
-    #[test]
-    fn invert3_inverts() {
-        let m = [[4.0, 1.0, -2.0], [0.5, 3.0, 1.0], [-1.0, 2.0, 5.0]];
-        let inv = invert3(m).expect("regular");
-        for (i, row) in m.iter().enumerate() {
-            for j in 0..3 {
-                let v: f64 = row.iter().zip(&inv).map(|(a, r)| a * r[j]).sum();
-                let want = if i == j { 1.0 } else { 0.0 };
-                assert!((v - want).abs() < 1e-12, "({i}, {j}): {v}");
-            }
-        }
-        assert!(invert3([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]]).is_none());
     }
 }

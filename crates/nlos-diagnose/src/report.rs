@@ -2,8 +2,8 @@
 //! `diagnosis.txt`, and, with a calibration, whether each fitted delay lies within what
 //! the calibration's own uncertainty allows.
 
-use crate::{Diagnosis, Effect, FitSummary, Location, Problem};
-use nlos_core::{Capture, M_PER_PS};
+use crate::{Diagnosis, Effect, FitSummary, Location};
+use nlos_core::M_PER_PS;
 use std::fmt::Write as _;
 
 /// One line of fitted parameters of `e`: `name = value ± σ unit, ...`.
@@ -105,23 +105,44 @@ pub fn text_report(d: &Diagnosis, simulation: &str, measured: &str) -> String {
     s
 }
 
+/// A calibration's uncertainty as the report needs it (the CLI fills it from
+/// nlos-calib's `Calibration` and `apply::delay_uncertainty`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationUncertainty {
+    pub normal_sigma_deg: f64,
+    pub offset_sigma_m: f64,
+    pub time_zero_sigma_m: f64,
+    /// χ²/dof of the wall-pose fit.
+    pub pose_chi2_per_dof: f64,
+    /// The 1σ delays the pose and time-zero uncertainty allow in the diagnoser's delay
+    /// parameters; `None` when the measured time axis excludes the device legs.
+    pub delays: Option<DelaySigma>,
+}
+
+/// 1σ delays (ps) in the diagnoser's parameters: time zero, the per-point gradient
+/// d_x, d_y, and the RMS over the scan of each transient's delay σ.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct DelaySigma {
+    pub time_zero_ps: f64,
+    pub d_x_ps: f64,
+    pub d_y_ps: f64,
+    pub rms_ps: f64,
+}
+
 /// What the calibration's own uncertainty allows (wall-pose covariance, time zero), and
 /// whether each fitted delay effect lies within it: text lines and JSON.
 pub fn calibration_report(
-    cal: &nlos_calib::Calibration,
-    measured: &Capture,
-    p: &Problem,
+    cal: &CalibrationUncertainty,
     d: &Diagnosis,
 ) -> (String, serde_json::Value) {
-    let w = &cal.wall;
     let mut s = format!(
         "calibration: wall normal σ {:.4}° per axis, offset σ {:.3} mm, time zero σ {:.2} ps (pose χ²/dof {:.2})\n",
-        w.normal_sigma_deg,
-        w.offset_sigma_m * 1e3,
+        cal.normal_sigma_deg,
+        cal.offset_sigma_m * 1e3,
         cal.time_zero_sigma_m / M_PER_PS,
-        w.chi2_per_dof
+        cal.pose_chi2_per_dof
     );
-    let Some(u) = nlos_calib::apply::delay_uncertainty(cal, measured, &p.xy) else {
+    let Some(u) = cal.delays else {
         s.push_str(
             "    (the measured time axis excludes the device legs: a pose error moves scan points, not arrival times)\n",
         );

@@ -4,7 +4,7 @@
 //! seeded streams ([`draw`]), and the ground truth seen from the wall ([`ground_truth`]);
 //! docs/scale.md, "Datasets".
 
-use crate::{Material, RenderJob, Role};
+use crate::{RenderJob, Role};
 use nlos_core::{rng, Capture, CaptureMode, DVec3, PathTiming, TimeAxis};
 use rand::RngExt;
 use serde::Deserialize;
@@ -233,10 +233,7 @@ pub fn ground_truth(job: &RenderJob) -> Result<Vec<(&'static str, Capture)>, Dat
             if nrm.dot(ns) > 0.0 {
                 nrm = -nrm; // facing the wall
             }
-            let albedo = match g.materials[g.material[hidden[t]] as usize] {
-                Material::Lambertian { albedo } => albedo,
-                Material::Phong { kd, .. } | Material::Retroreflective { kd, .. } => kd,
-            };
+            let albedo = g.materials[g.material[hidden[t]] as usize].diffuse_albedo();
             for (m, v) in maps.iter_mut().zip([d, nrm.x, nrm.y, nrm.z, albedo, 1.0]) {
                 m[k] = v as f32;
             }

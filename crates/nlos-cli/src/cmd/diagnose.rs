@@ -312,9 +312,23 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     bar.finish();
     let mut text =
         nlos_diagnose::report::text_report(&d, &sim_name, &args.measured.display().to_string());
-    let cal_report = cal
-        .as_ref()
-        .map(|c| nlos_diagnose::report::calibration_report(c, &measured, &p, &d));
+    let cal_report = cal.as_ref().map(|c| {
+        let u = nlos_diagnose::report::CalibrationUncertainty {
+            normal_sigma_deg: c.wall.normal_sigma_deg,
+            offset_sigma_m: c.wall.offset_sigma_m,
+            time_zero_sigma_m: c.time_zero_sigma_m,
+            pose_chi2_per_dof: c.wall.chi2_per_dof,
+            delays: nlos_calib::apply::delay_uncertainty(c, &measured, &p.xy).map(|u| {
+                nlos_diagnose::report::DelaySigma {
+                    time_zero_ps: u.time_zero_ps,
+                    d_x_ps: u.d_x_ps,
+                    d_y_ps: u.d_y_ps,
+                    rms_ps: u.rms_ps,
+                }
+            }),
+        };
+        nlos_diagnose::report::calibration_report(&u, &d)
+    });
     if let Some((t, _)) = &cal_report {
         text.push_str(t);
     }
