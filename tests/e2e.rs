@@ -1,6 +1,8 @@
 //! End-to-end runs of the `nlos` binary on small scenes, with their outputs read back,
 //! and the bad-input corpus in tests/bad/.
 
+#![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

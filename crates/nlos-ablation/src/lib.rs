@@ -25,6 +25,7 @@
 //! println!("{} cells, {} skipped", done.total, done.skipped);
 //! std::fs::write("out/sweep/metrics.csv", &done.metrics_csv).unwrap();
 //! ```
+#![allow(clippy::result_large_err)] // error values are built once, on the cold path
 
 mod error;
 
@@ -160,16 +161,17 @@ impl SweepSpec {
     fn validate(&self) -> Result<(), String> {
         match (&self.scene, &self.capture) {
             (Some(_), Some(_)) => {
-                return Err(format!("fields `scene` and `capture`: give one, not both"))
+                return Err("fields `scene` and `capture`: give one, not both".to_string())
             }
-            (None, None) => return Err(format!("field `scene` or `capture`: one is required")),
+            (None, None) => return Err("field `scene` or `capture`: one is required".to_string()),
             _ => {}
         }
         if self.calibration.is_some() && self.capture.is_none() {
-            return Err(format!(
+            return Err(
                 "field `calibration`: only with `capture` (a scene's wall is known exactly; \
                  give the calibration to `nlos render --calibration` instead)"
-            ));
+                    .to_string(),
+            );
         }
         let up = DVec3::from_array(self.up);
         if !up.is_finite() || up.length() < 1e-9 {
@@ -179,15 +181,15 @@ impl SweepSpec {
             ));
         }
         if self.directions.is_empty() {
-            return Err(format!(
-                "field `directions`: expected at least one of \"cw\", \"ccw\", \"fwd\""
-            ));
+            return Err(
+                "field `directions`: expected at least one of \"cw\", \"ccw\", \"fwd\"".to_string(),
+            );
         }
         if (1..self.directions.len()).any(|i| self.directions[..i].contains(&self.directions[i])) {
-            return Err(format!("field `directions`: each direction at most once"));
+            return Err("field `directions`: each direction at most once".to_string());
         }
         if self.angles_deg.is_empty() {
-            return Err(format!("field `angles_deg`: expected at least one angle"));
+            return Err("field `angles_deg`: expected at least one angle".to_string());
         }
         for (i, &a) in self.angles_deg.iter().enumerate() {
             if !(a.is_finite() && (0.0..=45.0).contains(&a)) {
@@ -206,9 +208,10 @@ impl SweepSpec {
                 ));
             }
             if self.capture.is_some() && n.contains(&true) {
-                return Err(format!(
+                return Err(
                     "field `noise`: a measured capture already holds its noise; use [false]"
-                ));
+                        .to_string(),
+                );
             }
         }
         if self.angles_deg.iter().any(|&a| a != 0.0)

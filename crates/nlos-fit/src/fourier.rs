@@ -1,6 +1,6 @@
 //! The confocal Fourier-domain methods: LCT (O'Toole, Lindell, Wetzstein, Nature 2018)
 //! and f-k migration (Lindell, Wetzstein, O'Toole, SIGGRAPH 2019), on a
-//! [`ConfocalCube`](crate::frame::ConfocalCube). Both return the native volume
+//! [`ConfocalCube`]. Both return the native volume
 //! `[ix][iy][t]` (n × n × m) whose depth sample `t` covers `[t, t+1)·bin_m/2`.
 
 use crate::fft3::fft3_region;

@@ -8,7 +8,7 @@
 //! 1. The virtual wave v(t) = e^{iΩt}·e^{−t²/2σ²}, Ω = 2π/λ_v, σ = cycles·λ_v/6 (its ±3σ
 //!    envelope holds `cycles` periods: y-tal's convention), is convolved along time with
 //!    every transient in the frequency domain, where only the band ω_m ∈ Ω ± 3/σ of the
-//!    DFT is kept: P_k(ω_m) = V(ω_m)/T · Ĥ_k(ω_m), Ĥ_k(ω) = Σ_j H_k[j] e^{−iω τ_kj}, with
+//!    DFT is kept: P_k(ω_m) = V(ω_m)/T · Ĥ_k(ω_m), Ĥ_k(ω) = Σ_j H_k\[j\] e^{−iω τ_kj}, with
 //!    τ_kj the wall-to-wall path of bin j (device legs removed by the phase), T the DFT
 //!    period and V(ω) = √(2π)σ e^{−σ²(ω−Ω)²/2} (so Σ_m P_k(ω_m) e^{iω_m τ} = (H_k ∗ v)(τ)).
 //! 2. Each frequency's wall field is propagated to every depth plane by the

@@ -17,8 +17,8 @@ use std::sync::{Mutex, MutexGuard};
 pub struct Args {
     /// Scene file (JSON; see docs/scene-format.md).
     scene: PathBuf,
-    /// Report folder: validate.json, and per row <row>_residual_map.png and
-    /// <row>_residual_xt.png.
+    /// Report folder: validate.json, and per row `ROW_residual_map.png` and
+    /// `ROW_residual_xt.png`.
     #[arg(short, long)]
     output: Option<PathBuf>,
     /// Subsample a grid scan to N × N points (evenly spaced) for speed.

@@ -46,7 +46,7 @@ pub fn gaussian_kernel(sigma: f64, max_half: usize) -> (i64, Vec<f64>) {
     (-half, w)
 }
 
-/// out[t] = Σ_i w[i] · x[t − (lo + i)]: convolution with a delay kernel in f64, truncated
+/// `out[t] = Σ_i w[i] · x[t − (lo + i)]`: convolution with a delay kernel in f64, truncated
 /// to the window (energy delayed past the last bin is lost, as in a real histogram).
 pub fn convolve_delay(x: &[f64], lo: i64, w: &[f64]) -> Vec<f64> {
     convolve(x, lo, w)
