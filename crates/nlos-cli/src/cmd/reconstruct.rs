@@ -24,6 +24,9 @@ pub enum MethodArg {
     Lct,
     /// f-k (Stolt) migration (confocal square grids).
     Fk,
+    /// Phasor fields (Liu et al. 2019; the fast Rayleigh–Sommerfeld form of Liu et al.
+    /// 2020 on regular grids, the exact phasor backprojection otherwise).
+    Pf,
 }
 
 #[derive(clap::Args)]
@@ -63,6 +66,14 @@ pub struct Args {
     /// calibrated wall, and Poisson-TV folds in the fitted jitter and background.
     #[arg(long)]
     calibration: Option<PathBuf>,
+    /// Phasor fields: the virtual wavelength, metres of optical path (default 4 × the
+    /// scan spacing; at least 2 ×).
+    #[arg(long, value_name = "M")]
+    wavelength: Option<f64>,
+    /// Phasor fields: cycles of the virtual wave (its Gaussian envelope σ = cycles·λ/6;
+    /// default 4).
+    #[arg(long)]
+    cycles: Option<f64>,
 }
 
 fn peak_memory_mb() -> Option<f64> {
@@ -80,7 +91,11 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         MethodArg::Bp => Method::Bp,
         MethodArg::Lct => Method::Lct,
         MethodArg::Fk => Method::Fk,
+        MethodArg::Pf => Method::Pf,
     };
+    if !matches!(method, Method::Pf) && (args.wavelength.is_some() || args.cycles.is_some()) {
+        anyhow::bail!("--wavelength and --cycles apply to --method pf");
+    }
     check_lengths(&[
         ("--resolution", args.resolution.as_ref().map(Vec::len), 3),
         ("--volume", args.volume.as_ref().map(Vec::len), 6),
@@ -111,6 +126,12 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     }
     if let Some(b) = args.bias {
         p.bias = b;
+    }
+    if let Some(w) = args.wavelength {
+        p.phasor.wavelength_m = Some(w);
+    }
+    if let Some(c) = args.cycles {
+        p.phasor.cycles = c;
     }
 
     let t_load = Instant::now();
