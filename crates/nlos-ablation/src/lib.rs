@@ -691,30 +691,6 @@ fn load_calibration(path: &Path) -> Result<Calibration, AblationError> {
     })
 }
 
-/// Writes `text` atomically to `path` (temporary file in the same folder, then rename).
-fn write_text_atomic(path: &Path, text: &str) -> Result<(), AblationError> {
-    use std::io::Write;
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let cannot = |e: Box<dyn std::error::Error + Send + Sync>| AblationError::Write {
-        path: path.to_path_buf(),
-        source: e,
-    };
-    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| cannot(Box::new(e)))?;
-    tmp.write_all(text.as_bytes())?;
-    // NamedTempFile is created 0600; a cell is for everyone who can read the folder.
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        tmp.as_file()
-            .set_permissions(std::fs::Permissions::from_mode(0o644))?;
-    }
-    tmp.persist(path).map_err(|e| cannot(Box::new(e)))?;
-    Ok(())
-}
-
 /// Runs the sweep of `spec` (read from `spec_path`, which its paths are relative to) into
 /// `out/cells/` on `threads` worker threads (0 = all cores), skipping the cells already
 /// there, and returns the final outputs. `progress(phase, done, total)` counts the
@@ -757,7 +733,7 @@ pub fn run(
             });
         }
     } else {
-        write_text_atomic(&spec_file, &spec_json)?;
+        nlos_io::write_text_atomic(&spec_file, &spec_json)?;
     }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -818,7 +794,7 @@ fn sweep(
     } else {
         let (res, vol) = run_cell(reference_cell, &src, spec, &spec.reconstruction, None)?;
         write_volume(&ref_vol_path, &volume_file(&vol, spec.method))?;
-        write_text_atomic(&cell_path(&reference_cell), &serde_json::to_string(&res)?)?;
+        nlos_io::write_text_atomic(&cell_path(&reference_cell), &serde_json::to_string(&res)?)?;
         // (Without a noise-free case the reference is not itself a cell of the sweep.)
         if noise_cases.contains(&false) {
             cb(done.fetch_add(1, Ordering::SeqCst) + 1, total);
@@ -836,7 +812,7 @@ fn sweep(
     todo.par_iter()
         .try_for_each(|&c| -> Result<(), AblationError> {
             let (res, _) = run_cell(c, &src, spec, &params, Some(&reference))?;
-            write_text_atomic(&cell_path(&c), &serde_json::to_string(&res)?)?;
+            nlos_io::write_text_atomic(&cell_path(&c), &serde_json::to_string(&res)?)?;
             cb(done.fetch_add(1, Ordering::SeqCst) + 1, total);
             Ok(())
         })?;

@@ -57,24 +57,7 @@ impl Staging {
 
 /// Writes `text` atomically to `path` (temporary file in the same folder, then rename).
 pub fn write_text_atomic(path: &Path, text: &str) -> Result<()> {
-    use std::io::Write;
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let mut tmp = tempfile::NamedTempFile::new_in(dir)
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    tmp.write_all(text.as_bytes())?;
-    // NamedTempFile is created 0600; a report is for everyone who can read the folder.
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        tmp.as_file()
-            .set_permissions(std::fs::Permissions::from_mode(0o644))?;
-    }
-    tmp.persist(path)
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
+    Ok(nlos_io::write_text_atomic(path, text)?)
 }
 
 /// An HDF5 output path split into (folder, stem, extension), refusing other extensions.

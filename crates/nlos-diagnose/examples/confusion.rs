@@ -1,4 +1,4 @@
-//! The many-seed study of docs/diagnosis.md: every effect of the catalogue concealed
+//! The many-seed study of docs/studies/diagnosis-concealed.md: every effect of the catalogue concealed
 //! with random parameters in the test scene (tests/common), pairs of effects, a pure
 //! wall tilt diagnosed with and without the geometry effects, and same-model data;
 //! prints Markdown tables.

@@ -1,4 +1,4 @@
-//! Real data for docs/diagnosis.md: the Onsite system's 16 measured instrument responses
+//! Real data for docs/studies/diagnosis-real-data.md: the Onsite system's 16 measured instrument responses
 //! (../shared/data/onsite/jitter_histograms.mat) diagnosed against the authors' own
 //! S19–S21 fit (jitter_fit_reference.mat), each histogram on its own, in the window of
 //! the authors' reference histogram (bins 4275..5299 of 4 ps). Prints a Markdown table.

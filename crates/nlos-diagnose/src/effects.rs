@@ -279,7 +279,7 @@ impl Effect {
     /// and the wall pose's grid is scored with the model's effects at their values. The
     /// wall offset and a time-zero shift move every path by nearly the same amount, so a
     /// start scored against the bare nominal counts the shift the model already has a
-    /// second time (docs/diagnosis.md, "wall_pose + time_zero").
+    /// second time (docs/studies/diagnosis-concealed.md, "wall_pose + time_zero").
     pub fn starts_after(self, p: &Problem, effects: &[Effect], theta: &[f64]) -> Vec<Vec<f64>> {
         let ctx = || {
             let k = Effect::Scale.params().len();

@@ -1,7 +1,7 @@
 //! Concealed effects on a rendered scene: the generator puts effects of the catalogue
 //! with random parameters on the rendered expectation (τ∗j of Eq. S18) and draws
 //! Poisson counts; the diagnoser sees only the counts and the nominal expectation.
-//! The many-seed study behind docs/diagnosis.md is `examples/confusion.rs`.
+//! The many-seed study behind docs/studies/diagnosis-concealed.md is `examples/confusion.rs`.
 
 mod common;
 

@@ -1,5 +1,5 @@
 //! A small version of the real-data diagnosis against a rendered scene
-//! (docs/diagnosis.md, "The Onsite checkerboard against a rendered scene" and "S-U
+//! (docs/studies/diagnosis-real-data.md, "The Onsite checkerboard against a rendered scene" and "S-U
 //! against a rendered scene"): the hidden surface read off our LCT reconstruction
 //! (`recon_scene`: the checkerboard's plane, the S-U letters' height field), the scene
 //! written with the capture's scan points, device origins and time axis, rendered by

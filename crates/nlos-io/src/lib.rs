@@ -57,7 +57,7 @@ use std::path::Path;
 /// Writes a file atomically: `fill` writes into a temporary file in the destination's
 /// folder, which is then renamed over `path`. On any error the temporary file is removed
 /// and `path` is untouched.
-pub(crate) fn write_atomic(
+pub fn write_atomic(
     path: &Path,
     fill: impl FnOnce(&mut BufWriter<&mut std::fs::File>) -> std::io::Result<()>,
 ) -> Result<(), IoError> {
@@ -84,4 +84,9 @@ pub(crate) fn write_atomic(
     }
     tmp.persist(path).map_err(|e| IoError::io(path, e.error))?;
     Ok(())
+}
+
+/// [`write_atomic`] of a text (a report, a run record, a cell of a sweep).
+pub fn write_text_atomic(path: &Path, text: &str) -> Result<(), IoError> {
+    write_atomic(path, |w| w.write_all(text.as_bytes()))
 }

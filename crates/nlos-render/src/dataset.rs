@@ -4,21 +4,12 @@
 //! seeded streams ([`draw`]), and the ground truth seen from the wall ([`ground_truth`]);
 //! docs/scale.md, "Datasets".
 
+use crate::RenderError;
 use crate::{RenderJob, Role};
 use nlos_core::{rng, Capture, CaptureMode, DVec3, PathTiming, TimeAxis};
 use rand::RngExt;
 use serde::Deserialize;
 use std::path::PathBuf;
-
-/// A dataset spec that cannot be used, or ground truth that cannot be laid out.
-#[derive(Debug, thiserror::Error)]
-pub enum DatasetError {
-    /// A field of the spec file `file` is out of range.
-    #[error("{file}: {detail}")]
-    Spec { file: String, detail: String },
-    #[error(transparent)]
-    Core(#[from] nlos_core::CoreError),
-}
 
 /// A `[min, max]` range sampled uniformly.
 pub type Range2 = [f64; 2];
@@ -162,8 +153,8 @@ fn draw_object(spec: &DatasetSpec, meshes: &[PathBuf], id: u64, j: usize) -> ser
 
 impl DatasetSpec {
     /// Checks every range and count; errors name the spec `file` and the field.
-    pub fn validate(&self, file: &str) -> Result<(), DatasetError> {
-        let bad = |detail: String| DatasetError::Spec {
+    pub fn validate(&self, file: &str) -> Result<(), RenderError> {
+        let bad = |detail: String| RenderError::DatasetSpec {
             file: file.to_string(),
             detail,
         };
@@ -215,7 +206,7 @@ pub const GROUND_TRUTH: [&str; 6] = [
 /// wall normal (the first hit; 0 and mask 0 where nothing is hit), each as a one-bin
 /// capture on the sensor points (drawn like the capture's previews), named as in
 /// [`GROUND_TRUTH`].
-pub fn ground_truth(job: &RenderJob) -> Result<Vec<(&'static str, Capture)>, DatasetError> {
+pub fn ground_truth(job: &RenderJob) -> Result<Vec<(&'static str, Capture)>, RenderError> {
     let g = &job.geometry;
     let hidden: Vec<usize> = (0..g.triangles.len())
         .filter(|&i| g.role[i] == Role::Hidden)

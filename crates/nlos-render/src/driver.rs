@@ -127,17 +127,12 @@ pub enum Finished {
     Stopped { blocks: usize },
 }
 
-/// What can stop [`Driver::run`]: the render, the budget, or the sink's own error.
+/// What can stop [`Driver::run`]: the render (the memory budget included) or the
+/// caller's sink, whose error type is its own.
 #[derive(Debug, thiserror::Error)]
 pub enum DriveError<E: std::error::Error + 'static> {
     #[error(transparent)]
     Render(RenderError),
-    /// Not even one transient fits the memory budget.
-    #[error("memory budget of {memory_limit} bytes is below one transient's working set ({per_transient} bytes)")]
-    Budget {
-        memory_limit: u64,
-        per_transient: u64,
-    },
     #[error(transparent)]
     Sink(E),
 }
@@ -185,10 +180,10 @@ impl<'a> Driver<'a> {
         let per_transient = 2 * f32_row + 3 * 8 * self.job.setup.time.bins as u64;
         let fit = (opts.memory_limit / per_transient.max(1)) as usize;
         if fit == 0 {
-            return Err(DriveError::Budget {
+            return Err(DriveError::Render(RenderError::Budget {
                 memory_limit: opts.memory_limit,
                 per_transient,
-            });
+            }));
         }
         let threads = if self.job.settings.threads == 0 {
             std::thread::available_parallelism().map_or(1, |t| t.get())

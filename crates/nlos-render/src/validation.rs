@@ -11,31 +11,6 @@ use nlos_core::{Capture, CaptureMode, ScanPoints};
 use std::fmt::Write as _;
 use std::time::Instant;
 
-/// Why a validation could not be run.
-#[derive(Debug, thiserror::Error)]
-pub enum ValidationError {
-    /// A grid of zero points was asked for.
-    #[error("--grid must be at least 1")]
-    Grid,
-    #[error(transparent)]
-    Core(#[from] nlos_core::CoreError),
-    /// Rendering one row (or the reference, `full`) failed.
-    #[error("rendering {label}")]
-    Render {
-        label: String,
-        #[source]
-        source: RenderError,
-    },
-    /// The job of a simplified model could not be built.
-    #[error(transparent)]
-    Job(RenderError),
-    #[error("the full model renders no signal on this scene: nothing to compare against")]
-    NoSignal,
-    /// A row could not be compared with the full model.
-    #[error("{name}: {detail}")]
-    Compare { name: String, detail: String },
-}
-
 /// What to validate.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ValidateOptions {
@@ -134,11 +109,11 @@ pub fn pick(len: usize, n: usize) -> Vec<usize> {
 }
 
 /// The job with its scan subsampled to `n × n` (grid) or about n² points (lists).
-pub fn subsample(job: &mut RenderJob, n: usize) -> Result<(), ValidationError> {
+pub fn subsample(job: &mut RenderJob, n: usize) -> Result<(), RenderError> {
     if n == 0 {
-        return Err(ValidationError::Grid);
+        return Err(RenderError::ValidationGrid);
     }
-    let sub = |sp: &ScanPoints| -> Result<(ScanPoints, Vec<usize>), ValidationError> {
+    let sub = |sp: &ScanPoints| -> Result<(ScanPoints, Vec<usize>), RenderError> {
         let idx: Vec<usize> = match sp.grid {
             Some([nx, ny]) => {
                 let (ix, iy) = (pick(nx, n.min(nx)), pick(ny, n.min(ny)));
@@ -300,18 +275,18 @@ pub fn validate(
     job: &RenderJob,
     opts: &ValidateOptions,
     observe: &(dyn Fn(Stage) + Sync),
-) -> Result<Validation, ValidationError> {
+) -> Result<Validation, RenderError> {
     let want = |name: &str| opts.wants(name);
     let mc = matches!(job.settings.method, Method::MonteCarlo { .. });
     let confocal = job.setup.mode == CaptureMode::Confocal;
     let mut notes: Vec<String> = Vec::new();
-    let render = |j: &RenderJob, label: &str| -> Result<(Capture, f64), ValidationError> {
+    let render = |j: &RenderJob, label: &str| -> Result<(Capture, f64), RenderError> {
         let t0 = Instant::now();
         observe(Stage::Rendering(label));
         let out = crate::render(j, &|d, t| observe(Stage::Progress(d, t))).map_err(|e| {
-            ValidationError::Render {
+            RenderError::ValidationRow {
                 label: label.to_string(),
-                source: e,
+                source: Box::new(e),
             }
         })?;
         observe(Stage::Rendered(label));
@@ -325,30 +300,27 @@ pub fn validate(
         seconds: full_s,
     });
     if full.total() <= 0.0 {
-        return Err(ValidationError::NoSignal);
+        return Err(RenderError::NoSignal);
     }
     let mut rows: Vec<Row> = Vec::new();
-    let mut push = |name: String,
-                    kind: &'static str,
-                    cap: Capture,
-                    seconds: f64|
-     -> Result<(), ValidationError> {
-        let cmp = compare(&cap, &full, CountsSide::None).map_err(|e| ValidationError::Compare {
-            name: name.clone(),
-            detail: e.to_string(),
-        })?;
-        let at = locate(&cap, &full, &cmp, opts.worst);
-        rows.push(Row {
-            name,
-            kind,
-            seconds,
-            overall: cmp.overall,
-            at,
-            comparison: cmp,
-            capture: cap,
-        });
-        Ok(())
-    };
+    let mut push =
+        |name: String, kind: &'static str, cap: Capture, seconds: f64| -> Result<(), RenderError> {
+            let cmp = compare(&cap, &full, CountsSide::None).map_err(|e| RenderError::Compare {
+                name: name.clone(),
+                detail: e.to_string(),
+            })?;
+            let at = locate(&cap, &full, &cmp, opts.worst);
+            rows.push(Row {
+                name,
+                kind,
+                seconds,
+                overall: cmp.overall,
+                at,
+                comparison: cmp,
+                capture: cap,
+            });
+            Ok(())
+        };
 
     // Simplified models.
     if confocal {
@@ -367,14 +339,14 @@ pub fn validate(
                     bin_rule: rule,
                 },
             )
-            .map_err(|e| ValidationError::Render {
+            .map_err(|e| RenderError::ValidationRow {
                 label: name.to_string(),
-                source: e,
+                source: Box::new(e),
             })?;
             push(name.into(), "simplified", cap, t0.elapsed().as_secs_f64())?;
         }
         if want("s22") {
-            let j = simplified::linear_confocal_job(job).map_err(ValidationError::Job)?;
+            let j = simplified::linear_confocal_job(job)?;
             let (cap, s) = render(&j, "S22")?;
             push("s22".into(), "simplified", cap, s)?;
         }

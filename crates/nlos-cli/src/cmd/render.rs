@@ -9,6 +9,7 @@ use nlos_core::rows::shard_range;
 use nlos_io::h5stream::HLayout;
 use nlos_io::rows::{OutputSpec, RowsFile, RowsHeader, RowsWriter};
 use nlos_render::driver::{BlockOptions, DriveError, Driver, Finished, EXTRA_PER_TRANSIENT};
+use nlos_render::RenderError;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -237,15 +238,15 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
     let finished = driver
         .run(range.clone(), &todo, &req.blocks, &mut writer, &bar.callback())
         .map_err(|e| match e {
+            DriveError::Render(RenderError::Budget {
+                memory_limit,
+                per_transient,
+            }) => anyhow::anyhow!(
+                "--memory-limit {memory_limit} bytes is below one transient's working set ({per_transient} bytes)"
+            ),
             DriveError::Render(e) => {
                 anyhow::Error::new(e).context(format!("rendering {}", scene.display()))
             }
-            DriveError::Budget {
-                memory_limit,
-                per_transient,
-            } => anyhow::anyhow!(
-                "--memory-limit {memory_limit} bytes is below one transient's working set ({per_transient} bytes)"
-            ),
             DriveError::Sink(e) => e.into(),
         })?;
     if let Finished::Stopped { blocks } = finished {
