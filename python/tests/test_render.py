@@ -68,20 +68,20 @@ def test_an_exception_in_the_callback_is_raised_after_the_work(tiny_scene):
 
 
 def test_the_gil_is_released_while_rendering(tiny_scene):
-    tiny_scene["capture"]["scan"]["n"] = [16, 16]
+    tiny_scene["capture"]["scan"]["n"] = [8, 8]
     tiny_scene["render"]["threads"] = 1
-    t0 = time.perf_counter()
-    nlos.render(tiny_scene)
-    alone = time.perf_counter() - t0
     ticks = 0
     th = threading.Thread(target=nlos.render, args=(tiny_scene,))
+    t0 = time.perf_counter()
     th.start()
     while th.is_alive():
         ticks += 1
-        time.sleep(0.001)
+        time.sleep(0.002)
     th.join()
-    # with the GIL held for the whole call the main thread could not tick at all
-    assert ticks > min(20, 0.2 * alone / 0.001), (ticks, alone)
+    took = time.perf_counter() - t0
+    # With the GIL held for the whole call the main thread could not run until the render
+    # returned (one or two ticks); released, it ticks all along.
+    assert took > 0.05 and ticks >= 10, (ticks, took)
 
 
 @pytest.mark.parametrize("name, needles", [
@@ -89,6 +89,7 @@ def test_the_gil_is_released_while_rendering(tiny_scene):
     ("malformed.json", ["malformed.json:6:", "malformed JSON"]),
     ("unknown_field.json", ["albdeo", "hidden[0].material"]),
     ("nan_vertex.json", ["nan_vertex.obj", "finite"]),
+    ("degenerate.json", ["degenerate"]),
     ("empty_pattern.json", ["capture.scan"]),
     ("huge_window.json", ["memory"]),
 ])
