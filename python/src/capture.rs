@@ -107,6 +107,16 @@ fn scan(d: &Bound<'_, PyDict>, prefix: &str) -> Result<ScanPoints, BindError> {
 
 /// A capture from the dict of [`to_py`] (the samples are copied: a `Capture` owns them).
 pub fn from_py(d: &Bound<'_, PyDict>) -> Result<Capture, BindError> {
+    build(d, true)
+}
+
+/// The checks of [`from_py`] without copying the samples: the geometry, the mode and the
+/// time axis are validated on a one-bin capture, the samples' shape against them.
+pub fn check_py(d: &Bound<'_, PyDict>) -> Result<(), BindError> {
+    build(d, false).map(drop)
+}
+
+fn build(d: &Bound<'_, PyDict>, with_samples: bool) -> Result<Capture, BindError> {
     let mode = match get::<String>(d, "mode")?.as_str() {
         "confocal" => CaptureMode::Confocal,
         "exhaustive" => CaptureMode::Exhaustive,
@@ -125,10 +135,17 @@ pub fn from_py(d: &Bound<'_, PyDict>) -> Result<Capture, BindError> {
             "capture field `data`: expected a float32 (transients, bins) array: {e}"
         ))
     })?;
-    let [k, bins] = [data.shape()[0], data.shape()[1]];
-    let samples = match data.as_slice() {
-        Ok(s) => s.to_vec(),
-        Err(_) => data.as_array().iter().copied().collect(),
+    let [k, shape_bins] = [data.shape()[0], data.shape()[1]];
+    let (bins, samples) = if with_samples {
+        let s = match data.as_slice() {
+            Ok(s) => s.to_vec(),
+            Err(_) => data.as_array().iter().copied().collect(),
+        };
+        (shape_bins, s)
+    } else {
+        // (0 bins stays 0: the time axis refuses it as from_py does)
+        let b = shape_bins.min(1);
+        (b, vec![0.0; k * b])
     };
     let timing = PathTiming::from_bool(get(d, "includes_device_legs")?);
     let time = TimeAxis::new(bins, get(d, "bin_width_m")?, get(d, "t_start_m")?, timing)

@@ -65,8 +65,7 @@ fn describe(capture: &Dict<'_>) -> PyResult<String> {
 /// Validates a capture dict (the checks every function applies to its input).
 #[pyfunction]
 fn check_capture(capture: &Dict<'_>) -> PyResult<()> {
-    capture::from_py(capture)?;
-    Ok(())
+    Ok(capture::check_py(capture)?)
 }
 
 fn scene_source(
