@@ -153,3 +153,17 @@ def test_missing_file_and_bad_arrays_fail_clearly(tmp_path):
         nlos.Capture.from_arrays(np.zeros((8, 3, 2), np.float32), sensor_grid_xyz=s, delta_t=-1.0)
     with pytest.raises(nlos.FileError, match="no_such_dir"):
         example("confocal").write(tmp_path / "no_such_dir" / "c.h5")
+
+
+def test_the_constructor_checks_what_the_library_checks():
+    s = grid((3, 2)).reshape(-1, 3)
+    with pytest.raises(ValueError, match="exactly one laser point"):
+        nlos.Capture(np.zeros((6, 8)), mode="single_laser", sensor_points=s, laser_points=s[:2], delta_t=0.001)
+    with pytest.raises(ValueError, match="5 transients for a confocal capture"):
+        nlos.Capture(np.zeros((5, 8)), mode="confocal", sensor_points=s, delta_t=0.001)
+    with pytest.raises(ValueError, match="bins must be at least 1"):
+        nlos.Capture(np.zeros((6, 0)), mode="confocal", sensor_points=s, delta_t=0.001)
+    with pytest.raises(ValueError, match="grid 2x2 does not match 6 points"):
+        nlos.Capture(np.zeros((6, 8)), mode="confocal", sensor_points=s, sensor_grid=(2, 2), delta_t=0.001)
+    c = nlos.Capture(np.ones((6, 8)), mode="confocal", sensor_points=s, sensor_grid=(3, 2), delta_t=0.001)
+    assert c.H.shape == (8, 3, 2) and c.laser_grid == (3, 2)
