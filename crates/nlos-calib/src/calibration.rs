@@ -3,9 +3,9 @@
 
 use crate::error::{invalid, CalibError};
 use crate::gamma::{gamma_from_direct, z_max, ZMaxForm};
-use crate::jitter::{fit_jitter, JitterFitOptions};
+use crate::jitter::{fit_jitter, JitterFitOptions, TailModel};
 use crate::peak::{fit_peak, PeakFit, PeakOptions};
-use crate::wall::{fit_wall, GalvoModel, RayObservation, WallFitOptions};
+use crate::wall::{fit_wall, GalvoModel, RayObservation, TimeZeroCorrelation, WallFitOptions};
 use glam::DVec3;
 use nlos_core::{Capture, JitterModel, PathTiming, TimeAxis, M_PER_PS};
 use rayon::prelude::*;
@@ -25,6 +25,9 @@ pub struct CalibrateOptions {
     pub wall: WallFitOptions,
     /// ρ·A_s/π, turning direct counts into Γ (Eq. S14); 1 gives a relative map.
     pub gamma_scale: f64,
+    /// When a result is refused as implausible, and when it is only warned about.
+    #[serde(default)]
+    pub plausibility: Plausibility,
 }
 
 impl Default for CalibrateOptions {
@@ -34,8 +37,91 @@ impl Default for CalibrateOptions {
             peak: PeakOptions::default(),
             wall: WallFitOptions::default(),
             gamma_scale: 1.0,
+            plausibility: Plausibility::default(),
         }
     }
+}
+
+/// Bounds on a believable calibration. A result beyond a `refuse_*` bound is an error
+/// ([`CalibError::Implausible`]) unless `refuse` is false, in which case it becomes a
+/// warning; beyond a `warn_*` bound it is a warning in [`CalibrationQuality::warnings`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Plausibility {
+    /// Largest angle between the wall normal and the line of sight from the laser
+    /// origin to the wall centre (the Onsite wall is at 42°).
+    pub refuse_tilt_deg: f64,
+    /// Largest fraction of the hit (not missed) spots that may be outliers.
+    pub refuse_outlier_fraction: f64,
+    /// χ²/dof of the path residuals above which the model (flat wall, galvo model,
+    /// time zero) is said not to describe the data.
+    pub warn_chi2_per_dof: f64,
+    /// |correlation| of a fitted time zero with the offset or the tilt above which
+    /// time zero is said to be weakly identified.
+    pub warn_time_zero_correlation: f64,
+    /// false: report refusals as warnings and return the result.
+    pub refuse: bool,
+}
+
+impl Default for Plausibility {
+    fn default() -> Self {
+        Self {
+            refuse_tilt_deg: 60.0,
+            refuse_outlier_fraction: 0.5,
+            warn_chi2_per_dof: 10.0,
+            warn_time_zero_correlation: 0.99,
+            refuse: true,
+        }
+    }
+}
+
+/// Where the time zero of a calibration came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum TimeZeroSource {
+    /// Given as a value (σ 0).
+    #[default]
+    Given,
+    /// Measured independently with a σ (e.g. a time ↔ distance table).
+    Measured,
+    /// Fitted together with the wall.
+    Fitted,
+}
+
+/// How far to trust a calibration: which template was used and whether its fit ended
+/// on a bound, the time zero's origin and correlation with the pose, the wall's
+/// flatness, the covariance used, and every warning.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct CalibrationQuality {
+    /// The template's model when it was fitted (`None`: given), chosen by BIC between
+    /// Eq. S19–S21 and Eq. S20 alone.
+    pub jitter_model: Option<TailModel>,
+    /// Parameters of the S19 fit that ended on a bound of the plausibility box (their
+    /// σ are not reported).
+    pub jitter_on_bound: Vec<String>,
+    pub time_zero_source: TimeZeroSource,
+    pub time_zero_correlation: Option<TimeZeroCorrelation>,
+    /// Angle between the wall normal and the line of sight o → wall centre, degrees.
+    pub tilt_deg: f64,
+    /// Fraction of the hit spots that are outliers.
+    pub outlier_fraction: f64,
+    /// RMS distance of the inlier wall points from the fitted plane along its normal,
+    /// metres (the flatness; compare `timing_rms_m`).
+    pub flatness_rms_m: f64,
+    /// RMS of the same distance implied by the timing σ alone, metres: a flat wall
+    /// has `flatness_rms_m` ≈ `timing_rms_m`.
+    pub timing_rms_m: f64,
+    /// Per scan point, the flatness map: distance from the plane along n (m), `None`
+    /// when missed.
+    pub normal_residual_m: Vec<Option<f64>>,
+    /// "robust" when the cluster-sandwich covariance over spatial blocks was larger and
+    /// is the one reported, else "model" ((JᵀJ)⁻¹·max(1, χ²/dof)).
+    pub covariance: String,
+    /// tr(C_model⁻¹ C_robust)/k: how much the spatially blocked residuals exceed the
+    /// model's σ.
+    pub robust_ratio: Option<f64>,
+    pub warnings: Vec<String>,
 }
 
 /// The fitted relay wall: n·x + offset = 0, n towards the scanner.
@@ -106,6 +192,9 @@ pub struct Calibration {
     /// Eq. S17 with the area Jacobian, from the smallest inlier Γ and `bias_per_bin`.
     pub z_max_m: Option<f64>,
     pub points: Vec<PointCalibration>,
+    /// How far to trust it (absent in files written before it existed).
+    #[serde(default)]
+    pub quality: CalibrationQuality,
 }
 
 impl Calibration {
@@ -233,6 +322,7 @@ pub fn calibrate_rays(
         .iter()
         .map(|h| h.iter().map(|&v| v as f64).collect())
         .collect();
+    let mut quality = CalibrationQuality::default();
     let jitter = match opts.jitter {
         Some(j) => {
             j.validate()?;
@@ -253,7 +343,25 @@ pub fn calibrate_rays(
                     ..Default::default()
                 },
             )?;
-            f.model
+            let (kind, model) = f.template();
+            quality.jitter_model = Some(kind);
+            quality.jitter_on_bound = match kind {
+                TailModel::Gaussian => f
+                    .gaussian
+                    .params
+                    .iter()
+                    .filter(|e| e.on_bound)
+                    .map(|e| e.name.clone())
+                    .collect(),
+                _ => f.on_bound.clone(),
+            };
+            if !quality.jitter_on_bound.is_empty() {
+                quality.warnings.push(format!(
+                    "the {kind:?} jitter fit ended on the bound of {:?}: no σ reported for them",
+                    quality.jitter_on_bound
+                ));
+            }
+            model
         }
     };
     let peaks: Vec<Result<Option<PeakFit>, CalibError>> = hf
@@ -320,6 +428,15 @@ pub fn calibrate_rays(
         .filter_map(|p| p.gamma)
         .fold(f64::INFINITY, f64::min);
     let z_max_m = z_max(gmin, bias, ZMaxForm::WithJacobian).ok();
+    assess(
+        &mut quality,
+        &wall,
+        &obs,
+        &fits,
+        laser_origin,
+        detector_origin,
+        opts,
+    )?;
     Ok(Calibration {
         wall: WallPose {
             normal: wall.plane.normal,
@@ -341,5 +458,109 @@ pub fn calibrate_rays(
         gamma_map: points.iter().map(|p| p.gamma).collect(),
         z_max_m,
         points,
+        quality,
     })
+}
+
+/// Fills the quality report and applies [`Plausibility`]: refuses (or warns about) a
+/// tilt beyond the bound or a majority of outliers, warns on χ²/dof and on a time zero
+/// that the data cannot separate from the pose.
+fn assess(
+    q: &mut CalibrationQuality,
+    wall: &crate::wall::WallFit,
+    obs: &[RayObservation],
+    fits: &[Option<PeakFit>],
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    opts: &CalibrateOptions,
+) -> Result<(), CalibError> {
+    let pl = &opts.plausibility;
+    q.time_zero_source = match opts.wall.time_zero {
+        crate::TimeZero::Known { .. } => TimeZeroSource::Given,
+        crate::TimeZero::Measured { .. } => TimeZeroSource::Measured,
+        crate::TimeZero::Estimate => TimeZeroSource::Fitted,
+    };
+    q.time_zero_correlation = wall.time_zero_correlation;
+    let sight = (wall.centre - laser_origin).normalize_or_zero();
+    q.tilt_deg = wall
+        .plane
+        .normal
+        .dot(-sight)
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees();
+    let hits = fits.iter().filter(|f| f.is_some()).count();
+    let outliers = (0..obs.len())
+        .filter(|&k| fits[k].is_some() && !wall.inlier[k])
+        .count();
+    q.outlier_fraction = outliers as f64 / hits.max(1) as f64;
+    q.flatness_rms_m = wall.flatness_rms_m;
+    let a = detector_origin - laser_origin;
+    let mut t2 = (0.0, 0usize);
+    for (k, o) in obs.iter().enumerate() {
+        let w = o.dir.normalize_or_zero();
+        if let (true, Some(r)) = (wall.inlier[k], wall.plane.ray_range(laser_origin, w)) {
+            let h = o.sigma_m / path_slope(a, w, r) * wall.plane.normal.dot(w).abs();
+            t2 = (t2.0 + h * h, t2.1 + 1);
+        }
+    }
+    q.timing_rms_m = (t2.0 / t2.1.max(1) as f64).sqrt();
+    q.normal_residual_m = wall
+        .normal_residual_m
+        .iter()
+        .map(|v| v.is_finite().then_some(*v))
+        .collect();
+    q.robust_ratio = wall.robust_ratio;
+    q.covariance = match wall.robust_ratio {
+        Some(r) if r > 1.0 => "robust".into(),
+        _ => "model".into(),
+    };
+    let mut refusals = Vec::new();
+    if q.tilt_deg > pl.refuse_tilt_deg {
+        refusals.push(format!(
+            "the wall normal is {:.1}° from the line of sight (bound {:.0}°): is time zero right (t_start, --time-zero)?",
+            q.tilt_deg, pl.refuse_tilt_deg
+        ));
+    }
+    if q.outlier_fraction > pl.refuse_outlier_fraction {
+        refusals.push(format!(
+            "{outliers} of {hits} direct returns ({:.0} %) are outliers (bound {:.0} %): the plane explains few of them",
+            100.0 * q.outlier_fraction,
+            100.0 * pl.refuse_outlier_fraction
+        ));
+    }
+    if wall.chi2_per_dof > pl.warn_chi2_per_dof {
+        q.warnings.push(format!(
+            "χ²/dof of the path residuals is {:.1} (> {}): the model (flat wall {:.2} mm RMS vs {:.2} mm from timing, galvo model, time zero) does not describe the data; the σ are {} ",
+            wall.chi2_per_dof,
+            pl.warn_chi2_per_dof,
+            1e3 * q.flatness_rms_m,
+            1e3 * q.timing_rms_m,
+            if q.covariance == "robust" { "the spatially blocked (robust) ones" } else { "inflated by √(χ²/dof)" }
+        ));
+    }
+    if let Some(c) = q.time_zero_correlation {
+        let worst = c.offset.abs().max(c.tilt);
+        if worst > pl.warn_time_zero_correlation {
+            q.warnings.push(format!(
+                "fitted time zero is weakly identifiable: correlation {:+.3} with the offset, {:.3} with the tilt; give it (--time-zero VALUE or table FILE) if it is known",
+                c.offset, c.tilt
+            ));
+        }
+    }
+    if !refusals.is_empty() {
+        if pl.refuse {
+            return Err(CalibError::Implausible {
+                detail: refusals.join("; "),
+            });
+        }
+        q.warnings.extend(refusals);
+    }
+    Ok(())
+}
+
+/// dL/dr along the ray (see `wall::path_slope`).
+fn path_slope(a: DVec3, w: DVec3, r: f64) -> f64 {
+    let q = w * r - a;
+    1.0 + (r - a.dot(w)) / q.length().max(1e-12)
 }

@@ -26,6 +26,9 @@ pub enum CalibError {
     /// A calibration of another scan than the capture it is applied to.
     #[error("calibration has {calibration} scan points, the capture {capture}: they must come from the same scan")]
     OtherScan { calibration: usize, capture: usize },
+    /// A fit that converged to something no real set-up looks like.
+    #[error("implausible calibration: {detail}")]
+    Implausible { detail: String },
     /// Errors from nlos-core objects (time axis, sensor model).
     #[error(transparent)]
     Core(#[from] nlos_core::CoreError),

@@ -27,6 +27,10 @@ const SUB: usize = 4;
 pub enum TailModel {
     /// Eq. S19–S21 as written (S20 with 2σ²).
     S19,
+    /// Eq. S20 alone (S19 with γ = 0): a Gaussian response with no tail. S19 nests it
+    /// only on the boundary γ → 0, where S19's tail parameters are unidentified and its
+    /// fit wanders to the edge of the plausibility box, so it is fitted on its own.
+    Gaussian,
     /// Eq. S19 plus a second, exponential tail: γ₂ · (Gaussian ⊗ exp(−t/τ₂)).
     S19PlusExp,
     /// Exponentially modified Gaussian: Gaussian ⊗ exp(−t/τ).
@@ -60,6 +64,7 @@ impl TailModel {
                 "gamma2",
                 "tau2_ps",
             ],
+            TailModel::Gaussian => &["peak_ps", "sigma_ps"],
             TailModel::Emg => &["peak_ps", "sigma_ps", "tau_ps"],
             TailModel::Emg2 => &["peak_ps", "sigma_ps", "tau1_ps", "tau2_ps", "w2"],
             TailModel::Emg2Echoes => &[
@@ -120,7 +125,12 @@ impl Default for JitterFitOptions {
 pub struct Estimate {
     pub name: String,
     pub value: f64,
+    /// NaN (JSON `null`) when the parameter is on a bound: no σ is reported for it.
     pub std_err: f64,
+    /// The fit ended on the edge of the parameter's plausibility box: the value is a
+    /// limit, not an interior optimum, and it has no standard error.
+    #[serde(default)]
+    pub on_bound: bool,
 }
 
 /// Where the data and the model disagree in the tail of the response.
@@ -177,6 +187,12 @@ impl ModelFit {
 pub struct JitterFit {
     /// The fitted response in picoseconds (Eq. S19–S21, S20 with 2σ²).
     pub model: JitterModel,
+    /// Names of the S19 parameters whose fit ended on the edge of the plausibility box
+    /// (their standard errors are NaN: none is reported).
+    pub on_bound: Vec<String>,
+    /// Eq. S20 alone (no tail), fitted to the same bins: the model S19 degenerates to
+    /// on a tail-free response.
+    pub gaussian: ModelFit,
     /// Background counts per bin (b of Eq. S18).
     pub bias: f64,
     /// The response's own t = 0 sits at `shift_ps` on the histogram axis, so its
@@ -197,8 +213,26 @@ pub struct JitterFit {
     /// The window `[start, end)` fitted, in bins.
     pub window: (usize, usize),
     pub bins_used: usize,
-    /// The best model by BIC among S19 and the alternatives.
+    /// The best model by BIC among S19, the Gaussian and the alternatives.
     pub best_by_bic: TailModel,
+}
+
+impl JitterFit {
+    /// The peak template a calibration should use, chosen by likelihood between the two
+    /// models the `nlos_core` kernel can evaluate: Eq. S19–S21, or Eq. S20 alone when
+    /// its BIC is no worse (a tail-free response, on which S19's tail parameters end on
+    /// their bounds and its Gaussian centre drifts).
+    pub fn template(&self) -> (TailModel, JitterModel) {
+        if self.gaussian.bic <= self.s19.bic {
+            let sigma = self
+                .gaussian
+                .param("sigma_ps")
+                .map_or(self.model.sigma_ps, |e| e.value);
+            (TailModel::Gaussian, JitterModel::gaussian(sigma))
+        } else {
+            (TailModel::S19, self.model)
+        }
+    }
 }
 
 /// Standard errors of the S19 parameters (same units as the parameters).
@@ -228,6 +262,11 @@ pub(crate) fn shape(kind: TailModel, phi: &[f64], t_ps: f64) -> f64 {
             }
             v
         }
+        TailModel::Gaussian => {
+            // Eq. S20: exp(−(t−μ)²/(2σ²)).
+            let (d, s) = (t_ps - phi[0], phi[1].exp());
+            (-(d * d) / (2.0 * s * s)).exp()
+        }
         TailModel::Emg => emg(t_ps - phi[0], phi[1].exp(), phi[2].exp()),
         TailModel::Emg2 => {
             let (s, d) = (phi[1].exp(), t_ps - phi[0]);
@@ -250,37 +289,74 @@ fn is_linear(kind: TailModel, j: usize) -> bool {
     j == 0 || (kind == TailModel::Emg2Echoes && (j == 5 || j == 8))
 }
 
-/// Plausibility box on the transformed parameters (ps), so the simplex cannot wander
-/// into degenerate corners (μ → ∞ with κ → 0 reproduces a bare Gaussian, etc.).
+/// Plausibility box of shape parameter j in natural units (ps, or dimensionless), so
+/// the simplex cannot wander into degenerate corners (μ → ∞ with κ → 0 reproduces a
+/// bare Gaussian, etc.). A fit that ends on one of these edges is reported as such.
+fn param_bounds(
+    kind: TailModel,
+    j: usize,
+    bin_ps: f64,
+    start_ps: f64,
+    window_ps: f64,
+) -> (f64, f64) {
+    let w = window_ps;
+    if j == 0 {
+        return (start_ps - w, start_ps + 2.0 * w);
+    }
+    match (kind, j) {
+        (TailModel::S19 | TailModel::S19PlusExp, 1) => (bin_ps, 4.0 * w),
+        (TailModel::S19 | TailModel::S19PlusExp, 2) => (0.1 * bin_ps, w),
+        (TailModel::S19 | TailModel::S19PlusExp, 3) => (1e-3 * bin_ps, 100.0 * w),
+        (TailModel::S19 | TailModel::S19PlusExp, 4) => (1e-4, 1e3),
+        (TailModel::S19 | TailModel::S19PlusExp, 5) => (1e-8, 1e4),
+        (TailModel::S19PlusExp, 6) => (1e-8, 1e3),
+        (TailModel::S19PlusExp, 7) => (0.1 * bin_ps, w),
+        (TailModel::Gaussian | TailModel::Emg | TailModel::Emg2 | TailModel::Emg2Echoes, 1) => {
+            (0.1 * bin_ps, w)
+        }
+        (TailModel::Emg | TailModel::Emg2 | TailModel::Emg2Echoes, 2) => (0.01 * bin_ps, w),
+        (TailModel::Emg2 | TailModel::Emg2Echoes, 3) => (0.01 * bin_ps, w),
+        (TailModel::Emg2 | TailModel::Emg2Echoes, 4) => (1e-6, 1e3),
+        (TailModel::Emg2Echoes, 5 | 8) => (0.0, w),
+        (TailModel::Emg2Echoes, 6 | 9) => (0.3 * bin_ps, w),
+        (TailModel::Emg2Echoes, 7 | 10) => (1e-6, 10.0),
+        _ => (f64::NEG_INFINITY, f64::INFINITY),
+    }
+}
+
+/// Shape parameter j in natural units.
+fn natural(kind: TailModel, phi: &[f64], j: usize) -> f64 {
+    if is_linear(kind, j) {
+        phi[j]
+    } else {
+        phi[j].exp()
+    }
+}
+
 fn in_bounds(kind: TailModel, phi: &[f64], bin_ps: f64, start_ps: f64, window_ps: f64) -> bool {
-    let e = |j: usize| phi[j].exp();
-    let within = |v: f64, lo: f64, hi: f64| v.is_finite() && v >= lo && v <= hi;
-    let base = within(phi[0], start_ps - window_ps, start_ps + 2.0 * window_ps);
-    base && match kind {
-        TailModel::S19 | TailModel::S19PlusExp => {
-            within(e(1), bin_ps, 4.0 * window_ps)
-                && within(e(2), 0.1 * bin_ps, window_ps)
-                && within(e(3), 1e-3 * bin_ps, 100.0 * window_ps)
-                && within(e(4), 1e-4, 1e3)
-                && within(e(5), 1e-8, 1e4)
-                && (kind == TailModel::S19
-                    || (within(e(6), 1e-8, 1e3) && within(e(7), 0.1 * bin_ps, window_ps)))
-        }
-        TailModel::Emg => {
-            within(e(1), 0.1 * bin_ps, window_ps) && within(e(2), 0.01 * bin_ps, window_ps)
-        }
-        TailModel::Emg2 | TailModel::Emg2Echoes => {
-            within(e(1), 0.1 * bin_ps, window_ps)
-                && within(e(2), 0.01 * bin_ps, window_ps)
-                && within(e(3), 0.01 * bin_ps, window_ps)
-                && within(e(4), 1e-6, 1e3)
-                && (kind == TailModel::Emg2
-                    || [5usize, 8].iter().all(|&k| {
-                        within(phi[k], 0.0, window_ps)
-                            && within(e(k + 1), 0.3 * bin_ps, window_ps)
-                            && within(e(k + 2), 1e-6, 10.0)
-                    }))
-        }
+    (0..kind.n_shape()).all(|j| {
+        let v = natural(kind, phi, j);
+        let (lo, hi) = param_bounds(kind, j, bin_ps, start_ps, window_ps);
+        v.is_finite() && v >= lo && v <= hi
+    })
+}
+
+/// Parameter j ended on (within 1 % of, or 0.01 bin for a position) an edge of its box.
+fn on_bound(
+    kind: TailModel,
+    phi: &[f64],
+    j: usize,
+    bin_ps: f64,
+    start_ps: f64,
+    window_ps: f64,
+) -> bool {
+    let (lo, hi) = param_bounds(kind, j, bin_ps, start_ps, window_ps);
+    if is_linear(kind, j) {
+        let tol = 0.01 * bin_ps;
+        (phi[j] - lo).abs() < tol || (hi - phi[j]).abs() < tol
+    } else {
+        let near = |b: f64| b > 0.0 && (phi[j] - b.ln()).abs() < 0.01;
+        near(lo) || near(hi)
     }
 }
 
@@ -489,6 +565,7 @@ pub fn fit_jitter(
 
     let guess = Guess::from_data(y, start, bin_ps, peak_bin.clamp(start, end - 1));
     let s19 = fit_model(&win, TailModel::S19, &guess, opts, None)?;
+    let gaussian = fit_model(&win, TailModel::Gaussian, &guess, opts, None)?;
     let mut alternatives = Vec::new();
     if opts.alternatives {
         for kind in [TailModel::S19PlusExp, TailModel::Emg, TailModel::Emg2] {
@@ -508,6 +585,9 @@ pub fn fit_jitter(
         }
     }
     let mut best = (s19.bic, TailModel::S19);
+    if gaussian.bic < best.0 {
+        best = (gaussian.bic, TailModel::Gaussian);
+    }
     for a in &alternatives {
         if a.bic < best.0 {
             best = (a.bic, a.kind);
@@ -529,8 +609,16 @@ pub fn fit_jitter(
         .param("shift_ps")
         .map(|e| (e.value, e.std_err))
         .unwrap_or((p("peak_ps").0 - model.mu_ps, f64::NAN));
+    let on_bound = s19
+        .params
+        .iter()
+        .filter(|e| e.on_bound)
+        .map(|e| e.name.clone())
+        .collect();
     Ok(JitterFit {
         model,
+        on_bound,
+        gaussian,
         bias: s19.bias.value,
         shift_ps: shift.0,
         peak_ps: p("peak_ps").0,
@@ -646,6 +734,7 @@ impl Guess {
                 v
             }
             TailModel::S19PlusExp | TailModel::Emg2Echoes => Vec::new(), // seeded from a base fit
+            TailModel::Gaussian => vec![vec![pk, ln(s)], vec![pk - 0.2 * s, ln(0.8 * s)]],
             TailModel::Emg => vec![
                 vec![pk - 0.5 * s, ln(0.8 * s), ln(0.3 * tl)],
                 vec![pk - 0.2 * s, ln(s), ln(0.1 * tl)],
@@ -860,21 +949,49 @@ fn fit_model(
             }
         }
     }
-    let cov = invert_spd(&fisher, m).unwrap_or_else(|| vec![f64::NAN; m * m]);
+    // A parameter on the edge of its box is not at an interior optimum: the Fisher
+    // information says nothing about it. It is held fixed (its row and column left
+    // out) and reported without a σ; the others' σ are conditional on it.
+    let (start_ps, window_ps) = (
+        win.start as f64 * win.bin_ps,
+        win.y.len() as f64 * win.bin_ps,
+    );
+    let bound: Vec<bool> = (0..m)
+        .map(|j| j < n && on_bound(kind, &phi, j, win.bin_ps, start_ps, window_ps))
+        .collect();
+    let free: Vec<usize> = (0..m).filter(|&j| !bound[j]).collect();
+    let nf = free.len();
+    let mut sub = vec![0.0; nf * nf];
+    for (r, &i) in free.iter().enumerate() {
+        for (c, &j) in free.iter().enumerate() {
+            sub[r * nf + c] = fisher[i * m + j];
+        }
+    }
+    let sub_cov = invert_spd(&sub, nf).unwrap_or_else(|| vec![f64::NAN; nf * nf]);
+    let mut cov = vec![f64::NAN; m * m];
+    for (r, &i) in free.iter().enumerate() {
+        for (c, &j) in free.iter().enumerate() {
+            cov[i * m + j] = sub_cov[r * nf + c];
+        }
+    }
     // Natural parameter j = exp(φ_j) for j ≥ 1 (peak is linear): σ_nat = nat · σ_φ.
-    let se = |j: usize| cov[j * m + j].max(0.0).sqrt();
+    let se = |j: usize| {
+        if bound[j] {
+            f64::NAN
+        } else {
+            cov[j * m + j].max(0.0).sqrt()
+        }
+    };
     let names = kind.param_names();
     let mut params: Vec<Estimate> = (0..n)
         .map(|j| {
-            let (v, s) = if is_linear(kind, j) {
-                (phi[j], se(j))
-            } else {
-                (phi[j].exp(), phi[j].exp() * se(j))
-            };
+            let v = natural(kind, &phi, j);
+            let s = if is_linear(kind, j) { se(j) } else { v * se(j) };
             Estimate {
                 name: names[j].to_string(),
                 value: v,
                 std_err: s,
+                on_bound: bound[j],
             }
         })
         .collect();
@@ -885,7 +1002,12 @@ fn fit_model(
         params.push(Estimate {
             name: "shift_ps".into(),
             value: phi[0] - mu,
-            std_err: var.max(0.0).sqrt(),
+            std_err: if bound[1] {
+                f64::NAN
+            } else {
+                var.max(0.0).sqrt()
+            },
+            on_bound: bound[1],
         });
     }
     let fwhm_ps = fwhm(kind, &phi, win.bin_ps, win.start, win.y.len());
@@ -898,11 +1020,13 @@ fn fit_model(
             name: "amplitude".into(),
             value: a,
             std_err: a * se(n),
+            on_bound: false,
         },
         bias: Estimate {
             name: "bias".into(),
             value: b,
             std_err: b * se(n + 1),
+            on_bound: false,
         },
         fwhm_ps,
         deviance: dev,

@@ -66,8 +66,8 @@ pub mod synth;
 pub mod wall;
 
 pub use calibration::{
-    calibrate, calibrate_rays, calibrate_voltages, CalibrateOptions, Calibration, PointCalibration,
-    PointStatus, WallPose,
+    calibrate, calibrate_rays, calibrate_voltages, CalibrateOptions, Calibration,
+    CalibrationQuality, Plausibility, PointCalibration, PointStatus, TimeZeroSource, WallPose,
 };
 pub use error::CalibError;
 pub use gamma::{gamma_from_direct, hemisphere_signal_per_gamma, z_max, ZMaxForm};
@@ -77,6 +77,6 @@ pub use jitter::{
 };
 pub use peak::{fit_peak, PeakFit, PeakOptions};
 pub use wall::{
-    fit_wall, galvo_direction, range_on_ray, GalvoModel, Plane, RayObservation, TimeZero, WallFit,
-    WallFitOptions,
+    fit_wall, galvo_direction, range_on_ray, GalvoModel, Plane, RayObservation, TimeZero,
+    TimeZeroCorrelation, WallFit, WallFitOptions,
 };

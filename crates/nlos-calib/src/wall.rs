@@ -155,6 +155,10 @@ pub enum TimeZero {
     /// Measured path lengths are `true + offset_m` with a known offset (0: the
     /// capture's time axis is already absolute).
     Known { offset_m: f64 },
+    /// Measured independently (e.g. from a table of time ↔ distance pairs) as
+    /// `offset_m` ± `sigma_m`: used as known, and its σ is carried into the pose
+    /// covariance through the pose's sensitivity to δ.
+    Measured { offset_m: f64, sigma_m: f64 },
     /// Fit a common offset δ together with the plane. Poorly conditioned when the rays
     /// are close to the normal (δ trades against the plane offset); see the docs.
     Estimate,
@@ -195,6 +199,16 @@ pub struct RayObservation {
     pub sigma_m: f64,
 }
 
+/// How a fitted time zero correlates with the pose.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimeZeroCorrelation {
+    /// Correlation coefficient of δ with the plane offset.
+    pub offset: f64,
+    /// Multiple correlation of δ with the two tilt angles (0…1).
+    pub tilt: f64,
+}
+
 /// The fitted wall.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WallFit {
@@ -211,13 +225,28 @@ pub struct WallFit {
     /// 1σ of the normal's direction (radians, RMS over the two tilt axes) and offset.
     pub normal_sigma_rad: f64,
     pub offset_sigma_m: f64,
-    /// Fitted time-zero offset δ (metres of path) and its 1σ (0 when known).
+    /// Fitted time-zero offset δ (metres of path) and its 1σ (0 when known, the
+    /// given σ when measured).
     pub time_zero_m: f64,
     pub time_zero_sigma_m: f64,
+    /// When δ is fitted: how strongly it trades against the pose.
+    pub time_zero_correlation: Option<TimeZeroCorrelation>,
+    /// Covariances of the tangent parameters (α, β, offset[, δ]), row-major: the
+    /// model-based (JᵀJ)⁻¹·max(1, χ²/dof), and the cluster-robust sandwich over spatial
+    /// blocks of the scan (`None` with too few points). `covariance` is the robust one
+    /// when `robust_ratio` = tr(C_model⁻¹ C_robust)/k > 1, else the model-based one.
+    pub model_covariance: Vec<f64>,
+    pub robust_covariance: Option<Vec<f64>>,
+    pub robust_ratio: Option<f64>,
     /// Per observation: used in the final fit.
     pub inlier: Vec<bool>,
     /// Per observation: (measured − model) path, metres.
     pub residual_m: Vec<f64>,
+    /// Per observation: the wall point's distance from the fitted plane along its
+    /// normal implied by the path residual (NaN when missed): the flatness map.
+    pub normal_residual_m: Vec<f64>,
+    /// RMS of `normal_residual_m` over the inliers: the wall's flatness, metres.
+    pub flatness_rms_m: f64,
     /// χ²/dof of the path residuals over inliers.
     pub chi2_per_dof: f64,
 }
@@ -238,10 +267,17 @@ pub fn fit_wall(
         ));
     }
     let a = detector_origin - laser_origin;
-    let delta0 = match opts.time_zero {
-        TimeZero::Known { offset_m } => offset_m,
-        TimeZero::Estimate => 0.0,
+    let (delta0, delta_sigma) = match opts.time_zero {
+        TimeZero::Known { offset_m } => (offset_m, 0.0),
+        TimeZero::Measured { offset_m, sigma_m } => (offset_m, sigma_m),
+        TimeZero::Estimate => (0.0, 0.0),
     };
+    if !(delta0.is_finite() && delta_sigma.is_finite() && delta_sigma >= 0.0) {
+        return Err(invalid(
+            "fit_wall",
+            format!("time zero {delta0} m ± {delta_sigma} m: expected a finite offset and σ ≥ 0"),
+        ));
+    }
     // Wall points and their along-normal uncertainty scale.
     let mut pts: Vec<Option<(DVec3, f64)>> = Vec::with_capacity(obs.len());
     for o in obs {
@@ -324,82 +360,22 @@ pub fn fit_wall(
     let est_t0 = opts.time_zero == TimeZero::Estimate;
     let np = if est_t0 { 4 } else { 3 };
     let mut delta = delta0;
-    let mut cov = vec![0.0; np * np];
     let mut chi2_dof = f64::NAN;
     let mut resid = vec![f64::NAN; obs.len()];
     for _round in 0..4 {
         for _it in 0..30 {
-            let n0 = plane.normal;
-            let e1 = n0.any_orthonormal_vector();
-            let e2 = n0.cross(e1);
-            let model = |q: &[f64], o: &RayObservation| -> Option<f64> {
-                let n = (n0 + e1 * q[0] + e2 * q[1]).normalize();
-                let pl = Plane {
-                    normal: n,
-                    offset: q[2],
-                };
-                let w = o.dir.normalize();
-                let r = pl.ray_range(laser_origin, w)?;
-                Some(r + (a - w * r).length() + if est_t0 { q[3] } else { delta })
-            };
-            let q0 = [0.0, 0.0, plane.offset, delta];
-            let mut jtj = vec![0.0; np * np];
-            let mut jtr = vec![0.0; np];
-            let mut used = 0usize;
-            for (i, o) in obs.iter().enumerate() {
-                if !inlier[i] {
-                    continue;
-                }
-                let Some(m0) = model(&q0, o) else { continue };
-                let r = (o.path_m - m0) / o.sigma_m;
-                let mut g = [0.0; 4];
-                let mut ok = true;
-                for (j, gj) in g.iter_mut().enumerate().take(np) {
-                    let h = 1e-7;
-                    let mut qp = q0;
-                    let mut qm = q0;
-                    qp[j] += h;
-                    qm[j] -= h;
-                    match (model(&qp, o), model(&qm, o)) {
-                        (Some(u), Some(d)) => *gj = (u - d) / (2.0 * h) / o.sigma_m,
-                        _ => ok = false,
-                    }
-                }
-                if !ok {
-                    continue;
-                }
-                used += 1;
-                for r_ in 0..np {
-                    jtr[r_] += g[r_] * r;
-                    for c in 0..np {
-                        jtj[r_ * np + c] += g[r_] * g[c];
-                    }
-                }
-            }
-            if used < np + 1 {
-                return Err(CalibError::TooFewPoints {
-                    needed: np + 1,
-                    got: used,
-                    detail: "inliers after RANSAC".into(),
-                });
-            }
-            let Some(inv) = invert_spd(&jtj, np) else {
-                return Err(CalibError::Degenerate {
-                    what: "fit_wall",
-                    detail: "normal equations are singular (are all rays parallel, or is time zero unconstrained?)".into(),
-                });
-            };
+            let lin = linearise(obs, &inlier, &plane, delta, laser_origin, a, np)?;
             let step: Vec<f64> = (0..np)
-                .map(|r_| (0..np).map(|c| inv[r_ * np + c] * jtr[c]).sum())
+                .map(|r_| (0..np).map(|c| lin.inv[r_ * np + c] * lin.jtr[c]).sum())
                 .collect();
+            let (e1, e2) = tangent_basis(plane.normal);
             plane = Plane {
-                normal: (n0 + e1 * step[0] + e2 * step[1]).normalize(),
+                normal: (plane.normal + e1 * step[0] + e2 * step[1]).normalize(),
                 offset: plane.offset + step[2],
             };
             if est_t0 {
                 delta += step[3];
             }
-            cov = inv;
             if step.iter().take(3).all(|v| v.abs() < 1e-13) && (!est_t0 || step[3].abs() < 1e-13) {
                 break;
             }
@@ -437,15 +413,53 @@ pub fn fit_wall(
         inlier = new;
     }
     orient(&mut plane, laser_origin);
-    // Covariance, inflated by χ²/dof when the residuals are wider than the σ's claim.
+    // Covariances at the optimum, in the tangent parameters of the oriented plane.
+    let lin = linearise(obs, &inlier, &plane, delta, laser_origin, a, np)?;
     let infl = chi2_dof.max(1.0);
-    let n0 = plane.normal;
-    let e1 = n0.any_orthonormal_vector();
-    let e2 = n0.cross(e1);
-    // d n = e1 dα + e2 dβ at the optimum (sign of the basis does not matter for cov).
+    // Model-based: (JᵀJ)⁻¹ inflated by χ²/dof when the residuals are wider than the σ's.
+    let mut model_cov: Vec<f64> = lin.inv.iter().map(|v| v * infl).collect();
+    // Robust: the cluster (block) sandwich over spatial blocks of the scan, which also
+    // covers errors that are correlated between neighbouring spots (a wall that is not
+    // flat, a galvo-model error) and that χ²/dof inflation treats as independent.
+    let mut robust_cov = cluster_sandwich(&lin, &plane, laser_origin, obs, np);
+    if let TimeZero::Measured { sigma_m, .. } = opts.time_zero {
+        // q̂ moves by ∂q̂/∂δ = −(JᵀJ)⁻¹ Jᵀ ∂r/∂δ per unit δ; add its variance.
+        let sens: Vec<f64> = (0..np)
+            .map(|r_| {
+                -(0..np)
+                    .map(|c| lin.inv[r_ * np + c] * lin.jtd[c])
+                    .sum::<f64>()
+            })
+            .collect();
+        for r_ in 0..np {
+            for c in 0..np {
+                let add = sens[r_] * sens[c] * sigma_m * sigma_m;
+                model_cov[r_ * np + c] += add;
+                if let Some(rc) = robust_cov.as_mut() {
+                    rc[r_ * np + c] += add;
+                }
+            }
+        }
+    }
+    // Report the robust covariance when it is the larger (in the model's own metric:
+    // tr(C_model⁻¹ C_robust)/k > 1), else the model-based one.
+    let robust_ratio = robust_cov.as_ref().map(|rc| {
+        let mut t = 0.0;
+        for r_ in 0..np {
+            for c in 0..np {
+                t += lin.jtj[r_ * np + c] * rc[c * np + r_];
+            }
+        }
+        t / (np as f64 * infl)
+    });
+    let cov = match (&robust_cov, robust_ratio) {
+        (Some(rc), Some(ratio)) if ratio > 1.0 => rc.clone(),
+        _ => model_cov.clone(),
+    };
+    let (e1, e2) = tangent_basis(plane.normal);
+    // d n = e1 dα + e2 dβ at the optimum.
     let jn = [[e1.x, e2.x], [e1.y, e2.y], [e1.z, e2.z]];
-    let mut c4 = [[0.0; 4]; 4];
-    let cv = |r: usize, c: usize| cov[r * np + c] * infl;
+    let cv = |r: usize, c: usize| cov[r * np + c];
     // Map (α, β, offset) → (n, offset).
     let jac = |row: usize, k: usize| -> f64 {
         if row < 3 {
@@ -460,6 +474,7 @@ pub fn fit_wall(
             0.0
         }
     };
+    let mut c4 = [[0.0; 4]; 4];
     for (r, row) in c4.iter_mut().enumerate() {
         for (c, v) in row.iter_mut().enumerate() {
             let mut s_ = 0.0;
@@ -473,11 +488,46 @@ pub fn fit_wall(
     }
     let normal_sigma_rad = (0.5 * (cv(0, 0) + cv(1, 1))).max(0.0).sqrt();
     let offset_sigma_m = cv(2, 2).max(0.0).sqrt();
-    let (time_zero_m, time_zero_sigma_m) = if est_t0 {
-        (delta, cv(3, 3).max(0.0).sqrt())
-    } else {
-        (delta, 0.0)
+    let (time_zero_m, time_zero_sigma_m) = match opts.time_zero {
+        TimeZero::Estimate => (delta, cv(3, 3).max(0.0).sqrt()),
+        TimeZero::Measured { sigma_m, .. } => (delta, sigma_m),
+        TimeZero::Known { .. } => (delta, 0.0),
     };
+    let time_zero_correlation = est_t0.then(|| {
+        // Correlation of δ with the offset, and its multiple correlation with the tilt
+        // (α, β): R² = c_δ,αβ C_αβ⁻¹ c_αβ,δ / var δ, independent of the tangent basis.
+        let v = cv(3, 3);
+        let offset = cv(3, 2) / (cv(2, 2) * v).sqrt();
+        let (a_, b_, c_) = (cv(0, 0), cv(0, 1), cv(1, 1));
+        let det = a_ * c_ - b_ * b_;
+        let (x, y) = (cv(0, 3), cv(1, 3));
+        let r2 = (c_ * x * x - 2.0 * b_ * x * y + a_ * y * y) / det / v;
+        TimeZeroCorrelation {
+            offset,
+            tilt: r2.clamp(0.0, 1.0).sqrt(),
+        }
+    });
+    // Each point's residual along the wall normal: the path residual over dL/dr,
+    // times |n·ω| (a displacement h along n moves the range by h/|n·ω|).
+    let normal_residual_m: Vec<f64> = obs
+        .iter()
+        .enumerate()
+        .map(|(i, o)| {
+            let w = o.dir.normalize_or_zero();
+            match plane.ray_range(laser_origin, w) {
+                Some(r) if resid[i].is_finite() => {
+                    resid[i] / path_slope(a, w, r) * plane.normal.dot(w).abs()
+                }
+                _ => f64::NAN,
+            }
+        })
+        .collect();
+    let flat: Vec<f64> = (0..obs.len())
+        .filter(|&i| inlier[i] && normal_residual_m[i].is_finite())
+        .map(|i| normal_residual_m[i])
+        .collect();
+    let flatness_rms_m =
+        (flat.iter().map(|v| v * v).sum::<f64>() / flat.len().max(1) as f64).sqrt();
 
     let mut sum = DVec3::ZERO;
     let mut cnt = 0.0f64;
@@ -502,10 +552,193 @@ pub fn fit_wall(
         offset_sigma_m,
         time_zero_m,
         time_zero_sigma_m,
+        time_zero_correlation,
+        model_covariance: model_cov,
+        robust_covariance: robust_cov,
+        robust_ratio,
         inlier,
         residual_m: resid,
+        normal_residual_m,
+        flatness_rms_m,
         chi2_per_dof: chi2_dof,
     })
+}
+
+/// A deterministic tangent basis (e1, e2) of a unit normal.
+fn tangent_basis(n: DVec3) -> (DVec3, DVec3) {
+    let e1 = n.any_orthonormal_vector();
+    (e1, n.cross(e1))
+}
+
+/// The whitened linearisation of the path model about a plane (and δ): per inlier the
+/// gradient g_i = ∂L̂_i/∂q / σ_i in the tangent parameters q = (α, β, offset[, δ]) and
+/// the residual r_i = (L_i − L̂_i)/σ_i.
+struct Linearised {
+    rows: Vec<(usize, [f64; 4], f64)>,
+    jtj: Vec<f64>,
+    inv: Vec<f64>,
+    jtr: Vec<f64>,
+    /// Σ g_i · (∂L̂_i/∂δ)/σ_i = Σ g_i/σ_i: the δ column of the normal equations.
+    jtd: Vec<f64>,
+}
+
+/// L̂ = r + |a − rω| + δ with r the range of the ray on the plane
+/// n = normalize(n0 + α e1 + β e2), offset q[2].
+fn path_model(plane: &Plane, q: &[f64; 4], dir: DVec3, o: DVec3, a: DVec3) -> Option<f64> {
+    let (e1, e2) = tangent_basis(plane.normal);
+    let pl = Plane {
+        normal: (plane.normal + e1 * q[0] + e2 * q[1]).normalize(),
+        offset: q[2],
+    };
+    let w = dir.normalize();
+    let r = pl.ray_range(o, w)?;
+    Some(r + (a - w * r).length() + q[3])
+}
+
+fn linearise(
+    obs: &[RayObservation],
+    inlier: &[bool],
+    plane: &Plane,
+    delta: f64,
+    o: DVec3,
+    a: DVec3,
+    np: usize,
+) -> Result<Linearised, CalibError> {
+    let q0 = [0.0, 0.0, plane.offset, delta];
+    let mut rows = Vec::new();
+    let mut jtj = vec![0.0; np * np];
+    let mut jtr = vec![0.0; np];
+    let mut jtd = vec![0.0; np];
+    for (i, ob) in obs.iter().enumerate() {
+        if !inlier[i] {
+            continue;
+        }
+        let Some(m0) = path_model(plane, &q0, ob.dir, o, a) else {
+            continue;
+        };
+        let r = (ob.path_m - m0) / ob.sigma_m;
+        let mut g = [0.0; 4];
+        let mut ok = true;
+        for (j, gj) in g.iter_mut().enumerate().take(np) {
+            let h = 1e-7;
+            let mut qp = q0;
+            let mut qm = q0;
+            qp[j] += h;
+            qm[j] -= h;
+            match (
+                path_model(plane, &qp, ob.dir, o, a),
+                path_model(plane, &qm, ob.dir, o, a),
+            ) {
+                (Some(u), Some(d)) => *gj = (u - d) / (2.0 * h) / ob.sigma_m,
+                _ => ok = false,
+            }
+        }
+        if !ok {
+            continue;
+        }
+        for r_ in 0..np {
+            jtr[r_] += g[r_] * r;
+            jtd[r_] += g[r_] / ob.sigma_m;
+            for c in 0..np {
+                jtj[r_ * np + c] += g[r_] * g[c];
+            }
+        }
+        rows.push((i, g, r));
+    }
+    if rows.len() < np + 1 {
+        return Err(CalibError::TooFewPoints {
+            needed: np + 1,
+            got: rows.len(),
+            detail: "inliers after RANSAC".into(),
+        });
+    }
+    let Some(inv) = invert_spd(&jtj, np) else {
+        return Err(CalibError::Degenerate {
+            what: "fit_wall",
+            detail: "normal equations are singular (are all rays parallel, or is time zero unconstrained?)".into(),
+        });
+    };
+    Ok(Linearised {
+        rows,
+        jtj,
+        inv,
+        jtr,
+        jtd,
+    })
+}
+
+/// Cluster-robust ("sandwich") covariance over spatial blocks of the scan:
+/// C = G/(G−1) · A⁻¹ (Σ_c s_c s_cᵀ) A⁻¹, A = JᵀJ, s_c = Σ_{i∈c} g_i r_i, with the inliers
+/// split into k × k blocks by the quantiles of their in-plane coordinates. Errors
+/// shared by the spots of a block (a bump in the wall, a galvo-model error that varies
+/// smoothly over the scan) enter through s_c, where χ²/dof scaling assumes them
+/// independent. `None` with fewer than 4 blocks.
+fn cluster_sandwich(
+    lin: &Linearised,
+    plane: &Plane,
+    o: DVec3,
+    obs: &[RayObservation],
+    np: usize,
+) -> Option<Vec<f64>> {
+    let (u_ax, v_ax) = in_plane_axes(plane.normal);
+    let n = lin.rows.len();
+    let k = ((n as f64 / 4.0).sqrt().floor() as usize).clamp(2, 6);
+    let coords: Vec<(f64, f64)> = lin
+        .rows
+        .iter()
+        .map(|&(i, _, _)| {
+            let w = obs[i].dir.normalize();
+            let p = plane.ray_range(o, w).map_or(o, |r| o + w * r);
+            (p.dot(u_ax), p.dot(v_ax))
+        })
+        .collect();
+    // Rank of each row along u, then along v within each u-strip.
+    let mut by_u: Vec<usize> = (0..n).collect();
+    by_u.sort_by(|&x, &y| coords[x].0.total_cmp(&coords[y].0).then(x.cmp(&y)));
+    let mut cluster = vec![0usize; n];
+    for s in 0..k {
+        let strip: Vec<usize> = by_u[s * n / k..(s + 1) * n / k].to_vec();
+        let mut by_v = strip.clone();
+        by_v.sort_by(|&x, &y| coords[x].1.total_cmp(&coords[y].1).then(x.cmp(&y)));
+        let m = by_v.len();
+        for (t, &row) in by_v.iter().enumerate() {
+            cluster[row] = s * k + (t * k / m.max(1)).min(k - 1);
+        }
+    }
+    let g_count = k * k;
+    let mut score = vec![[0.0f64; 4]; g_count];
+    for (row, &(_, g, r)) in lin.rows.iter().enumerate() {
+        for j in 0..np {
+            score[cluster[row]][j] += g[j] * r;
+        }
+    }
+    let used = score.iter().filter(|s| s.iter().any(|v| *v != 0.0)).count();
+    if used < 4 {
+        return None;
+    }
+    let mut meat = vec![0.0; np * np];
+    for s in &score {
+        for r_ in 0..np {
+            for c in 0..np {
+                meat[r_ * np + c] += s[r_] * s[c];
+            }
+        }
+    }
+    let f = used as f64 / (used as f64 - 1.0);
+    let ai = &lin.inv;
+    let mut out = vec![0.0; np * np];
+    for r_ in 0..np {
+        for c in 0..np {
+            let mut v = 0.0;
+            for x in 0..np {
+                for y in 0..np {
+                    v += ai[r_ * np + x] * meat[x * np + y] * ai[y * np + c];
+                }
+            }
+            out[r_ * np + c] = f * v;
+        }
+    }
+    Some(out)
 }
 
 /// u = world x projected on the plane (world y when x is within 10° of the normal),

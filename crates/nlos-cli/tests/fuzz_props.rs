@@ -484,6 +484,7 @@ fn calibration_json_survives_edits() {
             point(PointStatus::Inlier, Some(0.5)),
             point(PointStatus::Missed, None),
         ],
+        quality: Default::default(),
     };
     let text = cal.to_json().expect("json");
     assert_eq!(Calibration::from_json(&text).expect("valid"), cal);
