@@ -115,12 +115,14 @@ pub struct CalibrationQuality {
     /// Per scan point, the flatness map: distance from the plane along n (m), `None`
     /// when missed.
     pub normal_residual_m: Vec<Option<f64>>,
-    /// "robust" when the cluster-sandwich covariance over spatial blocks was larger and
-    /// is the one reported, else "model" ((JᵀJ)⁻¹·max(1, χ²/dof)).
+    /// "robust" when the covariance from the residuals' spatial structure was larger
+    /// and is the one reported, else "model" ((JᵀJ)⁻¹·max(1, χ²/dof)).
     pub covariance: String,
-    /// tr(C_model⁻¹ C_robust)/k: how much the spatially blocked residuals exceed the
+    /// tr(C_model⁻¹ C_robust)/k: how much the spatially correlated residuals widen the
     /// model's σ.
     pub robust_ratio: Option<f64>,
+    /// The residuals' independent and correlated parts (wall not flat, galvo model).
+    pub residual_model: Option<crate::wall::ResidualModel>,
     pub warnings: Vec<String>,
 }
 
@@ -511,6 +513,7 @@ fn assess(
         .map(|v| v.is_finite().then_some(*v))
         .collect();
     q.robust_ratio = wall.robust_ratio;
+    q.residual_model = wall.residual_model;
     q.covariance = match wall.robust_ratio {
         Some(r) if r > 1.0 => "robust".into(),
         _ => "model".into(),
@@ -536,7 +539,7 @@ fn assess(
             pl.warn_chi2_per_dof,
             1e3 * q.flatness_rms_m,
             1e3 * q.timing_rms_m,
-            if q.covariance == "robust" { "the spatially blocked (robust) ones" } else { "inflated by √(χ²/dof)" }
+            if q.covariance == "robust" { "from the residuals' spatial structure (robust)" } else { "inflated by √(χ²/dof)" }
         ));
     }
     if let Some(c) = q.time_zero_correlation {

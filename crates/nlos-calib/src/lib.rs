@@ -77,6 +77,6 @@ pub use jitter::{
 };
 pub use peak::{fit_peak, PeakFit, PeakOptions};
 pub use wall::{
-    fit_wall, galvo_direction, range_on_ray, GalvoModel, Plane, RayObservation, TimeZero,
-    TimeZeroCorrelation, WallFit, WallFitOptions,
+    fit_wall, galvo_direction, range_on_ray, GalvoModel, Plane, RayObservation, ResidualModel,
+    TimeZero, TimeZeroCorrelation, WallFit, WallFitOptions,
 };

@@ -60,6 +60,46 @@ pub fn scan_rays(n: [usize; 2], half_angle: [f64; 2]) -> Vec<DVec3> {
     v
 }
 
+/// How the exact arrival is put into bins before the jitter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Binning {
+    /// Split linearly between the two bins around it (the mean arrival is kept).
+    Linear,
+    /// All in the bin it falls in, as `nlos render`'s direct return does (an arrival
+    /// error of up to ±½ bin, uniform: σ = bin/√12).
+    OneBin,
+}
+
+/// A wall that is not flat: `plane` plus a height `height(u, v)` (metres, along the
+/// plane's normal) over in-plane coordinates (u, v) = ((p − c)·u_axis, (p − c)·v_axis),
+/// c = the plane's point nearest the origin, axes of [`crate::wall::in_plane_axes`].
+pub struct Surface<'a> {
+    pub plane: Plane,
+    pub height: &'a dyn Fn(f64, f64) -> f64,
+}
+
+impl Surface<'_> {
+    /// Range of the ray o + rω on the surface: fixed-point iteration from the plane
+    /// (converges for slopes ≪ 1).
+    pub fn ray_range(&self, o: DVec3, w: DVec3) -> Option<f64> {
+        let n = self.plane.normal;
+        let (u_ax, v_ax) = crate::wall::in_plane_axes(n);
+        let c = -n * self.plane.offset;
+        let mut r = self.plane.ray_range(o, w)?;
+        for _ in 0..50 {
+            let p = o + w * r;
+            let h = (self.height)((p - c).dot(u_ax), (p - c).dot(v_ax));
+            // n·(o + rω) + offset = h
+            let next = (h - self.plane.offset - n.dot(o)) / n.dot(w);
+            if (next - r).abs() < 1e-13 {
+                return Some(next);
+            }
+            r = next;
+        }
+        r.is_finite().then_some(r)
+    }
+}
+
 /// A capture (confocal, one transient per ray) of direct returns from `plane`.
 pub fn direct_return_capture(
     plane: &Plane,
@@ -68,6 +108,31 @@ pub fn direct_return_capture(
     rays: &[DVec3],
     opts: &SynthOptions,
 ) -> Result<(Capture, SynthTruth), CalibError> {
+    let flat = |_: f64, _: f64| 0.0;
+    let surface = Surface {
+        plane: *plane,
+        height: &flat,
+    };
+    direct_return_capture_on(
+        &surface,
+        laser_origin,
+        detector_origin,
+        rays,
+        opts,
+        Binning::Linear,
+    )
+}
+
+/// [`direct_return_capture`] from a [`Surface`], with a choice of [`Binning`].
+pub fn direct_return_capture_on(
+    surface: &Surface<'_>,
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    rays: &[DVec3],
+    opts: &SynthOptions,
+    binning: Binning,
+) -> Result<(Capture, SynthTruth), CalibError> {
+    let plane = &surface.plane;
     let a = detector_origin - laser_origin;
     let mut r = rng::stream(opts.seed, SYNTH_DOMAIN, 0);
     let n = rays.len();
@@ -96,7 +161,7 @@ pub fn direct_return_capture(
             truth.missed[k] = true;
             continue;
         }
-        let Some(mut range) = plane.ray_range(laser_origin, w) else {
+        let Some(mut range) = surface.ray_range(laser_origin, w) else {
             return Err(invalid(
                 "direct_return_capture",
                 format!("ray {k} misses the plane"),
@@ -114,8 +179,10 @@ pub fn direct_return_capture(
         // Bin b represents a delay-0 peak at coordinate b + ½ (nlos-core's kernel), so
         // split the impulse linearly between the two bins around x − ½.
         let x = opts.time.bin_coord(path + opts.time_zero_m) - 0.5;
-        let b0 = x.floor();
-        let f = x - b0;
+        let (b0, f) = match binning {
+            Binning::Linear => (x.floor(), x - x.floor()),
+            Binning::OneBin => ((x + 0.5).floor(), 0.0),
+        };
         let row = cap.transient_mut(k);
         for (bin, wgt) in [(b0 as i64, 1.0 - f), (b0 as i64 + 1, f)] {
             if bin >= 0 && (bin as usize) < row.len() {

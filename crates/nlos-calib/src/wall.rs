@@ -232,12 +232,14 @@ pub struct WallFit {
     /// When δ is fitted: how strongly it trades against the pose.
     pub time_zero_correlation: Option<TimeZeroCorrelation>,
     /// Covariances of the tangent parameters (α, β, offset[, δ]), row-major: the
-    /// model-based (JᵀJ)⁻¹·max(1, χ²/dof), and the cluster-robust sandwich over spatial
-    /// blocks of the scan (`None` with too few points). `covariance` is the robust one
+    /// model-based (JᵀJ)⁻¹·max(1, χ²/dof), and the robust one from the residuals'
+    /// spatial structure (`None` with too few points). `covariance` is the robust one
     /// when `robust_ratio` = tr(C_model⁻¹ C_robust)/k > 1, else the model-based one.
     pub model_covariance: Vec<f64>,
     pub robust_covariance: Option<Vec<f64>>,
     pub robust_ratio: Option<f64>,
+    /// The residual model behind `robust_covariance`.
+    pub residual_model: Option<ResidualModel>,
     /// Per observation: used in the final fit.
     pub inlier: Vec<bool>,
     /// Per observation: (measured − model) path, metres.
@@ -418,10 +420,12 @@ pub fn fit_wall(
     let infl = chi2_dof.max(1.0);
     // Model-based: (JᵀJ)⁻¹ inflated by χ²/dof when the residuals are wider than the σ's.
     let mut model_cov: Vec<f64> = lin.inv.iter().map(|v| v * infl).collect();
-    // Robust: the cluster (block) sandwich over spatial blocks of the scan, which also
-    // covers errors that are correlated between neighbouring spots (a wall that is not
-    // flat, a galvo-model error) and that χ²/dof inflation treats as independent.
-    let mut robust_cov = cluster_sandwich(&lin, &plane, laser_origin, obs, np);
+    // Robust: from the residuals' spatial structure, which also covers errors that are
+    // correlated between neighbouring spots (a wall that is not flat, a galvo-model
+    // error) and that χ²/dof inflation treats as independent.
+    let correlated = correlated_covariance(&lin, &plane, laser_origin, obs, np, opts.seed);
+    let residual_model = correlated.as_ref().map(|c| c.1);
+    let mut robust_cov = correlated.map(|c| c.0);
     if let TimeZero::Measured { sigma_m, .. } = opts.time_zero {
         // q̂ moves by ∂q̂/∂δ = −(JᵀJ)⁻¹ Jᵀ ∂r/∂δ per unit δ; add its variance.
         let sens: Vec<f64> = (0..np)
@@ -556,6 +560,7 @@ pub fn fit_wall(
         model_covariance: model_cov,
         robust_covariance: robust_cov,
         robust_ratio,
+        residual_model,
         inlier,
         residual_m: resid,
         normal_residual_m,
@@ -667,23 +672,41 @@ fn linearise(
     })
 }
 
-/// Cluster-robust ("sandwich") covariance over spatial blocks of the scan:
-/// C = G/(G−1) · A⁻¹ (Σ_c s_c s_cᵀ) A⁻¹, A = JᵀJ, s_c = Σ_{i∈c} g_i r_i, with the inliers
-/// split into k × k blocks by the quantiles of their in-plane coordinates. Errors
-/// shared by the spots of a block (a bump in the wall, a galvo-model error that varies
-/// smoothly over the scan) enter through s_c, where χ²/dof scaling assumes them
-/// independent. `None` with fewer than 4 blocks.
-fn cluster_sandwich(
+/// The residuals' spatial structure, as fitted by [`correlated_covariance`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResidualModel {
+    /// Scale of the independent part relative to the timing σ² (1: timing alone).
+    pub white_scale: f64,
+    /// RMS of the correlated part, metres of path.
+    pub correlated_rms_m: f64,
+    /// Its correlation length on the wall, metres.
+    pub correlation_length_m: f64,
+}
+
+/// Pose covariance from the residuals' spatial structure: the path errors are modelled
+/// as ε = timing noise (σ_i², scaled by c₀) + a smooth field of variance s² and
+/// correlation exp(−d²/(2ℓ²)) over the wall (a wall that is not flat, a galvo-model
+/// error: neighbouring spots err together). In whitened units K̃ = c₀I + s²K̃_ℓ; the
+/// residuals are ẽ = Mε̃ with M = I − G(GᵀG)⁻¹Gᵀ (the plane absorbs the part of the field
+/// it can mimic), so (c₀, s²) are fitted, for each ℓ on a grid, by least squares of
+/// ẽ_iẽ_j against c₀M + s²MK̃_ℓM over all pairs i ≤ j (c₀ ≥ 1: the timing σ is a floor,
+/// s² ≥ 0), and ℓ is the best fit. Then Cov(q̂) = A⁻¹GᵀK̃G A⁻¹, A = GᵀG (the sandwich of
+/// generalised least squares with the fitted K̃). `None` with fewer than 2(k+2) points.
+fn correlated_covariance(
     lin: &Linearised,
     plane: &Plane,
     o: DVec3,
     obs: &[RayObservation],
     np: usize,
-) -> Option<Vec<f64>> {
-    let (u_ax, v_ax) = in_plane_axes(plane.normal);
+    seed: u64,
+) -> Option<(Vec<f64>, ResidualModel)> {
     let n = lin.rows.len();
-    let k = ((n as f64 / 4.0).sqrt().floor() as usize).clamp(2, 6);
-    let coords: Vec<(f64, f64)> = lin
+    if n < 2 * (np + 2) {
+        return None;
+    }
+    let (u_ax, v_ax) = in_plane_axes(plane.normal);
+    let pos: Vec<(f64, f64)> = lin
         .rows
         .iter()
         .map(|&(i, _, _)| {
@@ -692,40 +715,163 @@ fn cluster_sandwich(
             (p.dot(u_ax), p.dot(v_ax))
         })
         .collect();
-    // Rank of each row along u, then along v within each u-strip.
-    let mut by_u: Vec<usize> = (0..n).collect();
-    by_u.sort_by(|&x, &y| coords[x].0.total_cmp(&coords[y].0).then(x.cmp(&y)));
-    let mut cluster = vec![0usize; n];
-    for s in 0..k {
-        let strip: Vec<usize> = by_u[s * n / k..(s + 1) * n / k].to_vec();
-        let mut by_v = strip.clone();
-        by_v.sort_by(|&x, &y| coords[x].1.total_cmp(&coords[y].1).then(x.cmp(&y)));
-        let m = by_v.len();
-        for (t, &row) in by_v.iter().enumerate() {
-            cluster[row] = s * k + (t * k / m.max(1)).min(k - 1);
-        }
-    }
-    let g_count = k * k;
-    let mut score = vec![[0.0f64; 4]; g_count];
-    for (row, &(_, g, r)) in lin.rows.iter().enumerate() {
-        for j in 0..np {
-            score[cluster[row]][j] += g[j] * r;
-        }
-    }
-    let used = score.iter().filter(|s| s.iter().any(|v| *v != 0.0)).count();
-    if used < 4 {
+    let sig: Vec<f64> = lin.rows.iter().map(|&(i, _, _)| obs[i].sigma_m).collect();
+    let e: Vec<f64> = lin.rows.iter().map(|r| r.2).collect();
+    let d2 = |i: usize, j: usize| (pos[i].0 - pos[j].0).powi(2) + (pos[i].1 - pos[j].1).powi(2);
+    // Median nearest-neighbour distance: the scan's spacing, the unit of the ℓ grid.
+    let mut nn: Vec<f64> = (0..n)
+        .map(|i| {
+            (0..n)
+                .filter(|&j| j != i)
+                .map(|j| d2(i, j))
+                .fold(f64::INFINITY, f64::min)
+                .sqrt()
+        })
+        .collect();
+    nn.sort_by(f64::total_cmp);
+    let spacing = nn[n / 2];
+    if !(spacing.is_finite() && spacing > 0.0) {
         return None;
     }
+    // M = I − G A⁻¹ Gᵀ.
+    let ai = &lin.inv;
+    let g = |r: usize, k: usize| lin.rows[r].1[k];
+    let mut m = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..n {
+            let mut h = 0.0;
+            for x in 0..np {
+                for y in 0..np {
+                    h += g(i, x) * ai[x * np + y] * g(j, y);
+                }
+            }
+            m[i * n + j] = f64::from(u8::from(i == j)) - h;
+        }
+    }
+    let mkm = |k: &[f64]| -> Vec<f64> {
+        let mut t = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                t[i * n + j] = (0..n).map(|x| m[i * n + x] * k[x * n + j]).sum();
+            }
+        }
+        let mut out = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                out[i * n + j] = (0..n).map(|x| t[i * n + x] * m[x * n + j]).sum();
+            }
+        }
+        out
+    };
+    let kern = |ell: f64| -> Vec<f64> {
+        let mut k = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                k[i * n + j] = (-d2(i, j) / (2.0 * ell * ell)).exp() / (sig[i] * sig[j]);
+            }
+        }
+        k
+    };
+    let mut best: Option<(f64, f64, f64, f64, Vec<f64>)> = None;
+    for f in [0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0] {
+        let ell = f * spacing;
+        let k = kern(ell);
+        let b1 = mkm(&k);
+        // Least squares of Y = ẽẽᵀ on (M, M K̃ M) over i ≤ j.
+        let (mut s00, mut s01, mut s11, mut y0, mut y1, mut yy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for i in 0..n {
+            for j in i..n {
+                let (a0, a1, y) = (m[i * n + j], b1[i * n + j], e[i] * e[j]);
+                s00 += a0 * a0;
+                s01 += a0 * a1;
+                s11 += a1 * a1;
+                y0 += a0 * y;
+                y1 += a1 * y;
+                yy += y * y;
+            }
+        }
+        let det = s00 * s11 - s01 * s01;
+        let (mut c0, mut s2) = if det.abs() > 1e-300 {
+            ((y0 * s11 - y1 * s01) / det, (y1 * s00 - y0 * s01) / det)
+        } else {
+            (y0 / s00, 0.0)
+        };
+        if s2 < 0.0 {
+            s2 = 0.0;
+            c0 = y0 / s00;
+        }
+        if c0 < 1.0 {
+            c0 = 1.0;
+            s2 = ((y1 - s01) / s11).max(0.0);
+        }
+        let ss =
+            yy - 2.0 * (c0 * y0 + s2 * y1) + c0 * c0 * s00 + 2.0 * c0 * s2 * s01 + s2 * s2 * s11;
+        if best.as_ref().is_none_or(|b| ss < b.0) {
+            best = Some((ss, c0, s2, ell, k));
+        }
+    }
+    let (_, c0, mut s2, ell, k) = best?;
+    // Is the correlation real? T = ẽᵀRẽ/ẽᵀẽ with R_ij = exp(−d²/(2ℓ²)) (i ≠ j), against
+    // its distribution for white residuals ẽ = Mz, z ~ N(0, I) (200 seeded draws): the
+    // correlated part is kept only when T is beyond the 95th percentile, so that white
+    // noise (timing, binning) is not mistaken for structure and over-covered.
+    let corr = |i: usize, j: usize| {
+        if i == j {
+            0.0
+        } else {
+            (-d2(i, j) / (2.0 * ell * ell)).exp()
+        }
+    };
+    let stat = |v: &[f64]| -> f64 {
+        let mut num = 0.0;
+        for i in 0..n {
+            for j in 0..n {
+                num += v[i] * corr(i, j) * v[j];
+            }
+        }
+        num / v.iter().map(|x| x * x).sum::<f64>().max(1e-300)
+    };
+    let observed = stat(&e);
+    let mut rng = nlos_core::rng::stream(seed, RANSAC_DOMAIN, 1);
+    let mut above = 0usize;
+    let draws = 200;
+    for _ in 0..draws {
+        let z: Vec<f64> = (0..n)
+            .map(|_| {
+                // Box–Muller.
+                let (u1, u2): (f64, f64) = (rng.random(), rng.random());
+                (-2.0 * (1.0 - u1).ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+            })
+            .collect();
+        let mz: Vec<f64> = (0..n)
+            .map(|i| (0..n).map(|j| m[i * n + j] * z[j]).sum())
+            .collect();
+        above += usize::from(stat(&mz) >= observed);
+    }
+    if (above as f64) / (draws as f64) > 0.05 {
+        s2 = 0.0;
+    }
+    let c0 = if s2 == 0.0 {
+        // White only: c₀ = ẽᵀẽ / tr(M) = χ²/dof (floored at 1).
+        (e.iter().map(|x| x * x).sum::<f64>() / (n - np) as f64).max(1.0)
+    } else {
+        c0
+    };
+    // Cov = A⁻¹ Gᵀ (c₀ I + s² K̃) G A⁻¹.
     let mut meat = vec![0.0; np * np];
-    for s in &score {
-        for r_ in 0..np {
-            for c in 0..np {
-                meat[r_ * np + c] += s[r_] * s[c];
+    for i in 0..n {
+        for j in 0..n {
+            let kij = s2 * k[i * n + j] + if i == j { c0 } else { 0.0 };
+            if kij == 0.0 {
+                continue;
+            }
+            for x in 0..np {
+                for y in 0..np {
+                    meat[x * np + y] += g(i, x) * kij * g(j, y);
+                }
             }
         }
     }
-    let f = used as f64 / (used as f64 - 1.0);
-    let ai = &lin.inv;
     let mut out = vec![0.0; np * np];
     for r_ in 0..np {
         for c in 0..np {
@@ -735,10 +881,15 @@ fn cluster_sandwich(
                     v += ai[r_ * np + x] * meat[x * np + y] * ai[y * np + c];
                 }
             }
-            out[r_ * np + c] = f * v;
+            out[r_ * np + c] = v;
         }
     }
-    Some(out)
+    let model = ResidualModel {
+        white_scale: c0,
+        correlated_rms_m: s2.sqrt(),
+        correlation_length_m: ell,
+    };
+    out.iter().all(|v| v.is_finite()).then_some((out, model))
 }
 
 /// u = world x projected on the plane (world y when x is within 10° of the normal),
