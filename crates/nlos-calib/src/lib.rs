@@ -63,6 +63,7 @@ pub mod miscal;
 pub mod optim;
 pub mod peak;
 pub mod synth;
+pub mod timezero;
 pub mod wall;
 
 pub use calibration::{
@@ -76,6 +77,7 @@ pub use jitter::{
     TailModel, TailSummary,
 };
 pub use peak::{fit_peak, PeakFit, PeakOptions};
+pub use timezero::{time_zero_from_table, TimeZeroTable};
 pub use wall::{
     fit_wall, galvo_direction, range_on_ray, GalvoModel, Plane, RayObservation, ResidualModel,
     TimeZero, TimeZeroCorrelation, WallFit, WallFitOptions,

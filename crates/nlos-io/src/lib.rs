@@ -9,6 +9,8 @@
 //! - [`image`]: PNG previews with a perceptual colour map and single-channel EXR.
 //! - [`rows`] and [`assemble`]: row files (checkpoints, shards) and the final captures,
 //!   previews and record written from them.
+//! - [`generic`]: a lab's own files: histograms as an N × T or T × N array in .npy, CSV,
+//!   .mat or HDF5, with spot positions or galvo voltages (docs/io.md, "Generic captures").
 //! - [`describe`]: the human-readable summary behind `nlos info FILE`.
 //!
 //! Every function returns `Result<_, IoError>`; errors name the file and, where it
@@ -36,6 +38,7 @@
 pub mod assemble;
 mod describe;
 mod error;
+pub mod generic;
 pub mod h5stream;
 pub mod hdf5;
 pub mod image;

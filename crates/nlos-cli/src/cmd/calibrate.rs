@@ -2,15 +2,74 @@
 //! from direct-return histograms (nlos-calib).
 
 use anyhow::{bail, Context, Result};
-use nlos_calib::{calibrate, calibrate_voltages, CalibrateOptions, GalvoModel};
+use nlos_calib::{
+    calibrate, calibrate_voltages, time_zero_from_table, CalibrateOptions, GalvoModel, TimeZero,
+};
+use nlos_core::{DVec3, PathTiming, M_PER_PS};
+use nlos_io::generic::{self, GenericTime, Layout};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum LayoutArg {
+    /// Decided by which axis has the geometry's spot count.
+    Auto,
+    /// N × T: one row per spot.
+    SpotsByBins,
+    /// T × N: one column per spot.
+    BinsBySpots,
+}
 
 #[derive(clap::Args)]
 pub struct Args {
     /// A capture of direct returns o → l → d (e.g. `nlos render`'s `<stem>.direct.h5`);
-    /// its time axis must count the device legs.
+    /// its time axis must count the device legs. With `--bin-width-ps`: a generic
+    /// histogram array instead (docs/io.md, "Generic captures").
     direct: PathBuf,
+    /// Read DIRECT as a generic N × T (or T × N) array of direct-return histograms in a
+    /// .npy, .csv/.txt, .mat or HDF5 file, with this bin width (ps). Its geometry comes
+    /// from `--spots` or `--voltages` + `--galvo`.
+    #[arg(long)]
+    bin_width_ps: Option<f64>,
+    /// Time of the left edge of bin 0 of a generic array (ps of optical path, device
+    /// legs included) [default: 0].
+    #[arg(long, requires = "bin_width_ps")]
+    t_start_ps: Option<f64>,
+    /// The variable (.mat) or dataset (HDF5) of DIRECT holding the histograms, when
+    /// there are several 2-D ones.
+    #[arg(long, requires = "bin_width_ps")]
+    var: Option<String>,
+    /// Which axis of the generic array is the spot axis.
+    #[arg(long, value_enum, default_value = "auto", requires = "bin_width_ps")]
+    layout: LayoutArg,
+    /// Spot positions on the wall (m), N × 3 or 3 × N, in capture order (.npy, .csv,
+    /// .mat, HDF5): the rays are laser origin → spot.
+    #[arg(long, requires = "bin_width_ps", conflicts_with = "voltages")]
+    spots: Option<PathBuf>,
+    /// The variable of `--spots` to read when the file holds several.
+    #[arg(long, requires = "spots")]
+    spots_var: Option<String>,
+    /// Laser origin x,y,z (m) [default: the capture's; 0,0,0 for a generic array].
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    laser_origin: Option<DVec3>,
+    /// Detector origin x,y,z (m) [default: the capture's; the laser origin for a generic
+    /// array].
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    detector_origin: Option<DVec3>,
+    /// Time zero (measured path = true path + δ): `fit` (fitted with the wall; its
+    /// correlation with the pose is reported), a value with its unit (`120ps`, `0.5ns`,
+    /// `0.036m`), or `table FILE`: a CSV of measured time ↔ distance pairs with a header
+    /// naming `time_ps` (or `time_ns`) and `path_m` (or `distance_m`, one-way: path =
+    /// 2·distance) [default: 0, the capture's axis is absolute].
+    #[arg(long, num_args = 1..=2, value_names = ["fit|VALUE|table", "FILE"])]
+    time_zero: Vec<String>,
+    /// Refuse a wall whose normal is further than this from the line of sight (degrees).
+    #[arg(long, default_value_t = 60.0)]
+    max_tilt_deg: f64,
+    /// Write an implausible calibration (tilt beyond `--max-tilt-deg`, most points
+    /// outliers) with warnings instead of refusing it.
+    #[arg(long)]
+    allow_implausible: bool,
     /// Where to write the calibration (JSON read by render, reconstruct and diagnose).
     #[arg(short, long)]
     output: PathBuf,
@@ -20,9 +79,13 @@ pub struct Args {
     /// Galvo voltages (Vx, Vy) of each transient, in capture order: a CSV of `vx,vy`
     /// rows (V; an optional header line, `#` comments) or a .mat with one 2×N variable
     /// (as onsite/jitter_galvo_voltages.mat). The rays then come from `--galvo`, not
-    /// from the capture's scan points. Needs `--galvo`.
+    /// from the capture's scan points. Needs `--galvo`. Also .npy, HDF5, and N × 2 or
+    /// 2 × N arrays with `--voltages-var`.
     #[arg(long, requires = "galvo")]
     voltages: Option<PathBuf>,
+    /// The variable of `--voltages` to read when the file holds several.
+    #[arg(long, requires = "voltages")]
+    voltages_var: Option<String>,
     /// The galvo model θ = ε + β·V: a .mat with `beta` (2×2, rad/V) and `epsilon` (2×1,
     /// rad), as onsite/galvo_parameters.mat, or a JSON `{"beta": [[..],[..]],
     /// "epsilon": [..]}`. The capture's laser and detector origins are then taken in
@@ -63,10 +126,148 @@ fn load_galvo(path: &Path) -> Result<GalvoModel> {
     Ok(g)
 }
 
-/// (Vx, Vy) per transient from a CSV (`vx,vy` rows) or a .mat with one 2×N variable.
-fn load_voltages(path: &Path) -> Result<Vec<[f64; 2]>> {
+fn parse_vec3(s: &str) -> std::result::Result<DVec3, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| format!("expected x,y,z in metres, got `{s}`: {e}"))?;
+    match v[..] {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(DVec3::new(x, y, z)),
+        _ => Err(format!(
+            "expected three finite numbers x,y,z in metres, got `{s}`"
+        )),
+    }
+}
+
+/// A length with its unit: `ps`, `ns` (of light travel) or `m`/`mm` (of path).
+fn parse_length_m(s: &str) -> Result<f64> {
+    let t = s.trim();
+    let (num, scale) = if let Some(n) = t.strip_suffix("ps") {
+        (n, M_PER_PS)
+    } else if let Some(n) = t.strip_suffix("ns") {
+        (n, 1e3 * M_PER_PS)
+    } else if let Some(n) = t.strip_suffix("mm") {
+        (n, 1e-3)
+    } else if let Some(n) = t.strip_suffix('m') {
+        (n, 1.0)
+    } else {
+        bail!("--time-zero `{s}`: expected `fit`, `table FILE`, or a value with its unit (`120ps`, `0.5ns`, `0.036m`)");
+    };
+    let v: f64 = num
+        .trim()
+        .parse()
+        .with_context(|| format!("--time-zero `{s}`: `{num}` is not a number"))?;
+    if !v.is_finite() {
+        bail!("--time-zero `{s}`: not finite");
+    }
+    Ok(v * scale)
+}
+
+/// Pairs (measured path, true path) in metres from a time ↔ distance CSV.
+fn load_time_table(path: &Path) -> Result<Vec<(f64, f64)>> {
     let file = path.display();
-    if path.extension().and_then(|e| e.to_str()) == Some("mat") {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read time-zero table {file}"))?;
+    let mut cols: Option<(usize, f64, usize, f64)> = None;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        let Some((ti, ts, pi, ps)) = cols else {
+            let find = |names: &[(&str, f64)]| {
+                fields.iter().enumerate().find_map(|(k, f)| {
+                    names
+                        .iter()
+                        .find(|(n, _)| f.eq_ignore_ascii_case(n))
+                        .map(|(_, s)| (k, *s))
+                })
+            };
+            let t = find(&[("time_ps", M_PER_PS), ("time_ns", 1e3 * M_PER_PS)]);
+            let p = find(&[("path_m", 1.0), ("distance_m", 2.0)]);
+            match (t, p) {
+                (Some((ti, ts)), Some((pi, ps))) => cols = Some((ti, ts, pi, ps)),
+                _ => bail!(
+                    "time-zero table {file} line {}: expected a header naming `time_ps` (or `time_ns`) and `path_m` (or one-way `distance_m`), got `{line}`",
+                    i + 1
+                ),
+            }
+            continue;
+        };
+        let get = |k: usize| {
+            fields
+                .get(k)
+                .and_then(|f| f.parse::<f64>().ok())
+                .filter(|v| v.is_finite())
+        };
+        match (get(ti), get(pi)) {
+            (Some(t), Some(p)) => out.push((t * ts, p * ps)),
+            _ => bail!(
+                "time-zero table {file} line {}: expected finite numbers in columns {} and {}, got `{line}`",
+                i + 1,
+                ti + 1,
+                pi + 1
+            ),
+        }
+    }
+    if out.is_empty() {
+        bail!("time-zero table {file}: no rows after the header");
+    }
+    Ok(out)
+}
+
+/// What `--time-zero` asks for; the table's fit is printed unless quiet.
+fn time_zero(args: &Args, quiet: bool) -> Result<TimeZero> {
+    let v: Vec<&str> = args.time_zero.iter().map(String::as_str).collect();
+    Ok(match v[..] {
+        [] => TimeZero::Known { offset_m: 0.0 },
+        ["fit"] => TimeZero::Estimate,
+        ["table", file] => {
+            let t = time_zero_from_table(&load_time_table(Path::new(file))?)
+                .with_context(|| format!("time-zero table {file}"))?;
+            if !quiet {
+                eprintln!(
+                    "time zero from {file}: {:.2} ± {:.2} ps ({} rows, RMS {:.2} ps, slope {:.5})",
+                    t.offset_m / M_PER_PS,
+                    t.sigma_m / M_PER_PS,
+                    t.rows,
+                    t.rms_m / M_PER_PS,
+                    t.slope
+                );
+            }
+            if (t.slope - 1.0).abs() > 0.01 && t.rows > 2 {
+                eprintln!(
+                    "warning: time-zero table {file}: measured path grows {:.4}× as fast as the true path; is the bin width right?",
+                    t.slope
+                );
+            }
+            TimeZero::Measured {
+                offset_m: t.offset_m,
+                sigma_m: t.sigma_m,
+            }
+        }
+        ["table"] => bail!("--time-zero table: expected a FILE after `table`"),
+        [value] => TimeZero::Known {
+            offset_m: parse_length_m(value)?,
+        },
+        _ => bail!(
+            "--time-zero {}: expected `fit`, `table FILE` or a value with its unit",
+            v.join(" ")
+        ),
+    })
+}
+
+/// (Vx, Vy) per transient from a CSV (`vx,vy` rows) or a .mat with one 2×N variable.
+fn load_voltages(path: &Path, var: Option<&str>) -> Result<Vec<[f64; 2]>> {
+    let file = path.display();
+    let ext = path.extension().and_then(|e| e.to_str());
+    if var.is_some() || matches!(ext, Some("npy" | "h5" | "hdf5")) {
+        return Ok(generic::read_voltages(path, var)?);
+    }
+    if ext == Some("mat") {
         let m = nlos_io::mat::read_mat(path)?;
         let vars: Vec<&str> = m.names().collect();
         let two: Vec<&str> = vars
@@ -117,40 +318,122 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             args.output.display()
         );
     }
-    let cap = nlos_io::load_any(&args.direct)?;
-    let opts = CalibrateOptions {
+    if !(args.max_tilt_deg.is_finite() && args.max_tilt_deg > 0.0 && args.max_tilt_deg <= 90.0) {
+        bail!(
+            "--max-tilt-deg {}: expected an angle in (0, 90]",
+            args.max_tilt_deg
+        );
+    }
+    let tz = time_zero(&args, quiet)?;
+    let galvo = args.galvo.as_deref().map(load_galvo).transpose()?;
+    let volts = args
+        .voltages
+        .as_deref()
+        .map(|v| load_voltages(v, args.voltages_var.as_deref()))
+        .transpose()?;
+    let cap = match args.bin_width_ps {
+        None => nlos_io::load_any(&args.direct)?,
+        Some(bw) => {
+            let o = args.laser_origin.unwrap_or(DVec3::ZERO);
+            let d = args.detector_origin.unwrap_or(o);
+            let spots: Vec<DVec3> = match (&args.spots, &volts, &galvo) {
+                (Some(sp), _, _) => generic::read_spots(sp, args.spots_var.as_deref())?,
+                // The galvo's rays at unit distance stand in for the spots (not used).
+                (None, Some(v), Some(g)) => g
+                    .directions(v)
+                    .with_context(|| format!("galvo model {:?}", args.galvo))?
+                    .into_iter()
+                    .map(|w| o + w)
+                    .collect(),
+                _ => bail!(
+                    "{}: a generic histogram array needs its geometry: --spots FILE, or --voltages FILE --galvo FILE",
+                    args.direct.display()
+                ),
+            };
+            let layout = match args.layout {
+                LayoutArg::Auto => Layout::Auto,
+                LayoutArg::SpotsByBins => Layout::SpotsByBins,
+                LayoutArg::BinsBySpots => Layout::BinsBySpots,
+            };
+            let hist = generic::histograms(&args.direct, args.var.as_deref(), layout, spots.len())?;
+            generic::generic_capture(
+                &hist,
+                &spots,
+                o,
+                d,
+                GenericTime {
+                    bin_width_ps: bw,
+                    t_start_ps: args.t_start_ps.unwrap_or(0.0),
+                    timing: PathTiming::IncludeDeviceLegs,
+                },
+            )?
+        }
+    };
+    let mut opts = CalibrateOptions {
         gamma_scale: args.gamma_scale,
         ..CalibrateOptions::default()
     };
-    let (o, d) = (cap.laser_origin, cap.sensor_origin);
-    let cal = match (&args.voltages, &args.galvo) {
-        (Some(vp), Some(gp)) => {
-            let galvo = load_galvo(gp)?;
-            let volts = load_voltages(vp)?;
-            calibrate_voltages(&cap, &volts, &galvo, o, d, &opts).with_context(|| {
+    opts.wall.time_zero = tz;
+    opts.plausibility.refuse_tilt_deg = args.max_tilt_deg;
+    opts.plausibility.refuse = !args.allow_implausible;
+    let o = args.laser_origin.unwrap_or(cap.laser_origin);
+    let d = args
+        .detector_origin
+        .unwrap_or(if args.bin_width_ps.is_some() {
+            o
+        } else {
+            cap.sensor_origin
+        });
+    let cal = match (&volts, &galvo) {
+        (Some(volts), Some(galvo)) => calibrate_voltages(&cap, volts, galvo, o, d, &opts)
+            .with_context(|| {
                 format!(
-                    "calibrating from {} with voltages {} and galvo model {}",
+                    "calibrating from {} with voltages {:?} and galvo model {:?}",
                     args.direct.display(),
-                    vp.display(),
-                    gp.display()
+                    args.voltages,
+                    args.galvo
                 )
-            })?
-        }
+            })?,
         _ => calibrate(&cap, o, d, &opts)
             .with_context(|| format!("calibrating from {}", args.direct.display()))?,
     };
     let json = cal.to_json()?;
     crate::output::write_text_atomic(&args.output, &json)?;
+    for w in &cal.quality.warnings {
+        eprintln!("warning: {w}");
+    }
     if !quiet {
         let w = &cal.wall;
+        let q = &cal.quality;
         eprintln!(
-            "wall normal ({:+.5}, {:+.5}, {:+.5}), offset {:.5} m; wrote {}",
+            "wall normal ({:+.5}, {:+.5}, {:+.5}) ± {:.4}°, offset {:.5} ± {:.5} m, {:.2}° from the line of sight; flatness {:.3} mm RMS ({:.3} mm from timing); χ²/dof {:.2}",
             w.normal.x,
             w.normal.y,
             w.normal.z,
+            w.normal_sigma_deg,
             w.offset,
-            args.output.display()
+            w.offset_sigma_m,
+            q.tilt_deg,
+            1e3 * q.flatness_rms_m,
+            1e3 * q.timing_rms_m,
+            w.chi2_per_dof
         );
+        let tz_line = match q.time_zero_correlation {
+            Some(c) => format!(
+                "time zero {:.2} ± {:.2} ps (fitted; correlation {:+.3} with the offset, {:.3} with the tilt)",
+                cal.time_zero_ps,
+                cal.time_zero_sigma_m / M_PER_PS,
+                c.offset,
+                c.tilt
+            ),
+            None => format!(
+                "time zero {:.2} ± {:.2} ps ({:?})",
+                cal.time_zero_ps,
+                cal.time_zero_sigma_m / M_PER_PS,
+                q.time_zero_source
+            ),
+        };
+        eprintln!("{tz_line}; wrote {}", args.output.display());
     }
     Ok(ExitCode::SUCCESS)
 }
