@@ -82,7 +82,7 @@ fn field_rms(b: &[(f64, f64, f64)], s: f64, extent: f64) -> f64 {
 }
 
 fn case(seed: u64, systematic: bool) -> Case {
-    let mut r = rng::stream(seed, 0xC0_7E4A_6E, 0);
+    let mut r = rng::stream(seed, 0xC07E_4A6E, 0);
     let axis = DVec3::new(gauss(&mut r), gauss(&mut r), gauss(&mut r)).normalize();
     let n0 = DVec3::new(5f64.to_radians().sin(), 0.0, 5f64.to_radians().cos());
     let n = glam::DQuat::from_axis_angle(axis, (r.random::<f64>() * 1.0).to_radians()) * n0;
@@ -255,7 +255,7 @@ fn wall_row(seeds: u64, systematic: bool, time_zero: TimeZero) -> Row {
             plane: c.plane,
             height: &height,
         };
-        let mut r = rng::stream(seed, 0xC0_7E4A_6F, u64::from(systematic));
+        let mut r = rng::stream(seed, 0xC07E_4A6F, u64::from(systematic));
         let obs: Vec<RayObservation> = c
             .true_rays
             .iter()
