@@ -672,7 +672,8 @@ fn linearise(
     })
 }
 
-/// The residuals' spatial structure, as fitted by [`correlated_covariance`].
+/// The residuals' spatial structure behind [`WallFit::robust_covariance`] (white noise
+/// plus a smooth correlated field over the wall; docs/calibration.md §3).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ResidualModel {
