@@ -63,11 +63,12 @@ pub mod miscal;
 pub mod optim;
 pub mod peak;
 pub mod synth;
+pub mod timezero;
 pub mod wall;
 
 pub use calibration::{
-    calibrate, calibrate_rays, calibrate_voltages, CalibrateOptions, Calibration, PointCalibration,
-    PointStatus, WallPose,
+    calibrate, calibrate_rays, calibrate_voltages, CalibrateOptions, Calibration,
+    CalibrationQuality, Plausibility, PointCalibration, PointStatus, TimeZeroSource, WallPose,
 };
 pub use error::CalibError;
 pub use gamma::{gamma_from_direct, hemisphere_signal_per_gamma, z_max, ZMaxForm};
@@ -76,7 +77,8 @@ pub use jitter::{
     TailModel, TailSummary,
 };
 pub use peak::{fit_peak, PeakFit, PeakOptions};
+pub use timezero::{time_zero_from_table, TimeZeroTable};
 pub use wall::{
-    fit_wall, galvo_direction, range_on_ray, GalvoModel, Plane, RayObservation, TimeZero, WallFit,
-    WallFitOptions,
+    fit_wall, galvo_direction, range_on_ray, GalvoModel, Plane, RayObservation, ResidualModel,
+    TimeZero, TimeZeroCorrelation, WallFit, WallFitOptions,
 };
