@@ -48,6 +48,7 @@ pub mod fourier;
 pub mod frame;
 pub mod operator;
 pub mod poisson_tv;
+pub mod surface;
 pub mod volume;
 
 pub use confocal_op::ConfocalOperator;
