@@ -3,6 +3,7 @@
 
 use glam::DVec3;
 use nlos_core::{Capture, CaptureMode, JitterModel, PathTiming, ScanPoints, SensorModel, TimeAxis};
+use nlos_fit::surface::model::Tolerance;
 use nlos_fit::surface::{evaluate, expected_counts, HeightField, Instrument, Problem, SurfaceMaterial};
 use nlos_fit::WallFrame;
 use nlos_render::{
@@ -46,7 +47,7 @@ fn capture(mode: CaptureMode, time: TimeAxis) -> Capture {
         .unwrap()
 }
 
-fn render(cap: &Capture, hf: &HeightField, sensor: SensorModel) -> Capture {
+fn render(cap: &Capture, hf: &HeightField, sensor: SensorModel, method: Method) -> Capture {
     let (v, f, a) = hf.world_mesh();
     let mut geometry = Geometry::default();
     for (t, &alb) in f.iter().zip(&a) {
@@ -70,11 +71,7 @@ fn render(cap: &Capture, hf: &HeightField, sensor: SensorModel) -> Capture {
         gamma: Gamma::Map(vec![1.0; cap.sensors.len()]),
         sensor,
         settings: RenderSettings {
-            // One piece per triangle: the fit's model.
-            method: Method::Deterministic {
-                max_solid_angle_sr: 1e9,
-                max_footprint_bins: 1e9,
-            },
+            method,
             seed: 0,
             threads: 2,
             terms: Terms {
@@ -100,7 +97,7 @@ fn f32_field(hf: &HeightField) -> HeightField {
 }
 
 #[test]
-fn forward_model_is_the_renderer_without_subdivision_or_visibility() {
+fn forward_model_is_the_renderers_deterministic_integrator_without_visibility() {
     let jit = JitterModel::from_bins(30.0, 3.0, 12.0, 0.05, 1.5, 4.0);
     let sensor = SensorModel {
         jitter: Some(jit),
@@ -108,14 +105,27 @@ fn forward_model_is_the_renderer_without_subdivision_or_visibility() {
         poisson: false,
         seed: 0,
     };
-    for mode in [CaptureMode::Confocal, CaptureMode::SingleLaser] {
+    // Unsubdivided triangles, the renderer's default tolerances, and fine ones.
+    let tols = [(1e9, 1e9), (1e-3, 8.0), (2e-4, 0.5)];
+    for (mode, (sa, fp)) in [CaptureMode::Confocal, CaptureMode::SingleLaser]
+        .into_iter()
+        .flat_map(|m| tols.map(|t| (m, t)))
+    {
         let time = TimeAxis::from_ps(600, 16.0, 2500.0, PathTiming::ExcludeDeviceLegs);
         let cap = capture(mode, time);
         let frame = WallFrame::from_capture(&cap).unwrap();
         let hf = field(frame);
         let hf32 = f32_field(&hf);
-        let want = render(&cap, &hf, sensor.clone());
-        let prob = Problem::from_capture(&cap, [0, 600], vec![1.0; cap.n_transients()]).unwrap();
+        let method = Method::Deterministic {
+            max_solid_angle_sr: sa,
+            max_footprint_bins: fp,
+        };
+        let want = render(&cap, &hf, sensor.clone(), method);
+        let mut prob = Problem::from_capture(&cap, [0, 600], vec![1.0; cap.n_transients()]).unwrap();
+        prob.tolerance = Tolerance {
+            max_solid_angle_sr: sa,
+            max_footprint_bins: fp,
+        };
         let inst = Instrument {
             scale: 1.0,
             t0_m: 0.0,
@@ -132,7 +142,8 @@ fn forward_model_is_the_renderer_without_subdivision_or_visibility() {
         }
         let rel = (num / den).sqrt();
         assert!(want.total() > 1.0, "{mode:?}: nothing rendered");
-        assert!(rel < 1e-6 && worst < 1e-5, "{mode:?}: rel L2 {rel:e}, worst {worst:e}");
+        eprintln!("{mode:?} {sa} sr {fp} bins: rel L2 {rel:e}, worst {worst:e}, total {}", want.total());
+        assert!(rel < 1e-6 && worst < 1e-5, "{mode:?} {sa} {fp}: rel L2 {rel:e}, worst {worst:e}");
     }
 }
 

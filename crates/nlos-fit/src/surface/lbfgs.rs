@@ -1,6 +1,10 @@
 //! Limited-memory BFGS (Nocedal & Wright, Alg. 7.4/7.5) with a backtracking Armijo line
 //! search: the quasi-Newton solver of the surface fit.
 
+/// The largest change of any variable in one step: the fit's variables are scaled so
+/// that one unit is one bin of path (depths, t0) or a factor e (albedo, background).
+pub const MAX_MOVE: f64 = 8.0;
+
 /// Why the iteration stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stop {
@@ -57,6 +61,7 @@ pub fn minimise_preconditioned(
     let mut y_hist: Vec<Vec<f64>> = Vec::new();
     let mut stop = Stop::Iterations;
     let mut it = 0;
+    let mut small = 0;
     while it < max_iter {
         // Two-loop recursion: d = −H g.
         let mut q = g.clone();
@@ -103,6 +108,21 @@ pub fn minimise_preconditioned(
             d = g.iter().map(|v| -v / gn).collect();
             slope = dot(&g, &d);
         }
+        // No variable moves more than `MAX_MOVE` in one step: the direction is clipped
+        // component by component (a variable heading for a bound, such as the log-albedo
+        // of an empty cell, must not scale every other step down with it).
+        let clipped: Vec<f64> = d.iter().map(|v| v.clamp(-MAX_MOVE, MAX_MOVE)).collect();
+        let cs = dot(&g, &clipped);
+        if cs < 0.0 {
+            d = clipped;
+            slope = cs;
+        } else {
+            let big = d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            if big > MAX_MOVE {
+                d.iter_mut().for_each(|v| *v *= MAX_MOVE / big);
+                slope = dot(&g, &d);
+            }
+        }
         // Backtracking Armijo search.
         let mut t = 1.0;
         let mut accepted = None;
@@ -117,8 +137,15 @@ pub fn minimise_preconditioned(
             t *= 0.3;
         }
         let Some((xn, fnew)) = accepted else {
-            stop = Stop::LineSearch;
-            break;
+            if s_hist.is_empty() {
+                stop = Stop::LineSearch;
+                break;
+            }
+            // The quasi-Newton model failed: forget it and retry from the preconditioned
+            // steepest descent.
+            s_hist.clear();
+            y_hist.clear();
+            continue;
         };
         let (_, gn) = fg(&xn, true);
         evals += 1;
@@ -139,9 +166,15 @@ pub fn minimise_preconditioned(
         f = fnew;
         it += 1;
         log(it, f, t * norm(&d));
+        // Converged after three steps in a row that each gained less than the tolerance.
         if decrease <= rel_tol * f_old.abs().max(1.0) {
-            stop = Stop::Converged;
-            break;
+            small += 1;
+            if small >= 3 {
+                stop = Stop::Converged;
+                break;
+            }
+        } else {
+            small = 0;
         }
     }
     let _ = n;

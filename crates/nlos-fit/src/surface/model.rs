@@ -166,6 +166,8 @@ pub struct Problem {
     pub window: [usize; 2],
     /// Counts, `pairs.len() × bins` (transient-major).
     pub counts: Vec<f64>,
+    /// How finely triangles are integrated (the renderer's deterministic tolerances).
+    pub tolerance: Tolerance,
 }
 
 impl Problem {
@@ -206,6 +208,7 @@ impl Problem {
             t_start_m: cap.time.t_start_m,
             window,
             counts: cap.data.iter().map(|&v| v as f64).collect(),
+            tolerance: Tolerance::default(),
         })
     }
 }
@@ -255,41 +258,72 @@ fn model_span(p: &Problem, inst: &Instrument) -> (usize, usize) {
     (a, b.max(a))
 }
 
-/// Eq. S13/S15 single-bounce weight of one triangle for one pair, Γ included:
-/// w = Γ·f·g(c)·A with g = cos_p,l cos_l cos_s cos_p,s/(rl² rs²) at the centroid c, or
-/// zero when the triangle cannot contribute (l and s on opposite sides of its plane,
-/// the whole triangle behind the wall at l or at s, a back-facing centroid term).
-/// Mirrors the renderer's `facing_normal` and integrand.
+/// The renderer's subdivision tolerances (its `Method::Deterministic`): a piece is split
+/// into four (edge midpoints) until A/|c−l|² and A/|c−s|² are below `max_solid_angle_sr`
+/// and its vertices' path lengths span at most `max_footprint_bins` bins, or
+/// [`MAX_DEPTH`] is reached. With the renderer's defaults (1e-3 sr, 8 bins) the model is
+/// the renderer's deterministic integrator without visibility.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tolerance {
+    pub max_solid_angle_sr: f64,
+    pub max_footprint_bins: f64,
+}
+
+impl Default for Tolerance {
+    fn default() -> Self {
+        Self {
+            max_solid_angle_sr: 1e-3,
+            max_footprint_bins: 8.0,
+        }
+    }
+}
+
+/// The renderer's subdivision depth cap.
+pub const MAX_DEPTH: u32 = 9;
+
+/// The triangle's unit normal turned toward l and its area, or `None` when it cannot
+/// contribute: l and s on opposite sides of its plane, or the whole triangle behind the
+/// wall at l or at s (the renderer's `facing_normal`).
 #[inline]
-pub fn triangle_weight<S: Scalar>(
-    v: [V3<S>; 3],
+fn facing<S: Scalar>(v: &[V3<S>; 3], pair: &PairGeom) -> Option<(V3<S>, S)> {
+    let cr = v[1].sub(v[0]).cross(v[2].sub(v[0]));
+    let len = cr.dot(cr).sqrt();
+    if !(len.val() > 0.0) {
+        return None;
+    }
+    let n = cr.scale(S::cst(1.0) / len);
+    let l = V3::<S>::cst(pair.l);
+    let s = V3::<S>::cst(pair.s);
+    let sl = n.dot(l.sub(v[0])).val();
+    let ss = n.dot(s.sub(v[0])).val();
+    if sl * ss <= 0.0 {
+        return None;
+    }
+    let vv = v.map(|x| x.value());
+    let behind = |x: DVec3, nx: DVec3| vv.iter().all(|&p| nx.dot(p - x) <= 0.0);
+    if behind(pair.l, pair.nl) || behind(pair.s, pair.ns) {
+        return None;
+    }
+    Some((if sl > 0.0 { n } else { n.scale(S::cst(-1.0)) }, len * 0.5))
+}
+
+/// Eq. S13/S15 single-bounce weight of a piece with centroid `c`, normal `n` (facing l)
+/// and area `area`, Γ included: w = Γ·f·g(c)·A with
+/// g = cos_p,l cos_l cos_s cos_p,s/(rl² rs²); zero where a cosine is not positive
+/// (the renderer's integrand).
+#[inline]
+pub fn piece_weight<S: Scalar>(
+    c: V3<S>,
+    n: V3<S>,
+    area: S,
     pair: &PairGeom,
     gamma: f64,
     albedo: f64,
     material: SurfaceMaterial,
 ) -> S {
     let zero = S::cst(0.0);
-    let cr = v[1].sub(v[0]).cross(v[2].sub(v[0]));
-    let len = cr.dot(cr).sqrt();
-    if !(len.val() > 0.0) {
-        return zero;
-    }
-    let n = cr.scale(S::cst(1.0) / len);
-    let area = len * 0.5;
     let l = V3::<S>::cst(pair.l);
     let s = V3::<S>::cst(pair.s);
-    let sl = n.dot(l.sub(v[0])).val();
-    let ss = n.dot(s.sub(v[0])).val();
-    if sl * ss <= 0.0 {
-        return zero;
-    }
-    let vv = v.map(|x| x.value());
-    let behind = |x: DVec3, nx: DVec3| vv.iter().all(|&p| nx.dot(p - x) <= 0.0);
-    if behind(pair.l, pair.nl) || behind(pair.s, pair.ns) {
-        return zero;
-    }
-    let n = if sl > 0.0 { n } else { n.scale(S::cst(-1.0)) };
-    let c = v[0].add(v[1]).add(v[2]).scale(S::cst(1.0 / 3.0));
     let dl = l.sub(c);
     let rl2 = dl.dot(dl);
     let wl = dl.scale(S::cst(1.0) / rl2.sqrt());
@@ -316,6 +350,63 @@ pub fn triangle_weight<S: Scalar>(
             let beam = PI * beam_radius_m * beam_radius_m;
             cos_pl * cos_l / rl2 * area * (gamma * albedo / beam)
         }
+    }
+}
+
+/// Every piece of triangle `v` for `pair` by the renderer's subdivision, calling
+/// `f(weight, bin coordinates of its vertices)` for each piece of positive weight.
+/// `to_bin(path)` maps a path length to a bin coordinate.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+pub fn for_each_piece<S: Scalar>(
+    v: [V3<S>; 3],
+    pair: &PairGeom,
+    gamma: f64,
+    albedo: f64,
+    material: SurfaceMaterial,
+    tol: Tolerance,
+    bin_m: f64,
+    to_bin: impl Fn(S) -> S,
+    mut f: impl FnMut(S, [S; 3]),
+) {
+    let Some((n, area)) = facing(&v, pair) else {
+        return;
+    };
+    let pl = v.map(|x| path(x, pair));
+    let max_fp_m = tol.max_footprint_bins * bin_m;
+    // Depth-first, in the renderer's order of the four children.
+    let mut stack: Vec<([V3<S>; 3], [S; 3], S, u32)> = vec![(v, pl, area, 0)];
+    while let Some((v, pl, area, depth)) = stack.pop() {
+        let c = v[0].add(v[1]).add(v[2]).scale(S::cst(1.0 / 3.0));
+        let cv = c.value();
+        let (lo, hi) = (
+            pl[0].val().min(pl[1].val()).min(pl[2].val()),
+            pl[0].val().max(pl[1].val()).max(pl[2].val()),
+        );
+        let too_big = (area.val() / (cv - pair.l).length_squared() > tol.max_solid_angle_sr)
+            || (area.val() / (cv - pair.s).length_squared() > tol.max_solid_angle_sr)
+            || (hi - lo > max_fp_m);
+        if too_big && depth < MAX_DEPTH {
+            let half = S::cst(0.5);
+            let m = [
+                v[0].add(v[1]).scale(half),
+                v[1].add(v[2]).scale(half),
+                v[2].add(v[0]).scale(half),
+            ];
+            let pm = m.map(|x| path(x, pair));
+            let a4 = area * 0.25;
+            // Pushed in reverse so that they are visited in the renderer's order.
+            stack.push(([m[0], m[1], m[2]], [pm[0], pm[1], pm[2]], a4, depth + 1));
+            stack.push(([m[2], m[1], v[2]], [pm[2], pm[1], pl[2]], a4, depth + 1));
+            stack.push(([m[0], v[1], m[1]], [pm[0], pl[1], pm[1]], a4, depth + 1));
+            stack.push(([v[0], m[0], m[2]], [pl[0], pm[0], pm[2]], a4, depth + 1));
+            continue;
+        }
+        let w = piece_weight(c, n, area, pair, gamma, albedo, material);
+        if !(w.val() > 0.0) {
+            continue;
+        }
+        f(w, pl.map(&to_bin));
     }
 }
 
@@ -514,6 +605,7 @@ pub fn render_tau(
     let tris = hf.triangles();
     let pos: Vec<DVec3> = (0..hf.n_nodes()).map(|n| hf.node_pos(n)).collect();
     let inv_bin = 1.0 / p.bin_m;
+    let tol = p.tolerance;
     p.pairs
         .par_iter()
         .enumerate()
@@ -525,12 +617,10 @@ pub fn render_tau(
                     continue;
                 }
                 let v = t.map(|i| V3::<f64>::cst(pos[i]));
-                let w = triangle_weight(v, pair, p.gamma[k], a, material);
-                if !(w > 0.0) {
-                    continue;
-                }
-                let u = t.map(|i| (path(V3::<f64>::cst(pos[i]), pair) + t0_m - p.t_start_m) * inv_bin);
-                deposit(&mut acc, span.0, u, w);
+                let to_bin = |x: f64| (x + t0_m - p.t_start_m) * inv_bin;
+                for_each_piece(v, pair, p.gamma[k], a, material, tol, p.bin_m, to_bin, |w, u| {
+                    deposit(&mut acc, span.0, u, w);
+                });
             }
             acc
         })
@@ -586,6 +676,7 @@ pub fn evaluate_with(
     let tris = hf.triangles();
     let pos: Vec<DVec3> = (0..hf.n_nodes()).map(|n| hf.node_pos(n)).collect();
     let inv_bin = 1.0 / p.bin_m;
+    let tol = p.tolerance;
     let nn = hf.n_nodes();
     let nc = hf.n_cells();
     let (klo, kw) = &inst.kernel;
@@ -632,14 +723,10 @@ pub fn evaluate_with(
                         continue;
                     }
                     let v = t.map(|i| V3::<f64>::cst(pos[i]));
-                    let w = triangle_weight(v, pair, g, a, material);
-                    if !(w > 0.0) {
-                        continue;
-                    }
-                    let u = t.map(|i| {
-                        (path(V3::<f64>::cst(pos[i]), pair) + inst.t0_m - p.t_start_m) * inv_bin
+                    let to_bin = |x: f64| (x + inst.t0_m - p.t_start_m) * inv_bin;
+                    for_each_piece(v, pair, g, a, material, tol, p.bin_m, to_bin, |w, u| {
+                        deposit(&mut tau, span.0, u, w);
                     });
-                    deposit(&mut tau, span.0, u, w);
                 }
                 let mu = expectation(&tau, span, wb, inst);
                 let y = &p.counts[k * p.bins + wb[0]..k * p.bins + wb[1]];
@@ -694,35 +781,39 @@ pub fn evaluate_with(
                         let pp = pos[t[q]];
                         V3::new(Dual3::cst(pp.x), Dual3::cst(pp.y), Dual3::var(pp.z, q))
                     });
-                    // The base weight at albedo 1 (the weight is linear in albedo).
-                    let w1 = triangle_weight(vd, pair, g, 1.0, material);
-                    if !(w1.v > 0.0) {
-                        continue;
-                    }
-                    let pd = vd.map(|x| path(x, pair));
-                    let u = pd.map(|x| (x.v + inst.t0_m - p.t_start_m) * inv_bin);
-                    let (gw, gu) = deposit_adjoint(&rho, span.0, u, a * w1.v);
-                    part.ga[*cell] += gw * w1.v;
-                    for q in 0..3 {
-                        // u_q depends on z_q only; w on all three.
-                        part.gz[t[q]] += gw * a * w1.d[q] + gu[q] * pd[q].d[q] * inv_bin;
-                        part.gt0 += gu[q] * inv_bin;
-                    }
-                    if curv {
-                        let k2 = inst.scale * inst.scale;
-                        let wv = a * w1.v;
-                        deposit_jacobian(span.0, span.1 - span.0, u, |i, fr, dfr| {
-                            let im = inv_mu[i - span.0];
-                            part.ca[*cell] += k2 * (w1.v * fr).powi(2) * im;
-                            let mut dt0 = 0.0;
-                            for q in 0..3 {
-                                let dz = a * w1.d[q] * fr + wv * dfr[q] * pd[q].d[q] * inv_bin;
-                                part.cz[t[q]] += k2 * dz * dz * im;
-                                dt0 += wv * dfr[q] * inv_bin;
+                    // Pieces at albedo 1 (the weight is linear in albedo); w and u carry
+                    // their derivatives with respect to the triangle's three depths.
+                    let to_bin = |x: Dual3| (x + (inst.t0_m - p.t_start_m)) * inv_bin;
+                    let k2 = inst.scale * inst.scale;
+                    for_each_piece(vd, pair, g, 1.0, material, tol, p.bin_m, to_bin, |w1, ud| {
+                        let u = ud.map(|x| x.v);
+                        let (gw, gu) = deposit_adjoint(&rho, span.0, u, a * w1.v);
+                        part.ga[*cell] += gw * w1.v;
+                        for q in 0..3 {
+                            let mut g_u = 0.0;
+                            for m in 0..3 {
+                                g_u += gu[m] * ud[m].d[q];
                             }
-                            dtau_dt0[i - span.0] += dt0;
-                        });
-                    }
+                            part.gz[t[q]] += gw * a * w1.d[q] + g_u;
+                        }
+                        part.gt0 += (gu[0] + gu[1] + gu[2]) * inv_bin;
+                        if curv {
+                            let wv = a * w1.v;
+                            deposit_jacobian(span.0, span.1 - span.0, u, |i, fr, dfr| {
+                                let im = inv_mu[i - span.0];
+                                part.ca[*cell] += k2 * (w1.v * fr).powi(2) * im;
+                                for q in 0..3 {
+                                    let mut du = 0.0;
+                                    for m in 0..3 {
+                                        du += dfr[m] * ud[m].d[q];
+                                    }
+                                    let dz = a * w1.d[q] * fr + wv * du;
+                                    part.cz[t[q]] += k2 * dz * dz * im;
+                                }
+                                dtau_dt0[i - span.0] += wv * (dfr[0] + dfr[1] + dfr[2]) * inv_bin;
+                            });
+                        }
+                    });
                 }
                 if curv {
                     part.ct0 += dtau_dt0

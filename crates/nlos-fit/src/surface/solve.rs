@@ -172,37 +172,45 @@ impl Layout {
     }
 }
 
-/// The regulariser: λ [Σ over neighbouring nodes ((z_i − z_j)/u)² + Σ over neighbouring
-/// cells h((a_i − a_j)/ā)] with u one bin of depth, ā the mean albedo and h the Huber
-/// function of width 0.05 (edge preserving). Returns the value and adds the gradient
+/// The regulariser: λ [Σ over node triples along x and y ((z_a − 2z_b + z_c)/u)² +
+/// Σ over neighbouring cells h((a_i − a_j)/ā)] with u one bin of depth, ā the mean albedo
+/// and h the Huber function of width 0.05 (edge preserving). Second differences cost
+/// nothing for a plane of any tilt. Returns the value and adds the gradient
 /// (with respect to z and a) into `gz`, `ga`.
-fn regulariser(hf: &HeightField, lambda: f64, z_unit: f64, gz: &mut [f64], ga: &mut [f64]) -> f64 {
+fn regulariser(
+    hf: &HeightField,
+    lambda: f64,
+    z_unit: f64,
+    abar: f64,
+    gz: &mut [f64],
+    ga: &mut [f64],
+) -> f64 {
     if lambda == 0.0 {
         return 0.0;
     }
     let mut r = 0.0;
     let (nx, ny) = (hf.nx, hf.ny);
-    // Depth: quadratic on node differences.
-    let mut edge = |i: usize, j: usize, r: &mut f64| {
-        let d = (hf.depth[i] - hf.depth[j]) / z_unit;
+    // Depth: quadratic on second differences along x and y (zero for any plane).
+    let mut second = |a: usize, b: usize, c: usize, r: &mut f64| {
+        let d = (hf.depth[a] - 2.0 * hf.depth[b] + hf.depth[c]) / z_unit;
         *r += lambda * d * d;
         let g = 2.0 * lambda * d / z_unit;
-        gz[i] += g;
-        gz[j] -= g;
+        gz[a] += g;
+        gz[b] -= 2.0 * g;
+        gz[c] += g;
     };
     for i in 0..=nx {
         for j in 0..=ny {
-            if i < nx {
-                edge(hf.node(i, j), hf.node(i + 1, j), &mut r);
+            if i >= 1 && i < nx {
+                second(hf.node(i - 1, j), hf.node(i, j), hf.node(i + 1, j), &mut r);
             }
-            if j < ny {
-                edge(hf.node(i, j), hf.node(i, j + 1), &mut r);
+            if j >= 1 && j < ny {
+                second(hf.node(i, j - 1), hf.node(i, j), hf.node(i, j + 1), &mut r);
             }
         }
     }
-    // Albedo: Huber on neighbouring cells, relative to the mean.
-    let mean = hf.albedo.iter().sum::<f64>() / hf.albedo.len().max(1) as f64;
-    let abar = mean.max(1e-300);
+    // Albedo: Huber on neighbouring cells, relative to a fixed reference albedo.
+    let abar = abar.max(1e-300);
     let delta = 0.05;
     let mut cedge = |i: usize, j: usize, r: &mut f64| {
         let d = (hf.albedo[i] - hf.albedo[j]) / abar;
@@ -275,8 +283,20 @@ fn geometry_step(
     let (nx, ny) = (h.nx, h.ny);
     for i in 0..=nx {
         for j in 0..=ny {
-            let edges = [i > 0, i < nx, j > 0, j < ny].iter().filter(|b| **b).count() as f64;
-            diag.push(cz[h.node(i, j)] * lay.z_unit * lay.z_unit + 2.0 * lambda * edges);
+            // Each second difference a node takes part in adds 2λ·(its weight)².
+            let mut reg = 0.0;
+            for (k, n) in [(i, nx), (j, ny)] {
+                if k >= 1 && k < n {
+                    reg += 8.0;
+                }
+                if k >= 2 {
+                    reg += 2.0;
+                }
+                if k + 2 <= n {
+                    reg += 2.0;
+                }
+            }
+            diag.push(cz[h.node(i, j)] * lay.z_unit * lay.z_unit + lambda * reg);
         }
     }
     let abar = (h.albedo.iter().sum::<f64>() / h.albedo.len().max(1) as f64).max(1e-300);
@@ -300,7 +320,7 @@ fn geometry_step(
             gz = vec![0.0; lay.nz];
             ga = vec![0.0; lay.na];
         }
-        let r = regulariser(&h, lambda, lay.z_unit, &mut gz, &mut ga);
+        let r = regulariser(&h, lambda, lay.z_unit, abar, &mut gz, &mut ga);
         let f = e.nll - sat + r;
         if !grad {
             return (f, Vec::new());
@@ -532,6 +552,51 @@ fn instrument_step(
     cov
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn regulariser_gradient_matches_finite_differences() {
+        let frame = crate::WallFrame {
+            origin: glam::DVec3::ZERO,
+            u: glam::DVec3::X,
+            v: glam::DVec3::Y,
+            n: glam::DVec3::Z,
+        };
+        let mut hf = HeightField::flat(frame, 5, 4, 0.0, 0.0, 0.1, 0.1, 0.5, 0.5);
+        for (i, z) in hf.depth.iter_mut().enumerate() {
+            *z += 0.003 * ((i * 7) % 5) as f64;
+        }
+        for (i, a) in hf.albedo.iter_mut().enumerate() {
+            *a = 0.2 + 0.1 * ((i * 3) % 7) as f64;
+        }
+        let (lam, zu, abar) = (0.7, 0.002, 0.4);
+        let mut gz = vec![0.0; hf.n_nodes()];
+        let mut ga = vec![0.0; hf.n_cells()];
+        regulariser(&hf, lam, zu, abar, &mut gz, &mut ga);
+        let val = |h: &HeightField| {
+            let mut a = vec![0.0; h.n_nodes()];
+            let mut b = vec![0.0; h.n_cells()];
+            regulariser(h, lam, zu, abar, &mut a, &mut b)
+        };
+        for n in 0..hf.n_nodes() {
+            let (mut p, mut m) = (hf.clone(), hf.clone());
+            p.depth[n] += 1e-7;
+            m.depth[n] -= 1e-7;
+            let fd = (val(&p) - val(&m)) / 2e-7;
+            assert!((fd - gz[n]).abs() < 1e-4 * fd.abs().max(1.0), "z{n}: {} vs {fd}", gz[n]);
+        }
+        for c in 0..hf.n_cells() {
+            let (mut p, mut m) = (hf.clone(), hf.clone());
+            p.albedo[c] += 1e-7;
+            m.albedo[c] -= 1e-7;
+            let fd = (val(&p) - val(&m)) / 2e-7;
+            assert!((fd - ga[c]).abs() < 1e-4 * fd.abs().max(1.0), "a{c}: {} vs {fd}", ga[c]);
+        }
+    }
+}
+
 /// Small dense inverse (Gauss–Jordan with partial pivoting); None when singular.
 fn invert(a: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
     let n = a.len();
@@ -645,7 +710,10 @@ pub fn fit_surface(
                 log(&line);
                 history.push(line);
             };
-            geometry_step(p, &mut hf, &mut inst, s, lam, sat, s.iterations, &mut lg);
+            let (its, stop) = geometry_step(p, &mut hf, &mut inst, s, lam, sat, s.iterations, &mut lg);
+            if std::env::var_os("NLOS_FIT_DEBUG").is_some() {
+                eprintln!("level {level} round {round}: {its} iterations, {stop:?}");
+            }
             instrument_step(p, &hf, &mut inst, &mut jit, s, 5);
         }
     }
