@@ -6,11 +6,12 @@
 //! (`rng::stream(seed, PATH_SAMPLING, k)`), the sensor of Eq. S18 treats each transient on
 //! its own (jitter convolution along time, Poisson stream keyed by k) and the direct
 //! return is per transient too. So the rows of transients `a..b` computed here are the
-//! same bits as rows `a..b` of [`crate::render`]'s output, whatever the slicing and the
-//! thread count; `tests/render_partial.rs` checks it against [`crate::render`].
+//! same bits as rows `a..b` of [`crate::render()`]'s output, whatever the slicing and the
+//! thread count; `tests/render_partial.rs` checks it against [`crate::render()`].
 
 use crate::error::RenderError;
-use crate::render::{render_point, thread_pool, validate, Prepared, RenderOptions, RenderStats};
+use crate::kit::{thread_pool, validate, Prepared};
+use crate::render::{render_point, MethodState, RenderOptions, RenderStats};
 use crate::world::{Method, RenderJob};
 use nlos_core::Capture;
 use rayon::prelude::*;
@@ -62,7 +63,7 @@ impl OutputKind {
 }
 
 /// The counters of one transient; [`sum_stats`] adds them up in transient order exactly
-/// as [`crate::render`] does.
+/// as [`crate::render()`] does.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct PointStats {
     pub shadow_rays: u64,
@@ -89,7 +90,7 @@ pub struct Rows {
 pub struct Renderer<'a> {
     pool: rayon::ThreadPool,
     prep: Prepared<'a>,
-    options: RenderOptions,
+    state: MethodState,
     outputs: Vec<(OutputKind, Capture)>,
     /// Direct return and its counts, whole (cheap: one delta per transient).
     direct: Option<(Capture, Option<Capture>)>,
@@ -104,10 +105,14 @@ impl<'a> Renderer<'a> {
         // only the geometry and time axis.
         let mut empty = job.setup.empty_capture()?;
         let t = std::time::Instant::now();
-        let prep = pool.install(|| Prepared::new(job, &empty, options.visibility))?;
+        let (prep, state) = pool.install(|| -> Result<_, RenderError> {
+            let prep = Prepared::new(job, &empty)?;
+            let state = MethodState::new(&prep, options);
+            Ok((prep, state))
+        })?;
         let bvh_seconds = t.elapsed().as_secs_f64();
         let direct = if job.settings.direct {
-            let mut d = crate::direct::render_direct(job, &empty)?;
+            let mut d = crate::integrators::direct::render_direct(job, &empty)?;
             pool.install(|| job.sensor.apply_expected(&mut d));
             let counts = job.sensor.poisson.then(|| {
                 let mut s = job.sensor.clone();
@@ -148,7 +153,7 @@ impl<'a> Renderer<'a> {
         Ok(Self {
             pool,
             prep,
-            options: *options,
+            state,
             outputs,
             direct,
             bvh_seconds,
@@ -197,7 +202,7 @@ impl<'a> Renderer<'a> {
                 .clone()
                 .into_par_iter()
                 .map(|k| {
-                    let r = render_point(&self.prep, k, &self.options);
+                    let r = render_point(&self.prep, &self.state, k);
                     progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
                     r
                 })
@@ -273,7 +278,7 @@ impl<'a> Renderer<'a> {
 }
 
 /// The render's counters from per-transient stats listed in transient order (the same
-/// additions in the same order as [`crate::render`], so the same bits).
+/// additions in the same order as [`crate::render()`], so the same bits).
 pub fn sum_stats(points: &[PointStats]) -> RenderStats {
     let mut s = RenderStats::default();
     for p in points {

@@ -47,8 +47,9 @@
 //!   [`crate::RenderOutput::transient`]).
 
 use crate::error::RenderError;
-use crate::render::{render_with, Accumulator, Prepared, RenderOptions, Visibility};
-use crate::world::{Gamma, Material, RenderJob, Terms};
+use crate::kit::{Accumulator, Prepared};
+use crate::render::{render_with, RenderOptions, Visibility};
+use crate::world::{Gamma, RenderJob, Terms};
 use glam::DVec3;
 use nlos_core::{Capture, CaptureMode};
 use rayon::prelude::*;
@@ -228,7 +229,7 @@ pub fn pixel_maps(
         )));
     }
     let res = opts.resolution.max(2);
-    let prep = Prepared::new(job, &empty, Visibility::ShadowRays)?;
+    let prep = Prepared::new(job, &empty)?;
     let n = res * res;
     let mut m = PixelMaps {
         resolution: res,
@@ -263,7 +264,7 @@ pub fn algorithm1(job: &RenderJob, opts: &Algorithm1Options) -> Result<Capture, 
     let bins = time.bins;
     let rows: Vec<Vec<f64>> =
         pool(job.settings.threads)?.install(|| -> Result<_, RenderError> {
-            let prep = Prepared::new(job, &empty, Visibility::ShadowRays)?;
+            let prep = Prepared::new(job, &empty)?;
             Ok((0..empty.n_transients())
                 .into_par_iter()
                 .map(|k| {
@@ -364,17 +365,11 @@ impl S22Operator {
         }
         let j = linear_confocal_job(job)?;
         let empty = j.setup.empty_capture()?;
-        let prep = Prepared::new(&j, &empty, Visibility::ShadowRays)?;
+        let prep = Prepared::new(&j, &empty)?;
         let mut pieces = Vec::new();
         let mut albedo = Vec::with_capacity(prep.hidden.len());
         for (u, tri) in prep.hidden.iter().enumerate() {
-            albedo.push(match tri.material {
-                Material::Lambertian { albedo } => albedo,
-                m => match m.diffuse_only() {
-                    Material::Lambertian { albedo } => albedo,
-                    _ => 0.0,
-                },
-            });
+            albedo.push(tri.material.diffuse_albedo());
             let edge = (0..3)
                 .map(|i| (tri.v[i] - tri.v[(i + 1) % 3]).length())
                 .fold(0.0, f64::max);

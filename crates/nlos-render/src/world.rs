@@ -45,11 +45,17 @@ impl Material {
 
     /// The view-independent (diffuse) part, for the "BRDF view dependence off" toggle.
     pub fn diffuse_only(&self) -> Material {
+        Material::Lambertian {
+            albedo: self.diffuse_albedo(),
+        }
+    }
+
+    /// The albedo of the diffuse part: ρ of a Lambertian surface, kd of the lobed ones
+    /// (f = albedo/π is [`Self::diffuse_only`]'s BRDF).
+    pub fn diffuse_albedo(&self) -> f64 {
         match *self {
-            Material::Lambertian { albedo } => Material::Lambertian { albedo },
-            Material::Phong { kd, .. } | Material::Retroreflective { kd, .. } => {
-                Material::Lambertian { albedo: kd }
-            }
+            Material::Lambertian { albedo } => albedo,
+            Material::Phong { kd, .. } | Material::Retroreflective { kd, .. } => kd,
         }
     }
 }
@@ -186,7 +192,7 @@ pub enum Method {
         max_solid_angle_sr: f64,
         max_footprint_bins: f64,
     },
-    /// Hierarchical (clustered) deterministic integration (`cluster.rs`): clusters of
+    /// Hierarchical (clustered) deterministic integration (`integrators/hierarchical.rs`): clusters of
     /// Lambertian triangles whose bounding sphere subtends less than
     /// `cluster_solid_angle_sr` (from l and s), whose normal cone faces both points,
     /// whose time footprint is at most `cluster_footprint_bins` and whose visibility
@@ -206,6 +212,21 @@ pub enum Method {
     },
 }
 
+/// How the Monte Carlo integrator places its samples on the hidden surfaces (both are
+/// unbiased estimators of Eq. S13 with area sampling, pdf_A = 1/A_total).
+/// Set per scene as `render.method.sampling` (→ `RenderSettings::sampling`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sampling {
+    /// Independent samples; standard errors from the per-sample second moments.
+    #[default]
+    Independent,
+    /// Stratified along the (Morton-ordered) area CDF in independent replicates; standard
+    /// errors from the spread of the replicates (see `integrators::montecarlo::render_transient`).
+    /// Far less noise per sample on smooth surfaces (BENCHMARKS.md).
+    Stratified,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RenderSettings {
     pub method: Method,
@@ -216,7 +237,7 @@ pub struct RenderSettings {
     /// Also render the direct (first-bounce) return o → l → d.
     pub direct: bool,
     /// Monte Carlo sample placement (scene: `render.method.sampling`).
-    pub sampling: crate::render::Sampling,
+    pub sampling: Sampling,
 }
 
 /// What a capture is made of, before it is rendered.

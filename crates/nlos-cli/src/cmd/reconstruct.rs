@@ -1,9 +1,10 @@
 //! `nlos reconstruct CAPTURE --method ... -o volume.h5`: hidden-scene volumes (nlos-fit)
 //! with maximum-intensity projections and a depth map as PNG.
 
+use crate::args::{check_lengths, parse_lambda, Lambda};
 use crate::output::Staging;
 use crate::progress::Progress;
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use nlos_fit::{reconstruct_with_report, LambdaRule, Method, Projection, ReconParams, VolumeBox};
 use nlos_io::hdf5::{write_volume, VolumeFile};
 use nlos_io::image::{upscale, write_png, PngOptions, Scale};
@@ -23,6 +24,9 @@ pub enum MethodArg {
     Lct,
     /// f-k (Stolt) migration (confocal square grids).
     Fk,
+    /// Phasor fields (Liu et al. 2019; the fast Rayleigh–Sommerfeld form of Liu et al.
+    /// 2020 on regular grids, the exact phasor backprojection otherwise).
+    Pf,
 }
 
 #[derive(clap::Args)]
@@ -62,22 +66,14 @@ pub struct Args {
     /// calibrated wall, and Poisson-TV folds in the fitted jitter and background.
     #[arg(long)]
     calibration: Option<PathBuf>,
-}
-
-#[derive(Clone, Copy)]
-enum Lambda {
-    Auto,
-    Fixed(f64),
-}
-
-fn parse_lambda(s: &str) -> Result<Lambda, String> {
-    if s == "auto" {
-        return Ok(Lambda::Auto);
-    }
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v >= 0.0 => Ok(Lambda::Fixed(v)),
-        _ => Err(format!("expected `auto` or a number >= 0, got `{s}`")),
-    }
+    /// Phasor fields: the virtual wavelength, metres of optical path (default 4 × the
+    /// scan spacing; at least 2 ×).
+    #[arg(long, value_name = "M")]
+    wavelength: Option<f64>,
+    /// Phasor fields: cycles of the virtual wave (its Gaussian envelope σ = cycles·λ/6;
+    /// default 4).
+    #[arg(long)]
+    cycles: Option<f64>,
 }
 
 fn peak_memory_mb() -> Option<f64> {
@@ -95,18 +91,16 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         MethodArg::Bp => Method::Bp,
         MethodArg::Lct => Method::Lct,
         MethodArg::Fk => Method::Fk,
+        MethodArg::Pf => Method::Pf,
     };
-    for (name, v, n) in [
+    if !matches!(method, Method::Pf) && (args.wavelength.is_some() || args.cycles.is_some()) {
+        anyhow::bail!("--wavelength and --cycles apply to --method pf");
+    }
+    check_lengths(&[
         ("--resolution", args.resolution.as_ref().map(Vec::len), 3),
         ("--volume", args.volume.as_ref().map(Vec::len), 6),
         ("--bins", args.bins.as_ref().map(Vec::len), 2),
-    ] {
-        if let Some(got) = v {
-            if got != n {
-                bail!("{name} takes {n} comma-separated values, got {got}");
-            }
-        }
-    }
+    ])?;
     let mut p = ReconParams::default();
     if let Some(r) = &args.resolution {
         p.resolution = [r[0], r[1], r[2]];
@@ -133,13 +127,19 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     if let Some(b) = args.bias {
         p.bias = b;
     }
+    if let Some(w) = args.wavelength {
+        p.phasor.wavelength_m = Some(w);
+    }
+    if let Some(c) = args.cycles {
+        p.phasor.cycles = c;
+    }
 
     let t_load = Instant::now();
     let mut cap = nlos_io::load_any(&args.capture)?;
     let mut gain_note = None;
     if let Some(cp) = &args.calibration {
         let cal = crate::calibration::load(cp)?;
-        crate::calibration::apply_to_capture(&cal, &mut cap)
+        nlos_calib::apply::apply_to_capture(&cal, &mut cap)
             .with_context(|| format!("applying {} to {}", cp.display(), args.capture.display()))?;
         p.jitter = Some(cal.jitter);
         if args.bias.is_none() {
@@ -153,7 +153,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                     .into(),
             )
         } else {
-            crate::calibration::flatten_gain(&cal, &mut cap).map(|mean| {
+            nlos_calib::apply::flatten_gain(&cal, &mut cap).map(|mean| {
                 gain_note = Some(mean);
                 format!("Γ map applied: each transient divided by Γ(s)/{mean:.4e}")
             })
