@@ -45,6 +45,9 @@ enum Command {
     Calibrate(cmd::calibrate::Args),
     /// Where a simulation and a recording differ, which left-out physics explains it.
     Diagnose(cmd::diagnose::Args),
+    /// Fit the hidden surface and the instrument to a capture with the full forward model;
+    /// writes a scene `nlos render` renders.
+    Fit(cmd::fit::Args),
     /// Relay-wall mis-calibration ablation (Fig. S3): reconstruct under rotated walls.
     Sweep(cmd::sweep::Args),
     /// Write any capture nlos reads (LCT/Onsite .mat, HDF5) as y-tal HDF5.
@@ -63,6 +66,7 @@ fn main() -> ExitCode {
         Command::Validate(a) => cmd::validate::run(a, cli.quiet),
         Command::Calibrate(a) => cmd::calibrate::run(a, cli.quiet),
         Command::Diagnose(a) => cmd::diagnose::run(a, cli.quiet),
+        Command::Fit(a) => cmd::fit::run(a, cli.quiet),
         Command::Sweep(a) => cmd::sweep::run(a, cli.quiet),
         Command::Convert(a) => cmd::convert::run(a, cli.quiet),
     };

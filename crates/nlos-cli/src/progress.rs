@@ -33,6 +33,16 @@ impl Progress {
         }
     }
 
+    /// A log line above the bar (plain stderr when the bar is hidden or not on a
+    /// terminal).
+    pub fn println(&self, line: String) {
+        if self.bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
+
     pub fn finish(&self) {
         self.bar.finish_and_clear();
     }

@@ -1,10 +1,14 @@
 //! The surface fit's forward model against the renderer (Eq. S13 with the sensor of
 //! Eq. S18–S21), and its gradient against finite differences.
 
+#![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
 use glam::DVec3;
 use nlos_core::{Capture, CaptureMode, JitterModel, PathTiming, ScanPoints, SensorModel, TimeAxis};
 use nlos_fit::surface::model::Tolerance;
-use nlos_fit::surface::{evaluate, expected_counts, HeightField, Instrument, Problem, SurfaceMaterial};
+use nlos_fit::surface::{
+    evaluate, expected_counts, HeightField, Instrument, Problem, SurfaceMaterial,
+};
 use nlos_fit::WallFrame;
 use nlos_render::{
     CaptureSetup, Gamma, Geometry, Material, Method, RenderJob, RenderSettings, Role, Sampling,
@@ -43,8 +47,15 @@ fn capture(mode: CaptureMode, time: TimeAxis) -> Capture {
         ),
         _ => (grid.clone(), grid),
     };
-    Capture::zeros(mode, DVec3::new(1.2, 0.1, 0.6), DVec3::new(1.2, -0.1, 0.6), lasers, sensors, time)
-        .unwrap()
+    Capture::zeros(
+        mode,
+        DVec3::new(1.2, 0.1, 0.6),
+        DVec3::new(1.2, -0.1, 0.6),
+        lasers,
+        sensors,
+        time,
+    )
+    .unwrap()
 }
 
 fn render(cap: &Capture, hf: &HeightField, sensor: SensorModel, method: Method) -> Capture {
@@ -121,7 +132,8 @@ fn forward_model_is_the_renderers_deterministic_integrator_without_visibility() 
             max_footprint_bins: fp,
         };
         let want = render(&cap, &hf, sensor.clone(), method);
-        let mut prob = Problem::from_capture(&cap, [0, 600], vec![1.0; cap.n_transients()]).unwrap();
+        let mut prob =
+            Problem::from_capture(&cap, [0, 600], vec![1.0; cap.n_transients()]).unwrap();
         prob.tolerance = Tolerance {
             max_solid_angle_sr: sa,
             max_footprint_bins: fp,
@@ -142,8 +154,14 @@ fn forward_model_is_the_renderers_deterministic_integrator_without_visibility() 
         }
         let rel = (num / den).sqrt();
         assert!(want.total() > 1.0, "{mode:?}: nothing rendered");
-        eprintln!("{mode:?} {sa} sr {fp} bins: rel L2 {rel:e}, worst {worst:e}, total {}", want.total());
-        assert!(rel < 1e-6 && worst < 1e-5, "{mode:?} {sa} {fp}: rel L2 {rel:e}, worst {worst:e}");
+        eprintln!(
+            "{mode:?} {sa} sr {fp} bins: rel L2 {rel:e}, worst {worst:e}, total {}",
+            want.total()
+        );
+        assert!(
+            rel < 1e-6 && worst < 1e-5,
+            "{mode:?} {sa} {fp}: rel L2 {rel:e}, worst {worst:e}"
+        );
     }
 }
 
@@ -162,7 +180,11 @@ fn gradient_matches_finite_differences() {
     };
     // "Counts": the model of a perturbed field, so the gradient is far from zero.
     let mut other = hf.clone();
-    other.depth.iter_mut().enumerate().for_each(|(i, z)| *z += 0.004 * ((i % 3) as f64 - 1.0));
+    other
+        .depth
+        .iter_mut()
+        .enumerate()
+        .for_each(|(i, z)| *z += 0.004 * ((i % 3) as f64 - 1.0));
     let prob0 = Problem::from_capture(&cap, [0, 400], vec![1.0; 16]).unwrap();
     let mu = expected_counts(&prob0, &other, SurfaceMaterial::Lambertian, &inst);
     cap.data = mu.iter().map(|&m| m.round() as f32).collect();
@@ -190,16 +212,87 @@ fn gradient_matches_finite_differences() {
         assert!(tol(ga[c], fd), "albedo {c}: {} vs {fd}", ga[c]);
     }
     let h = 1e-7;
-    let fd_t0 = (nll(&hf, &Instrument { t0_m: inst.t0_m + h, ..inst.clone() })
-        - nll(&hf, &Instrument { t0_m: inst.t0_m - h, ..inst.clone() }))
-        / (2.0 * h);
+    let fd_t0 = (nll(
+        &hf,
+        &Instrument {
+            t0_m: inst.t0_m + h,
+            ..inst.clone()
+        },
+    ) - nll(
+        &hf,
+        &Instrument {
+            t0_m: inst.t0_m - h,
+            ..inst.clone()
+        },
+    )) / (2.0 * h);
     assert!(tol(e.grad_t0, fd_t0), "t0: {} vs {fd_t0}", e.grad_t0);
-    let fd_k = (nll(&hf, &Instrument { scale: inst.scale * (1.0 + 1e-6), ..inst.clone() })
-        - nll(&hf, &Instrument { scale: inst.scale * (1.0 - 1e-6), ..inst.clone() }))
-        / (2e-6 * inst.scale);
+    let fd_k = (nll(
+        &hf,
+        &Instrument {
+            scale: inst.scale * (1.0 + 1e-6),
+            ..inst.clone()
+        },
+    ) - nll(
+        &hf,
+        &Instrument {
+            scale: inst.scale * (1.0 - 1e-6),
+            ..inst.clone()
+        },
+    )) / (2e-6 * inst.scale);
     assert!(tol(e.grad_scale, fd_k), "K: {} vs {fd_k}", e.grad_scale);
-    let fd_b = (nll(&hf, &Instrument { bias: inst.bias + 1e-6, ..inst.clone() })
-        - nll(&hf, &Instrument { bias: inst.bias - 1e-6, ..inst.clone() }))
-        / 2e-6;
+    let fd_b = (nll(
+        &hf,
+        &Instrument {
+            bias: inst.bias + 1e-6,
+            ..inst.clone()
+        },
+    ) - nll(
+        &hf,
+        &Instrument {
+            bias: inst.bias - 1e-6,
+            ..inst.clone()
+        },
+    )) / 2e-6;
     assert!(tol(e.grad_bias, fd_b), "b: {} vs {fd_b}", e.grad_bias);
+}
+
+#[test]
+fn pooled_time_problem_is_the_sum_of_the_fine_bins() {
+    // The coarse levels' problem (bins pooled by 2 and 4): with a Dirac response its model
+    // is the fine model summed over each group of bins, and its counts the fine counts
+    // summed, so the coarse likelihood is the fine one's at the pooled resolution.
+    let time = TimeAxis::from_ps(400, 16.0, 2800.0, PathTiming::ExcludeDeviceLegs);
+    let mut cap = capture(CaptureMode::Confocal, time);
+    cap.data = (0..cap.data.len()).map(|i| (i % 7) as f32).collect();
+    let frame = WallFrame::from_capture(&cap).unwrap();
+    let hf = field(frame);
+    let mut fine = Problem::from_capture(&cap, [40, 360], vec![1.0; 16]).unwrap();
+    // Unsubdivided triangles: the footprint tolerance is in bins, which pooling widens.
+    fine.tolerance = Tolerance {
+        max_solid_angle_sr: 1e9,
+        max_footprint_bins: 1e9,
+    };
+    let inst = Instrument::new(3.0, 0.002, 0.0, None, fine.bin_m);
+    let mu = expected_counts(&fine, &hf, SurfaceMaterial::Lambertian, &inst);
+    assert!(mu.iter().sum::<f64>() > 1.0);
+    for f in [2usize, 4] {
+        let p = fine.pooled_time(f);
+        assert_eq!((p.bins, p.window), (400 / f, [40 / f, 360 / f]));
+        let coarse_inst = Instrument::new(3.0, 0.002, 0.0, None, p.bin_m);
+        let got = expected_counts(&p, &hf, SurfaceMaterial::Lambertian, &coarse_inst);
+        for k in 0..16 {
+            for b in 0..p.bins {
+                let want: f64 = mu[k * 400 + b * f..k * 400 + (b + 1) * f].iter().sum();
+                let c: f64 = fine.counts[k * 400 + b * f..k * 400 + (b + 1) * f]
+                    .iter()
+                    .sum();
+                let g = got[k * p.bins + b];
+                assert!(
+                    (g - want).abs() <= 1e-9 * want.abs().max(1e-6),
+                    "f {f} k {k} b {b}: {g} vs {want}"
+                );
+                assert_eq!(p.counts[k * p.bins + b], c);
+            }
+        }
+    }
 }

@@ -43,6 +43,23 @@ impl Material {
         }
     }
 
+    /// The material with its reflectance (albedo; kd and ks) multiplied by `f`.
+    pub fn scaled(&self, f: f64) -> Material {
+        match *self {
+            Material::Lambertian { albedo } => Material::Lambertian { albedo: albedo * f },
+            Material::Phong { kd, ks, exponent } => Material::Phong {
+                kd: kd * f,
+                ks: ks * f,
+                exponent,
+            },
+            Material::Retroreflective { kd, ks, exponent } => Material::Retroreflective {
+                kd: kd * f,
+                ks: ks * f,
+                exponent,
+            },
+        }
+    }
+
     /// The view-independent (diffuse) part, for the "BRDF view dependence off" toggle.
     pub fn diffuse_only(&self) -> Material {
         Material::Lambertian {
@@ -79,6 +96,20 @@ pub struct Geometry {
 }
 
 impl Geometry {
+    /// Triangles with one material each (a material entry per triangle).
+    pub fn push_faces(
+        &mut self,
+        faces: impl IntoIterator<Item = ([Vec3; 3], Material)>,
+        role: Role,
+    ) {
+        for (t, m) in faces {
+            self.material.push(self.materials.len() as u32);
+            self.materials.push(m);
+            self.triangles.push(t);
+            self.role.push(role);
+        }
+    }
+
     pub fn push_mesh(
         &mut self,
         tris: impl IntoIterator<Item = [Vec3; 3]>,

@@ -304,3 +304,49 @@ fn defaults_are_the_documented_ones() {
     );
     assert_eq!(parse(&v).unwrap().wall.u_axis, DVec3::Y);
 }
+
+#[test]
+fn face_albedo_scales_each_triangles_material_and_is_checked() {
+    // Two triangles of a rectangle with factors 0.25 and 1 on a Phong material: each
+    // gets its own material, kd and ks scaled, the exponent kept.
+    let mut o = unit_rect();
+    set(
+        &mut o,
+        "/material",
+        json!({"type": "phong", "kd": 0.4, "ks": 0.4, "exponent": 10}),
+    );
+    set(&mut o, "/face_albedo", json!([0.25, 1.0]));
+    let mut v = base();
+    set(&mut v, "/hidden", json!([o.clone()]));
+    let job = parse_in(&v, &scenes_dir()).unwrap();
+    let g = &job.geometry;
+    let hidden: Vec<Material> = (0..g.triangles.len())
+        .filter(|&i| g.role[i] == Role::Hidden)
+        .map(|i| g.materials[g.material[i] as usize])
+        .collect();
+    assert_eq!(
+        hidden,
+        vec![
+            Material::Phong {
+                kd: 0.1,
+                ks: 0.1,
+                exponent: 10.0
+            },
+            Material::Phong {
+                kd: 0.4,
+                ks: 0.4,
+                exponent: 10.0
+            }
+        ]
+    );
+    // One factor per triangle, each in [0, 1]; the error names the field.
+    for (fa, want) in [
+        (json!([0.5]), "hidden[0].face_albedo"),
+        (json!([0.5, 1.5]), "hidden[0].face_albedo[1]"),
+    ] {
+        set(&mut o, "/face_albedo", fa);
+        set(&mut v, "/hidden", json!([o.clone()]));
+        let e = parse_in(&v, &scenes_dir()).unwrap_err().to_string();
+        assert!(e.contains(want), "{e}");
+    }
+}

@@ -3,6 +3,7 @@ pub mod compare;
 pub mod convert;
 pub mod dataset;
 pub mod diagnose;
+pub mod fit;
 pub mod info;
 pub mod merge;
 pub mod reconstruct;

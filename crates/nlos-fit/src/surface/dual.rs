@@ -162,6 +162,9 @@ pub struct V3<S> {
     pub z: S,
 }
 
+// Plain methods rather than operator traits: the same code runs on f64 and on duals, and
+// the trait bounds of `S` stay minimal.
+#[allow(clippy::should_implement_trait)]
 impl<S: Scalar> V3<S> {
     #[inline]
     pub fn new(x: S, y: S, z: S) -> Self {
@@ -210,7 +213,11 @@ mod tests {
         // f(a, b, c) = sqrt(a² + b c) / (a + c) at (0.3, 0.7, 1.1).
         let f = |a: Dual3, b: Dual3, c: Dual3| (a * a + b * c).sqrt() / (a + c);
         let x = [0.3, 0.7, 1.1];
-        let r = f(Dual3::var(x[0], 0), Dual3::var(x[1], 1), Dual3::var(x[2], 2));
+        let r = f(
+            Dual3::var(x[0], 0),
+            Dual3::var(x[1], 1),
+            Dual3::var(x[2], 2),
+        );
         for i in 0..3 {
             let h = 1e-6;
             let mut p = x;

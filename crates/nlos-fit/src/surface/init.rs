@@ -9,9 +9,18 @@ use crate::{Volume, WallFrame};
 /// voxel's value (clamped at zero; a relative start, scaled by the fit). Columns below
 /// `floor` of the brightest column take the median depth of the others, so empty parts
 /// of the scene start at a plausible depth. Node depths are the means of their cells'.
-pub fn from_volume(vol: &Volume, frame: WallFrame, nx: usize, ny: usize, floor: f64) -> HeightField {
+pub fn from_volume(
+    vol: &Volume,
+    frame: WallFrame,
+    nx: usize,
+    ny: usize,
+    floor: f64,
+) -> HeightField {
     let b = vol.bbox;
-    let (dx, dy) = ((b.max[0] - b.min[0]) / nx as f64, (b.max[1] - b.min[1]) / ny as f64);
+    let (dx, dy) = (
+        (b.max[0] - b.min[0]) / nx as f64,
+        (b.max[1] - b.min[1]) / ny as f64,
+    );
     let mut hf = HeightField::flat(frame, nx, ny, b.min[0], b.min[1], dx, dy, 0.0, 0.0);
     let [vx, vy, vz] = vol.dims;
     let mut cell_depth = vec![0.0; nx * ny];
@@ -30,7 +39,22 @@ pub fn from_volume(vol: &Volume, frame: WallFrame, nx: usize, ny: usize, floor: 
                     bz = iz;
                 }
             }
-            cell_depth[i * ny + j] = vol.centre(2, bz);
+            // Sub-voxel depth: the vertex of the parabola through the peak and its
+            // neighbours.
+            let mut z = vol.centre(2, bz);
+            if bz > 0 && bz + 1 < vz {
+                let (a, b, c) = (
+                    f64::from(vol.get(ix, iy, bz - 1)),
+                    f64::from(best),
+                    f64::from(vol.get(ix, iy, bz + 1)),
+                );
+                let den = a - 2.0 * b + c;
+                if den < 0.0 {
+                    let off = (0.5 * (a - c) / den).clamp(-0.5, 0.5);
+                    z += off * vol.voxel_size()[2];
+                }
+            }
+            cell_depth[i * ny + j] = z;
             peak[i * ny + j] = f64::from(best.max(0.0));
         }
     }
@@ -40,7 +64,10 @@ pub fn from_volume(vol: &Volume, frame: WallFrame, nx: usize, ny: usize, floor: 
         .map(|c| cell_depth[c])
         .collect();
     strong.sort_by(f64::total_cmp);
-    let median = strong.get(strong.len() / 2).copied().unwrap_or(0.5 * (b.min[2] + b.max[2]));
+    let median = strong
+        .get(strong.len() / 2)
+        .copied()
+        .unwrap_or(0.5 * (b.min[2] + b.max[2]));
     for c in 0..nx * ny {
         if !(peak[c] >= floor * top && top > 0.0) {
             cell_depth[c] = median;
@@ -51,7 +78,12 @@ pub fn from_volume(vol: &Volume, frame: WallFrame, nx: usize, ny: usize, floor: 
         for j in 0..=ny {
             let mut s = 0.0;
             let mut n = 0.0;
-            for (a, bb) in [(i.wrapping_sub(1), j.wrapping_sub(1)), (i.wrapping_sub(1), j), (i, j.wrapping_sub(1)), (i, j)] {
+            for (a, bb) in [
+                (i.wrapping_sub(1), j.wrapping_sub(1)),
+                (i.wrapping_sub(1), j),
+                (i, j.wrapping_sub(1)),
+                (i, j),
+            ] {
                 if a < nx && bb < ny {
                     s += cell_depth[a * ny + bb];
                     n += 1.0;

@@ -50,9 +50,25 @@ pub fn minimise_preconditioned(
     memory: usize,
     mut log: impl FnMut(usize, f64, f64),
 ) -> Outcome {
-    let h0: Option<Vec<f64>> = diag.map(|d| d.iter().map(|v| if *v > 0.0 && v.is_finite() { 1.0 / v } else { 0.0 }).collect());
-    let h0_max = h0.as_ref().map_or(0.0, |h| h.iter().cloned().fold(0.0, f64::max));
-    let h0: Option<Vec<f64>> = h0.map(|h| h.into_iter().map(|v| if v > 0.0 { v } else { h0_max.max(1e-300) }).collect());
+    let h0: Option<Vec<f64>> = diag.map(|d| {
+        d.iter()
+            .map(|v| {
+                if *v > 0.0 && v.is_finite() {
+                    1.0 / v
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    });
+    let h0_max = h0
+        .as_ref()
+        .map_or(0.0, |h| h.iter().cloned().fold(0.0, f64::max));
+    let h0: Option<Vec<f64>> = h0.map(|h| {
+        h.into_iter()
+            .map(|v| if v > 0.0 { v } else { h0_max.max(1e-300) })
+            .collect()
+    });
     let n = x0.len();
     let mut x = x0;
     let (mut f, mut g) = fg(&x, true);
@@ -100,7 +116,7 @@ pub fn minimise_preconditioned(
         }
         let mut d: Vec<f64> = q.iter().map(|v| -v).collect();
         let mut slope = dot(&g, &d);
-        if !(slope < 0.0) {
+        if slope.is_nan() || slope >= 0.0 {
             // Not a descent direction: restart from steepest descent.
             s_hist.clear();
             y_hist.clear();
@@ -215,6 +231,9 @@ mod tests {
             (f, g)
         };
         let o = minimise(vec![-1.2, 1.0], fg, 500, 0.0, 8, |_, _, _| {});
-        assert!((o.x[0] - 1.0).abs() < 1e-5 && (o.x[1] - 1.0).abs() < 1e-5, "{o:?}");
+        assert!(
+            (o.x[0] - 1.0).abs() < 1e-5 && (o.x[1] - 1.0).abs() < 1e-5,
+            "{o:?}"
+        );
     }
 }

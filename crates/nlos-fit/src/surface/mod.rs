@@ -1,11 +1,15 @@
 //! Analysis by synthesis: the hidden surface and the instrument fitted to a capture with
 //! the full forward model (Eq. S13 with the sensor of Eq. S18–S21), for any scan pattern.
 
+pub mod capture;
 pub mod dual;
 pub mod init;
 pub mod lbfgs;
 pub mod model;
 pub mod solve;
 
+pub use capture::{fit_capture, scene_files, CaptureFit, CaptureFitOptions, SceneFiles};
 pub use model::{evaluate, expected_counts, HeightField, Instrument, Problem, SurfaceMaterial};
-pub use solve::{fit_surface, resample, FitResult, FitSettings, FittedInstrument, IterLog, LambdaChoice};
+pub use solve::{
+    fit_surface, resample, FitResult, FitSettings, FittedInstrument, IterLog, LambdaChoice,
+};

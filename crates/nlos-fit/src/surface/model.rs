@@ -13,6 +13,7 @@
 //! with u the vertices' bin coordinates (path + t₀ − t_start)/Δ. The gradient of the
 //! Poisson negative log-likelihood Σ (μ − y ln μ) is exact: reverse accumulation through
 //! the convolution and the deposits, forward-mode duals ([`Dual3`]) through the integrand.
+#![allow(clippy::needless_range_loop)] // index loops over bins, nodes and parameters read as the equations
 
 use super::dual::{Dual3, Scalar, V3};
 use crate::frame::{PairGeom, WallFrame};
@@ -189,7 +190,8 @@ impl Problem {
                 ),
             });
         }
-        if gamma.len() != cap.n_transients() || gamma.iter().any(|g| !(g.is_finite() && *g >= 0.0)) {
+        if gamma.len() != cap.n_transients() || gamma.iter().any(|g| !(g.is_finite() && *g >= 0.0))
+        {
             return Err(crate::FitError::Param {
                 name: "gamma",
                 why: format!(
@@ -213,6 +215,49 @@ impl Problem {
     }
 }
 
+impl Problem {
+    /// The same problem on bins `f` times wider (counts summed; the window and the axis
+    /// start kept, bins past the last whole group dropped): the coarse levels of the fit,
+    /// whose likelihood is smoother in depth.
+    pub fn pooled_time(&self, f: usize) -> Problem {
+        if f <= 1 {
+            return self.clone();
+        }
+        let bins = self.bins / f;
+        let mut counts = vec![0.0; self.pairs.len() * bins];
+        for k in 0..self.pairs.len() {
+            let src = &self.counts[k * self.bins..(k + 1) * self.bins];
+            for (j, c) in counts[k * bins..(k + 1) * bins].iter_mut().enumerate() {
+                *c = src[j * f..(j + 1) * f].iter().sum();
+            }
+        }
+        Problem {
+            bins,
+            bin_m: self.bin_m * f as f64,
+            window: [
+                self.window[0] / f,
+                (self.window[1] / f).max(self.window[0] / f + 1).min(bins),
+            ],
+            counts,
+            ..self.clone()
+        }
+    }
+
+    /// The transients `keep` only (a coarse level's subset of the scan).
+    pub fn subset(&self, keep: &[usize]) -> Problem {
+        let mut counts = Vec::with_capacity(keep.len() * self.bins);
+        for &k in keep {
+            counts.extend_from_slice(&self.counts[k * self.bins..(k + 1) * self.bins]);
+        }
+        Problem {
+            pairs: keep.iter().map(|&k| self.pairs[k]).collect(),
+            gamma: keep.iter().map(|&k| self.gamma[k]).collect(),
+            counts,
+            ..self.clone()
+        }
+    }
+}
+
 /// The instrument: scale, time zero, background and timing response.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Instrument {
@@ -230,7 +275,13 @@ pub struct Instrument {
 impl Instrument {
     /// The instrument with the timing response of Eq. S19–S21 binned at `bin_m` (a Dirac
     /// response without `jitter`).
-    pub fn new(scale: f64, t0_m: f64, bias: f64, jitter: Option<&nlos_core::JitterModel>, bin_m: f64) -> Self {
+    pub fn new(
+        scale: f64,
+        t0_m: f64,
+        bias: f64,
+        jitter: Option<&nlos_core::JitterModel>,
+        bin_m: f64,
+    ) -> Self {
         let kernel = match jitter {
             Some(j) => j.kernel(bin_m / nlos_core::M_PER_PS),
             None => (0, vec![1.0]),
@@ -257,6 +308,9 @@ fn model_span(p: &Problem, inst: &Instrument) -> (usize, usize) {
     let b = ((p.window[1] as i64 - lo).max(0) as usize).min(p.bins);
     (a, b.max(a))
 }
+
+/// A piece of a triangle being subdivided: vertices, their path lengths, area, depth.
+type Piece<S> = ([V3<S>; 3], [S; 3], S, u32);
 
 /// The renderer's subdivision tolerances (its `Method::Deterministic`): a piece is split
 /// into four (edge midpoints) until A/|c−l|² and A/|c−s|² are below `max_solid_angle_sr`
@@ -288,7 +342,7 @@ pub const MAX_DEPTH: u32 = 9;
 fn facing<S: Scalar>(v: &[V3<S>; 3], pair: &PairGeom) -> Option<(V3<S>, S)> {
     let cr = v[1].sub(v[0]).cross(v[2].sub(v[0]));
     let len = cr.dot(cr).sqrt();
-    if !(len.val() > 0.0) {
+    if len.val().is_nan() || len.val() <= 0.0 {
         return None;
     }
     let n = cr.scale(S::cst(1.0) / len);
@@ -375,7 +429,7 @@ pub fn for_each_piece<S: Scalar>(
     let pl = v.map(|x| path(x, pair));
     let max_fp_m = tol.max_footprint_bins * bin_m;
     // Depth-first, in the renderer's order of the four children.
-    let mut stack: Vec<([V3<S>; 3], [S; 3], S, u32)> = vec![(v, pl, area, 0)];
+    let mut stack: Vec<Piece<S>> = vec![(v, pl, area, 0)];
     while let Some((v, pl, area, depth)) = stack.pop() {
         let c = v[0].add(v[1]).add(v[2]).scale(S::cst(1.0 / 3.0));
         let cv = c.value();
@@ -403,7 +457,7 @@ pub fn for_each_piece<S: Scalar>(
             continue;
         }
         let w = piece_weight(c, n, area, pair, gamma, albedo, material);
-        if !(w.val() > 0.0) {
+        if w.val().is_nan() || w.val() <= 0.0 {
             continue;
         }
         f(w, pl.map(&to_bin));
@@ -530,7 +584,12 @@ fn deposit_adjoint(rho: &[f64], first: usize, u: [f64; 3], w: f64) -> (f64, [f64
 /// in their original order), calling `f(bin, fraction, d_fraction)` for every bin of the
 /// span it touches.
 #[inline]
-fn deposit_jacobian(first: usize, len: usize, u: [f64; 3], mut f: impl FnMut(usize, f64, [f64; 3])) {
+fn deposit_jacobian(
+    first: usize,
+    len: usize,
+    u: [f64; 3],
+    mut f: impl FnMut(usize, f64, [f64; 3]),
+) {
     let mut idx = [0usize, 1, 2];
     idx.sort_by(|&i, &j| u[i].total_cmp(&u[j]));
     let (a, b, c) = (u[idx[0]], u[idx[1]], u[idx[2]]);
@@ -618,9 +677,19 @@ pub fn render_tau(
                 }
                 let v = t.map(|i| V3::<f64>::cst(pos[i]));
                 let to_bin = |x: f64| (x + t0_m - p.t_start_m) * inv_bin;
-                for_each_piece(v, pair, p.gamma[k], a, material, tol, p.bin_m, to_bin, |w, u| {
-                    deposit(&mut acc, span.0, u, w);
-                });
+                for_each_piece(
+                    v,
+                    pair,
+                    p.gamma[k],
+                    a,
+                    material,
+                    tol,
+                    p.bin_m,
+                    to_bin,
+                    |w, u| {
+                        deposit(&mut acc, span.0, u, w);
+                    },
+                );
             }
             acc
         })
@@ -628,7 +697,12 @@ pub fn render_tau(
 }
 
 /// μ_k over the window from τ_k over `span`: K·(τ ∗ j) + b (`convolve_delay`'s sum).
-fn expectation(tau: &[f64], span: (usize, usize), window: [usize; 2], inst: &Instrument) -> Vec<f64> {
+fn expectation(
+    tau: &[f64],
+    span: (usize, usize),
+    window: [usize; 2],
+    inst: &Instrument,
+) -> Vec<f64> {
     let (lo, w) = &inst.kernel;
     let mut mu = vec![0.0; window[1] - window[0]];
     for (j, &x) in tau.iter().enumerate() {
@@ -659,7 +733,17 @@ pub fn evaluate(
     inst: &Instrument,
     gradient: bool,
 ) -> Evaluation {
-    evaluate_with(p, hf, material, inst, if gradient { Need::Gradient } else { Need::Value })
+    evaluate_with(
+        p,
+        hf,
+        material,
+        inst,
+        if gradient {
+            Need::Gradient
+        } else {
+            Need::Value
+        },
+    )
 }
 
 /// [`evaluate`] with the choice of what to compute.
@@ -757,7 +841,11 @@ pub fn evaluate_with(
                 } else {
                     Vec::new()
                 };
-                let mut dtau_dt0 = if curv { vec![0.0; span.1 - span.0] } else { Vec::new() };
+                let mut dtau_dt0 = if curv {
+                    vec![0.0; span.1 - span.0]
+                } else {
+                    Vec::new()
+                };
                 // ρ = K·jᵀ r over the span (adjoint of the convolution).
                 let mut rho = vec![0.0; span.1 - span.0];
                 let mut conv_r = 0.0;
@@ -785,35 +873,46 @@ pub fn evaluate_with(
                     // their derivatives with respect to the triangle's three depths.
                     let to_bin = |x: Dual3| (x + (inst.t0_m - p.t_start_m)) * inv_bin;
                     let k2 = inst.scale * inst.scale;
-                    for_each_piece(vd, pair, g, 1.0, material, tol, p.bin_m, to_bin, |w1, ud| {
-                        let u = ud.map(|x| x.v);
-                        let (gw, gu) = deposit_adjoint(&rho, span.0, u, a * w1.v);
-                        part.ga[*cell] += gw * w1.v;
-                        for q in 0..3 {
-                            let mut g_u = 0.0;
-                            for m in 0..3 {
-                                g_u += gu[m] * ud[m].d[q];
-                            }
-                            part.gz[t[q]] += gw * a * w1.d[q] + g_u;
-                        }
-                        part.gt0 += (gu[0] + gu[1] + gu[2]) * inv_bin;
-                        if curv {
-                            let wv = a * w1.v;
-                            deposit_jacobian(span.0, span.1 - span.0, u, |i, fr, dfr| {
-                                let im = inv_mu[i - span.0];
-                                part.ca[*cell] += k2 * (w1.v * fr).powi(2) * im;
-                                for q in 0..3 {
-                                    let mut du = 0.0;
-                                    for m in 0..3 {
-                                        du += dfr[m] * ud[m].d[q];
-                                    }
-                                    let dz = a * w1.d[q] * fr + wv * du;
-                                    part.cz[t[q]] += k2 * dz * dz * im;
+                    for_each_piece(
+                        vd,
+                        pair,
+                        g,
+                        1.0,
+                        material,
+                        tol,
+                        p.bin_m,
+                        to_bin,
+                        |w1, ud| {
+                            let u = ud.map(|x| x.v);
+                            let (gw, gu) = deposit_adjoint(&rho, span.0, u, a * w1.v);
+                            part.ga[*cell] += gw * w1.v;
+                            for q in 0..3 {
+                                let mut g_u = 0.0;
+                                for m in 0..3 {
+                                    g_u += gu[m] * ud[m].d[q];
                                 }
-                                dtau_dt0[i - span.0] += wv * (dfr[0] + dfr[1] + dfr[2]) * inv_bin;
-                            });
-                        }
-                    });
+                                part.gz[t[q]] += gw * a * w1.d[q] + g_u;
+                            }
+                            part.gt0 += (gu[0] + gu[1] + gu[2]) * inv_bin;
+                            if curv {
+                                let wv = a * w1.v;
+                                deposit_jacobian(span.0, span.1 - span.0, u, |i, fr, dfr| {
+                                    let im = inv_mu[i - span.0];
+                                    part.ca[*cell] += k2 * (w1.v * fr).powi(2) * im;
+                                    for q in 0..3 {
+                                        let mut du = 0.0;
+                                        for m in 0..3 {
+                                            du += dfr[m] * ud[m].d[q];
+                                        }
+                                        let dz = a * w1.d[q] * fr + wv * du;
+                                        part.cz[t[q]] += k2 * dz * dz * im;
+                                    }
+                                    dtau_dt0[i - span.0] +=
+                                        wv * (dfr[0] + dfr[1] + dfr[2]) * inv_bin;
+                                });
+                            }
+                        },
+                    );
                 }
                 if curv {
                     part.ct0 += dtau_dt0
@@ -894,7 +993,12 @@ mod tests {
                 (tri_cdf(t, a, b, c + h).0 - tri_cdf(t, a, b, c - h).0) / (2.0 * h),
             ];
             for q in 0..3 {
-                assert!((d[q] - fd[q]).abs() < 1e-6, "t {t} d{q} {} vs {}", d[q], fd[q]);
+                assert!(
+                    (d[q] - fd[q]).abs() < 1e-6,
+                    "t {t} d{q} {} vs {}",
+                    d[q],
+                    fd[q]
+                );
             }
         }
     }

@@ -2,6 +2,7 @@
 //! depth and albedo, minimised by L-BFGS over the height field, alternating with a
 //! Fisher-scoring fit of the instrument (scale, background, time zero, timing response);
 //! coarse to fine over the height field's resolution.
+#![allow(clippy::needless_range_loop)] // index loops over bins, nodes and parameters read as the equations
 
 use super::lbfgs::{self, Stop};
 use super::model::{
@@ -336,7 +337,10 @@ fn geometry_step(
         }
         (f, g)
     };
-    let out = lbfgs::minimise_preconditioned(x0, fg, Some(&diag), iterations, 1e-7, 10, |i, f, st| log(i, f, st));
+    let out =
+        lbfgs::minimise_preconditioned(x0, fg, Some(&diag), iterations, 1e-7, 10, |i, f, st| {
+            log(i, f, st)
+        });
     lay.unpack(&out.x, &mut h, &mut ins);
     *hf = h;
     *inst = ins;
@@ -383,7 +387,12 @@ fn jitter_from(base: &JitterModel, v: &[f64; 4]) -> JitterModel {
 }
 
 /// μ over the window for every transient from τ over `span` (the model's sensor).
-fn window_mu(p: &Problem, tau: &[Vec<f64>], span: (usize, usize), inst: &Instrument) -> Vec<Vec<f64>> {
+fn window_mu(
+    p: &Problem,
+    tau: &[Vec<f64>],
+    span: (usize, usize),
+    inst: &Instrument,
+) -> Vec<Vec<f64>> {
     let (lo, w) = &inst.kernel;
     let wb = p.window;
     tau.par_iter()
@@ -427,7 +436,10 @@ fn instrument_step(
     iterations: usize,
 ) -> Option<Vec<Vec<f64>>> {
     // τ over the widest span any kernel of the step can need: up to 10 ns of tail.
-    let wide = (-((4000.0 * nlos_core::M_PER_PS / p.bin_m).ceil() as i64), vec![0.0; ((14000.0 * nlos_core::M_PER_PS / p.bin_m).ceil() as usize).max(1)]);
+    let wide = (
+        -((4000.0 * nlos_core::M_PER_PS / p.bin_m).ceil() as i64),
+        vec![0.0; ((14000.0 * nlos_core::M_PER_PS / p.bin_m).ceil() as usize).max(1)],
+    );
     let span = span_for(p, &wide);
     let tau = render_tau(p, hf, s.material, inst.t0_m, span);
     let base = *jitter;
@@ -436,13 +448,24 @@ fn instrument_step(
         ln_scale: inst.scale.max(1e-300).ln(),
         ln_bias: inst.bias.max(1e-12).ln(),
         jit: base.map_or([0.0; 4], |j| {
-            [j.sigma_ps.ln(), j.gamma.max(1e-6).ln(), j.kappa0_ps.ln(), j.kappa1.ln()]
+            [
+                j.sigma_ps.ln(),
+                j.gamma.max(1e-6).ln(),
+                j.kappa0_ps.ln(),
+                j.kappa1.ln(),
+            ]
         }),
     };
     let nparam = 1 + usize::from(s.fit_bias) + if fit_j { 4 } else { 0 };
     let build = |x: &InstParams| -> Instrument {
         let j = base.map(|b| jitter_from(&b, &x.jit));
-        Instrument::new(x.ln_scale.exp(), inst.t0_m, x.ln_bias.exp(), if fit_j { j.as_ref() } else { base.as_ref() }, p.bin_m)
+        Instrument::new(
+            x.ln_scale.exp(),
+            inst.t0_m,
+            x.ln_bias.exp(),
+            if fit_j { j.as_ref() } else { base.as_ref() },
+            p.bin_m,
+        )
     };
     let get = |x: &InstParams, i: usize| -> f64 {
         match i {
@@ -461,7 +484,13 @@ fn instrument_step(
             .enumerate()
             .map(|(k, m)| {
                 let y = &p.counts[k * p.bins + p.window[0]..k * p.bins + p.window[1]];
-                m.iter().zip(y).map(|(&m, &y)| { let m = m.max(MU_FLOOR); m - y * m.ln() }).sum::<f64>()
+                m.iter()
+                    .zip(y)
+                    .map(|(&m, &y)| {
+                        let m = m.max(MU_FLOOR);
+                        m - y * m.ln()
+                    })
+                    .sum::<f64>()
             })
             .collect::<Vec<f64>>()
             .iter()
@@ -491,7 +520,9 @@ fn instrument_step(
             for t in 0..mu[k].len() {
                 let m = mu[k][t].max(MU_FLOOR);
                 let wgt = 1.0 / m.max(0.01);
-                let jrow: Vec<f64> = (0..nparam).map(|i| (cols[i][k][t] - mu[k][t]) / hs[i]).collect();
+                let jrow: Vec<f64> = (0..nparam)
+                    .map(|i| (cols[i][k][t] - mu[k][t]) / hs[i])
+                    .collect();
                 for a in 0..nparam {
                     score[a] += jrow[a] * (y[t] - m) / m;
                     for b in 0..=a {
@@ -545,56 +576,14 @@ fn instrument_step(
             break;
         }
     }
-    *inst = Instrument { t0_m: inst.t0_m, ..cur_inst };
+    *inst = Instrument {
+        t0_m: inst.t0_m,
+        ..cur_inst
+    };
     if fit_j {
         *jitter = base.map(|b| jitter_from(&b, &x.jit));
     }
     cov
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn regulariser_gradient_matches_finite_differences() {
-        let frame = crate::WallFrame {
-            origin: glam::DVec3::ZERO,
-            u: glam::DVec3::X,
-            v: glam::DVec3::Y,
-            n: glam::DVec3::Z,
-        };
-        let mut hf = HeightField::flat(frame, 5, 4, 0.0, 0.0, 0.1, 0.1, 0.5, 0.5);
-        for (i, z) in hf.depth.iter_mut().enumerate() {
-            *z += 0.003 * ((i * 7) % 5) as f64;
-        }
-        for (i, a) in hf.albedo.iter_mut().enumerate() {
-            *a = 0.2 + 0.1 * ((i * 3) % 7) as f64;
-        }
-        let (lam, zu, abar) = (0.7, 0.002, 0.4);
-        let mut gz = vec![0.0; hf.n_nodes()];
-        let mut ga = vec![0.0; hf.n_cells()];
-        regulariser(&hf, lam, zu, abar, &mut gz, &mut ga);
-        let val = |h: &HeightField| {
-            let mut a = vec![0.0; h.n_nodes()];
-            let mut b = vec![0.0; h.n_cells()];
-            regulariser(h, lam, zu, abar, &mut a, &mut b)
-        };
-        for n in 0..hf.n_nodes() {
-            let (mut p, mut m) = (hf.clone(), hf.clone());
-            p.depth[n] += 1e-7;
-            m.depth[n] -= 1e-7;
-            let fd = (val(&p) - val(&m)) / 2e-7;
-            assert!((fd - gz[n]).abs() < 1e-4 * fd.abs().max(1.0), "z{n}: {} vs {fd}", gz[n]);
-        }
-        for c in 0..hf.n_cells() {
-            let (mut p, mut m) = (hf.clone(), hf.clone());
-            p.albedo[c] += 1e-7;
-            m.albedo[c] -= 1e-7;
-            let fd = (val(&p) - val(&m)) / 2e-7;
-            assert!((fd - ga[c]).abs() < 1e-4 * fd.abs().max(1.0), "a{c}: {} vs {fd}", ga[c]);
-        }
-    }
 }
 
 /// Small dense inverse (Gauss–Jordan with partial pivoting); None when singular.
@@ -632,7 +621,13 @@ fn invert(a: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
 }
 
 /// Goodness of fit of the current model on the window.
-fn goodness(p: &Problem, hf: &HeightField, m: SurfaceMaterial, inst: &Instrument, nparam: usize) -> (f64, f64, f64, f64) {
+fn goodness(
+    p: &Problem,
+    hf: &HeightField,
+    m: SurfaceMaterial,
+    inst: &Instrument,
+    nparam: usize,
+) -> (f64, f64, f64, f64) {
     let span = span_for(p, &inst.kernel);
     let tau = render_tau(p, hf, m, inst.t0_m, span);
     let mu = window_mu(p, &tau, span, inst);
@@ -673,7 +668,10 @@ pub fn fit_surface(
     if s.resolution[0] == 0 || s.resolution[1] == 0 || s.levels == 0 {
         return Err(FitError::Param {
             name: "resolution",
-            why: format!("{:?} cells over {} levels: need at least one", s.resolution, s.levels),
+            why: format!(
+                "{:?} cells over {} levels: need at least one",
+                s.resolution, s.levels
+            ),
         });
     }
     let sat = saturated_nll(p);
@@ -688,12 +686,24 @@ pub fn fit_surface(
     };
     let budget = (s.levels * s.rounds * s.iterations + lambdas.len() * s.iterations) as u64;
     let mut chosen = lambdas[0];
+    let mut cur_bin_m = p.bin_m;
     for level in 0..s.levels {
         let shrink = 1usize << (s.levels - 1 - level);
         let nx = (s.resolution[0] / shrink).max(1);
         let ny = (s.resolution[1] / shrink).max(1);
         hf = resample(&hf, nx, ny);
         let lam = lambdas[0];
+        // Coarse levels see bins `shrink` times wider (while the window keeps 64 bins):
+        // a smoother likelihood in depth, and cheaper.
+        let mut tf = 1;
+        while tf < shrink && (p.window[1] - p.window[0]) / (2 * tf) >= 64 {
+            tf *= 2;
+        }
+        let pl = p.pooled_time(tf);
+        let p = &pl;
+        let sat = saturated_nll(p);
+        inst = rebin(&inst, jit.as_ref(), cur_bin_m, p.bin_m);
+        cur_bin_m = p.bin_m;
         for round in 0..s.rounds {
             let mut lg = |i: usize, f: f64, st: f64| {
                 total_iter += 1;
@@ -710,13 +720,15 @@ pub fn fit_surface(
                 log(&line);
                 history.push(line);
             };
-            let (its, stop) = geometry_step(p, &mut hf, &mut inst, s, lam, sat, s.iterations, &mut lg);
+            let (its, stop) =
+                geometry_step(p, &mut hf, &mut inst, s, lam, sat, s.iterations, &mut lg);
             if std::env::var_os("NLOS_FIT_DEBUG").is_some() {
                 eprintln!("level {level} round {round}: {its} iterations, {stop:?}");
             }
             instrument_step(p, &hf, &mut inst, &mut jit, s, 5);
         }
     }
+    inst = rebin(&inst, jit.as_ref(), cur_bin_m, p.bin_m);
     // λ path at the finest level (warm starts): stop at the first λ whose deviance
     // reaches its expectation.
     let mut best: Option<(HeightField, Instrument, Option<JitterModel>, f64)> = None;
@@ -754,7 +766,8 @@ pub fn fit_surface(
         chosen = l;
     }
     let cov = instrument_step(p, &hf, &mut inst, &mut jit, s, 1);
-    let nparam = hf.n_nodes() + hf.n_cells() + 2 + usize::from(s.fit_t0) + if s.fit_jitter { 4 } else { 0 };
+    let nparam =
+        hf.n_nodes() + hf.n_cells() + 2 + usize::from(s.fit_t0) + if s.fit_jitter { 4 } else { 0 };
     let (chi2, dof, dev, edev) = goodness(p, &hf, s.material, &inst, nparam);
     let sd = |i: usize| cov.as_ref().and_then(|c| c.get(i).map(|r| r[i].sqrt()));
     let fitted = FittedInstrument {
@@ -764,7 +777,11 @@ pub fn fit_surface(
         jitter: jit,
         sigma_scale: sd(0).map(|v| v * inst.scale),
         sigma_t0_m: None,
-        sigma_bias: if s.fit_bias { sd(1).map(|v| v * inst.bias) } else { None },
+        sigma_bias: if s.fit_bias {
+            sd(1).map(|v| v * inst.bias)
+        } else {
+            None
+        },
         sigma_jitter: None,
         on_bound: Vec::new(),
     };
@@ -782,6 +799,26 @@ pub fn fit_surface(
     })
 }
 
+/// The instrument for bins of `to_bin_m` from one for bins of `from_bin_m`: the
+/// background per bin scales with the bin, the timing response is binned anew.
+fn rebin(
+    inst: &Instrument,
+    jit: Option<&JitterModel>,
+    from_bin_m: f64,
+    to_bin_m: f64,
+) -> Instrument {
+    if from_bin_m == to_bin_m {
+        return inst.clone();
+    }
+    Instrument::new(
+        inst.scale,
+        inst.t0_m,
+        inst.bias * to_bin_m / from_bin_m,
+        jit,
+        to_bin_m,
+    )
+}
+
 /// The height field on `nx × ny` cells over the same domain: depths bilinear in the old
 /// nodes, albedos from the old cell holding each new cell's centre.
 pub fn resample(hf: &HeightField, nx: usize, ny: usize) -> HeightField {
@@ -794,7 +831,10 @@ pub fn resample(hf: &HeightField, nx: usize, ny: usize) -> HeightField {
     let depth_at = |x: f64, y: f64| -> f64 {
         let fx = ((x - hf.x0) / hf.dx).clamp(0.0, hf.nx as f64);
         let fy = ((y - hf.y0) / hf.dy).clamp(0.0, hf.ny as f64);
-        let (i, j) = ((fx.floor() as usize).min(hf.nx.saturating_sub(1)), (fy.floor() as usize).min(hf.ny.saturating_sub(1)));
+        let (i, j) = (
+            (fx.floor() as usize).min(hf.nx.saturating_sub(1)),
+            (fy.floor() as usize).min(hf.ny.saturating_sub(1)),
+        );
         let (tx, ty) = (fx - i as f64, fy - j as f64);
         let z = |a: usize, b: usize| hf.depth[hf.node(a.min(hf.nx), b.min(hf.ny))];
         (1.0 - tx) * (1.0 - ty) * z(i, j)
@@ -817,4 +857,57 @@ pub fn resample(hf: &HeightField, nx: usize, ny: usize) -> HeightField {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn regulariser_gradient_matches_finite_differences() {
+        let frame = crate::WallFrame {
+            origin: glam::DVec3::ZERO,
+            u: glam::DVec3::X,
+            v: glam::DVec3::Y,
+            n: glam::DVec3::Z,
+        };
+        let mut hf = HeightField::flat(frame, 5, 4, 0.0, 0.0, 0.1, 0.1, 0.5, 0.5);
+        for (i, z) in hf.depth.iter_mut().enumerate() {
+            *z += 0.003 * ((i * 7) % 5) as f64;
+        }
+        for (i, a) in hf.albedo.iter_mut().enumerate() {
+            *a = 0.2 + 0.1 * ((i * 3) % 7) as f64;
+        }
+        let (lam, zu, abar) = (0.7, 0.002, 0.4);
+        let mut gz = vec![0.0; hf.n_nodes()];
+        let mut ga = vec![0.0; hf.n_cells()];
+        regulariser(&hf, lam, zu, abar, &mut gz, &mut ga);
+        let val = |h: &HeightField| {
+            let mut a = vec![0.0; h.n_nodes()];
+            let mut b = vec![0.0; h.n_cells()];
+            regulariser(h, lam, zu, abar, &mut a, &mut b)
+        };
+        for n in 0..hf.n_nodes() {
+            let (mut p, mut m) = (hf.clone(), hf.clone());
+            p.depth[n] += 1e-7;
+            m.depth[n] -= 1e-7;
+            let fd = (val(&p) - val(&m)) / 2e-7;
+            assert!(
+                (fd - gz[n]).abs() < 1e-4 * fd.abs().max(1.0),
+                "z{n}: {} vs {fd}",
+                gz[n]
+            );
+        }
+        for c in 0..hf.n_cells() {
+            let (mut p, mut m) = (hf.clone(), hf.clone());
+            p.albedo[c] += 1e-7;
+            m.albedo[c] -= 1e-7;
+            let fd = (val(&p) - val(&m)) / 2e-7;
+            assert!(
+                (fd - ga[c]).abs() < 1e-4 * fd.abs().max(1.0),
+                "a{c}: {} vs {fd}",
+                ga[c]
+            );
+        }
+    }
 }

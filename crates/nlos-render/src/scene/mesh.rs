@@ -271,12 +271,13 @@ fn material(m: Option<&MaterialSpec>, path: &str, ctx: &Ctx) -> Result<Material,
     })
 }
 
-/// The triangles (world frame, f32) and material of one hidden object.
+/// The triangles (world frame, f32) of one hidden object, each with its material (the
+/// object's, scaled by `face_albedo` when given).
 pub(crate) fn build_hidden(
     h: &HiddenSpec,
     path: &str,
     ctx: &Ctx,
-) -> Result<(Vec<[Vec3; 3]>, Material), SceneError> {
+) -> Result<Vec<([Vec3; 3], Material)>, SceneError> {
     let material = material(h.material.as_ref(), &format!("{path}.material"), ctx)?;
     let (tris, source) = match (&h.mesh, &h.shape) {
         (Some(_), Some(_)) => {
@@ -373,7 +374,7 @@ pub(crate) fn build_hidden(
             first.get_or_insert(i);
             continue;
         }
-        out.push(w);
+        out.push((w, i));
     }
     if degenerate > 0 && !h.drop_degenerate {
         return Err(src_err(format!(
@@ -388,7 +389,32 @@ pub(crate) fn build_hidden(
             "has no triangles left after dropping degenerate ones".into(),
         ));
     }
-    Ok((out, material))
+    let Some(fa) = &h.face_albedo else {
+        return Ok(out.into_iter().map(|(t, _)| (t, material)).collect());
+    };
+    if fa.len() != tris.len() {
+        return Err(ctx.field(
+            format!("{path}.face_albedo"),
+            format!(
+                "expected one factor per triangle of the object ({}), got {}",
+                tris.len(),
+                fa.len()
+            ),
+        ));
+    }
+    if let Some(k) = fa
+        .iter()
+        .position(|f| !(f.is_finite() && (0.0..=1.0).contains(f)))
+    {
+        return Err(ctx.field(
+            format!("{path}.face_albedo[{k}]"),
+            format!("expected a factor in [0, 1], got {}", fa[k]),
+        ));
+    }
+    Ok(out
+        .into_iter()
+        .map(|(t, i)| (t, material.scaled(fa[i])))
+        .collect())
 }
 
 /// Loads a mesh file by extension: `.obj`, `.gltf`, `.glb`. Positions only.

@@ -311,8 +311,13 @@ fn compile(scene: &SceneFile, ctx: &Ctx) -> Result<RenderJob, SceneError> {
 
     let mut geometry = Geometry::default();
     for (i, h) in scene.hidden.iter().enumerate() {
-        let (tris, material) = mesh::build_hidden(h, &format!("hidden[{i}]"), ctx)?;
-        geometry.push_mesh(tris, material, Role::Hidden);
+        let faces = mesh::build_hidden(h, &format!("hidden[{i}]"), ctx)?;
+        if h.face_albedo.is_some() {
+            geometry.push_faces(faces, Role::Hidden);
+        } else {
+            let material = faces[0].1;
+            geometry.push_mesh(faces.into_iter().map(|(t, _)| t), material, Role::Hidden);
+        }
     }
     geometry.push_mesh(
         wall.triangles(),

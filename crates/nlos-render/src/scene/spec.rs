@@ -256,6 +256,12 @@ pub struct HiddenSpec {
     pub translation: Option<[f64; 3]>,
     #[serde(default)]
     pub material: Option<MaterialSpec>,
+    /// One reflectance factor in [0, 1] per triangle of the object, in the order the mesh
+    /// or shape gives them: each triangle gets the material with its albedo (kd and ks
+    /// for the lobed materials) multiplied by its factor. What `nlos fit` writes for a
+    /// fitted surface's per-cell albedo.
+    #[serde(default)]
+    pub face_albedo: Option<Vec<f64>>,
     /// Drop zero-area triangles instead of failing (default false).
     #[serde(default)]
     pub drop_degenerate: bool,

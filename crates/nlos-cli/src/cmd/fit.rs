@@ -1,0 +1,326 @@
+//! `nlos fit CAPTURE -o DIR`: the hidden surface and the instrument fitted to a capture
+//! with the full forward model (nlos_fit::surface), written as a scene `nlos render`
+//! renders, a report, the mesh and pictures.
+
+use crate::args::{check_lengths, parse_lambda, Lambda};
+use crate::output::Staging;
+use crate::progress::Progress;
+use anyhow::{Context, Result};
+use nlos_core::{Capture, TimeAxis};
+use nlos_fit::surface::{
+    expected_counts, fit_capture, scene_files, CaptureFit, CaptureFitOptions, FitSettings,
+    HeightField, Instrument, LambdaChoice, SurfaceMaterial,
+};
+use nlos_io::image::{upscale, write_png, write_png_rgb, xt_image, PngOptions, Scale};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// A capture: y-tal HDF5, LCT .mat or Onsite .mat (any scan pattern, confocal or not).
+    capture: PathBuf,
+    /// Output folder: scene.json, surface.obj, the scan point files, fit.json, fit.log and
+    /// PNGs.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// A calibration (from `nlos calibrate` on the same scan): scan points move onto the
+    /// calibrated wall; its jitter, background and Γ map are the fit's start and gain.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
+    /// Fit only bins FIRST..END (half-open: END is not included), e.g. 600,2048 for the
+    /// LCT captures, whose first 600 bins hold the direct return. Default: every bin.
+    #[arg(long, value_delimiter = ',')]
+    bins: Option<Vec<usize>>,
+    /// Cells of the fitted height field along x,y (default 32,32).
+    #[arg(long, value_delimiter = ',')]
+    resolution: Option<Vec<usize>>,
+    /// Coarse-to-fine levels, each halving the cells (default 3).
+    #[arg(long)]
+    levels: Option<usize>,
+    /// Quasi-Newton iterations per round (default 40; 3 rounds per level).
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// Weight of the depth and albedo regulariser: a number, or `auto` (the default):
+    /// the largest λ on a decreasing path whose fit brings the deviance to its
+    /// expectation (the discrepancy principle).
+    #[arg(long, value_parser = parse_lambda)]
+    lambda: Option<Lambda>,
+    /// Keep the timing response at its start (the calibration's, else a Gaussian).
+    #[arg(long)]
+    fixed_jitter: bool,
+}
+
+fn cpu_seconds() -> Option<f64> {
+    // utime + stime of every thread, in clock ticks (USER_HZ = 100 on Linux).
+    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = &s[s.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
+    check_lengths(&[
+        ("--resolution", args.resolution.as_ref().map(Vec::len), 2),
+        ("--bins", args.bins.as_ref().map(Vec::len), 2),
+    ])?;
+    let mut settings = FitSettings::default();
+    if let Some(r) = &args.resolution {
+        if r[0] == 0 || r[1] == 0 || r[0] > 1024 || r[1] > 1024 {
+            anyhow::bail!("--resolution: expected two cell counts in 1..=1024, got {r:?}");
+        }
+        settings.resolution = [r[0], r[1]];
+    }
+    if let Some(l) = args.levels {
+        if l == 0 || l > 8 {
+            anyhow::bail!("--levels: expected 1..=8, got {l}");
+        }
+        settings.levels = l;
+    }
+    if let Some(i) = args.iterations {
+        if i == 0 {
+            anyhow::bail!("--iterations: expected at least 1");
+        }
+        settings.iterations = i;
+    }
+    settings.lambda = match args.lambda.unwrap_or(Lambda::Auto) {
+        Lambda::Auto => LambdaChoice::Discrepancy,
+        Lambda::Fixed(l) => LambdaChoice::Fixed(l),
+    };
+    settings.fit_jitter = !args.fixed_jitter;
+    let mut cap = nlos_io::load_any(&args.capture)?;
+    let window = match &args.bins {
+        Some(b) => {
+            if b[0] >= b[1] || b[1] > cap.time.bins {
+                anyhow::bail!(
+                    "--bins {},{}: expected FIRST < END <= {} (the capture's bins; END is excluded)",
+                    b[0],
+                    b[1],
+                    cap.time.bins
+                );
+            }
+            [b[0], b[1]]
+        }
+        None => [0, cap.time.bins],
+    };
+    let mut opts = CaptureFitOptions {
+        window: Some(window),
+        settings,
+        ..CaptureFitOptions::default()
+    };
+    if let Some(cp) = &args.calibration {
+        let cal = crate::calibration::load(cp)?;
+        nlos_calib::apply::apply_to_capture(&cal, &mut cap)
+            .with_context(|| format!("applying {} to {}", cp.display(), args.capture.display()))?;
+        opts.jitter = Some(cal.jitter);
+        opts.bias = Some(cal.bias_per_bin);
+        let ns = cap.sensors.len();
+        if cal.gamma_map.len() == ns && cal.gamma_map.iter().all(|g| g.is_some_and(|v| v > 0.0)) {
+            let g: Vec<f64> = cal.gamma_map.iter().map(|g| g.unwrap_or(1.0)).collect();
+            let mean = g.iter().sum::<f64>() / ns as f64;
+            opts.gamma = Some(
+                (0..cap.n_transients())
+                    .map(|k| g[cap.pair(k).1] / mean)
+                    .collect(),
+            );
+        } else if !quiet {
+            eprintln!("note: the calibration's Γ map does not cover the scan; Γ = 1 everywhere");
+        }
+    }
+
+    // Open the output folder only once everything above is valid.
+    let mut st = Staging::new(&args.output)?;
+    let bar = Progress::new("fit", quiet);
+    let cb = bar.callback();
+    let mut log_text = String::from("level,round,iteration,objective,step,lambda\n");
+    let mut last_print = Instant::now();
+    let t0 = Instant::now();
+    let cpu0 = cpu_seconds();
+    let fit = fit_capture(&cap, &opts, &cb, &mut |l| {
+        log_text.push_str(&format!(
+            "{},{},{},{:.9e},{:.6e},{:.6e}\n",
+            l.level, l.round, l.iteration, l.objective, l.step, l.lambda
+        ));
+        if !quiet && (last_print.elapsed().as_secs_f64() >= 5.0 || l.iteration == 1) {
+            bar.println(format!(
+                "level {} round {} iteration {}: objective {:.6e}, step {:.3e}, λ {:.1e}",
+                l.level, l.round, l.iteration, l.objective, l.step, l.lambda
+            ));
+            last_print = Instant::now();
+        }
+    })
+    .with_context(|| format!("fitting {}", args.capture.display()))?;
+    bar.finish();
+    let wall_s = t0.elapsed().as_secs_f64();
+    let cpu_s = cpu_seconds().zip(cpu0).map(|(a, b)| a - b);
+
+    let material = opts.settings.material;
+    let files = scene_files(&cap, &fit, material)?;
+    crate::output::write_text_atomic(&st.path("scene.json"), &files.scene)?;
+    for (name, text) in &files.files {
+        crate::output::write_text_atomic(&st.path(name), text)?;
+    }
+    crate::output::write_text_atomic(&st.path("fit.log"), &log_text)?;
+    let report = report_json(&args, &fit, window, wall_s, cpu_s);
+    crate::output::write_text_atomic(
+        &st.path("fit.json"),
+        &serde_json::to_string_pretty(&report)?,
+    )?;
+    write_pictures(&mut st, &cap, &fit, material)?;
+    let written = st.commit()?;
+    if !quiet {
+        let r = &fit.result;
+        eprintln!(
+            "fit: {} x {} cells, bins {}..{}: chi2/dof {:.4} (dof {:.0}), deviance ratio {:.4}, λ {:.1e}, {} iterations, {:.1} s",
+            r.field.nx, r.field.ny, window[0], window[1], r.chi2_per_dof, r.dof, r.deviance_ratio, r.lambda,
+            r.iterations, wall_s
+        );
+        for f in written {
+            eprintln!("  wrote {}", f.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn report_json(
+    args: &Args,
+    fit: &CaptureFit,
+    window: [usize; 2],
+    wall_s: f64,
+    cpu_s: Option<f64>,
+) -> serde_json::Value {
+    let r = &fit.result;
+    let i = &r.instrument;
+    let m_per_ps = nlos_core::M_PER_PS;
+    serde_json::json!({
+        "capture": args.capture.display().to_string(),
+        "calibration": args.calibration.as_ref().map(|p| p.display().to_string()),
+        "window": window,
+        "window_end_inclusive": false,
+        "chi2_per_dof": r.chi2_per_dof,
+        "dof": r.dof,
+        "deviance": r.deviance,
+        "expected_deviance": r.expected_deviance,
+        "deviance_ratio": r.deviance_ratio,
+        "start_deviance_ratio": fit.start_deviance_ratio,
+        "lambda": r.lambda,
+        "iterations": r.iterations,
+        "seconds": wall_s,
+        "cpu_seconds": cpu_s,
+        "start": fit.start_method,
+        "surface": {
+            "representation": "height field over the wall frame, two triangles per cell",
+            "cells": [r.field.nx, r.field.ny],
+            "cell_m": [r.field.dx, r.field.dy],
+            "origin_m": [r.field.x0, r.field.y0],
+            "material": "lambertian",
+        },
+        "instrument": {
+            "scale": i.scale,
+            "sigma_scale": i.sigma_scale,
+            "time_zero_ps": i.t0_m / m_per_ps,
+            "sigma_time_zero_ps": i.sigma_t0_m.map(|s| s / m_per_ps),
+            "bias_per_bin": i.bias,
+            "sigma_bias_per_bin": i.sigma_bias,
+            "jitter": i.jitter,
+            "sigma_jitter": i.sigma_jitter,
+            "on_bound": i.on_bound,
+        },
+    })
+}
+
+/// Cell values as an image, x to the right and y up, upscaled to about 256 px.
+fn cell_image(hf: &HeightField, v: impl Fn(usize) -> f64) -> (usize, usize, Vec<f64>) {
+    let (w, h) = (hf.nx, hf.ny);
+    let mut img = vec![0.0; w * h];
+    for i in 0..w {
+        for j in 0..h {
+            img[(h - 1 - j) * w + i] = v(i * hf.ny + j);
+        }
+    }
+    let f = (256 / w.max(h).max(1)).max(1);
+    upscale(w, h, &img, f, f)
+}
+
+fn write_pictures(
+    st: &mut Staging,
+    cap: &Capture,
+    fit: &CaptureFit,
+    material: SurfaceMaterial,
+) -> Result<()> {
+    let hf = &fit.result.field;
+    let depth = |c: usize| {
+        let t = hf.cell_triangles(c)[0];
+        t.iter().map(|&n| hf.depth[n]).sum::<f64>() / 3.0
+    };
+    let (w, h, img) = cell_image(hf, depth);
+    write_png(st.path("depth.png"), w, h, &img, &PngOptions::default())?;
+    let (w, h, img) = cell_image(hf, |c| hf.albedo[c]);
+    write_png(st.path("albedo.png"), w, h, &img, &PngOptions::default())?;
+    let normals = hf.cell_normals();
+    let mut rgb = Vec::new();
+    let f = (256 / hf.nx.max(hf.ny).max(1)).max(1);
+    for row in 0..hf.ny * f {
+        let j = hf.ny - 1 - row / f;
+        for col in 0..hf.nx * f {
+            let n = -normals[(col / f) * hf.ny + j];
+            for c in [n.x, n.y, n.z] {
+                rgb.push((((c + 1.0) * 0.5).clamp(0.0, 1.0) * 255.0).round() as u8);
+            }
+        }
+    }
+    write_png_rgb(st.path("normals.png"), hf.nx * f, hf.ny * f, &rgb)?;
+
+    let p = &fit.problem;
+    let r = &fit.result;
+    let after = Instrument::new(
+        r.instrument.scale,
+        r.instrument.t0_m,
+        r.instrument.bias,
+        r.instrument.jitter.as_ref(),
+        p.bin_m,
+    );
+    for (name, field, inst) in [
+        ("residual_xt_before.png", &fit.start, &fit.start_instrument),
+        ("residual_xt_after.png", hf, &after),
+    ] {
+        let mu = expected_counts(p, field, material, inst);
+        let [a, b] = fit.window;
+        let n = b - a;
+        let mut c = cap.clone();
+        c.time = TimeAxis {
+            bins: n,
+            t_start_m: cap.time.t_start_m + a as f64 * cap.time.bin_width_m,
+            ..cap.time
+        };
+        c.data = (0..cap.n_transients())
+            .flat_map(|k| {
+                let mu = &mu[k * p.bins + a..k * p.bins + b];
+                let y = &p.counts[k * p.bins + a..k * p.bins + b];
+                y.iter()
+                    .zip(mu)
+                    .map(|(y, m)| ((y - m) / m.max(1e-9).sqrt()) as f32)
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        write_xt(&st.path(name), &c)?;
+    }
+    Ok(())
+}
+
+fn write_xt(path: &Path, cap: &Capture) -> Result<()> {
+    let (w, h, img, _, _) = xt_image(cap);
+    let (w, h, img) = upscale(w, h, &img, (h / 2).div_ceil(w.max(1)).max(1), 1);
+    write_png(
+        path,
+        w,
+        h,
+        &img,
+        &PngOptions {
+            scale: Scale::Linear,
+            range: Some((-5.0, 5.0)),
+        },
+    )?;
+    Ok(())
+}

@@ -1,0 +1,205 @@
+//! `nlos fit` end to end at CI size: a capture rendered and Poisson-sampled by `nlos
+//! render`, fitted, and the fitted scene rendered again by `nlos render` — on a confocal
+//! grid (LCT start) and on concentric circles (backprojection start).
+
+#![allow(clippy::unwrap_used)] // test helpers: a panic is how a test fails
+
+use std::path::Path;
+use std::process::Command;
+
+fn nlos() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_nlos"))
+}
+
+fn run(args: &[&str], dir: &Path) {
+    let out = nlos().current_dir(dir).args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "nlos {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// A 0.3 m plane tilted 15° about y at 0.45 m, two halves of albedo 0.9 and 0.3, seen by
+/// `scan`; jitter, background and Poisson counts.
+fn scene(scan: &str) -> String {
+    format!(
+        r#"{{
+  "wall": {{"center": [0, 0, 0], "normal": [0, 0, 1], "u_axis": [1, 0, 0], "size_m": [1.2, 1.2], "albedo": 1}},
+  "capture": {{"mode": "confocal", "laser_origin": [0.8, 0, 0.6], "sensor_origin": [0.8, 0, 0.6],
+              "scan": {scan}}},
+  "time": {{"bins": 160, "bin_width": {{"ps": 16}}, "start": {{"ps": 2400}}}},
+  "gamma": {{"photons_per_pulse": 2.5e8, "detector_area_m2": 1e-2, "spot_area_m2": 1e-2}},
+  "hidden": [
+    {{"shape": {{"type": "rectangle", "size_m": [0.15, 0.3], "subdivisions": 2}},
+      "rotation": {{"axis": [0, 1, 0], "angle_deg": 15}}, "translation": [-0.0724, 0, 0.4694],
+      "material": {{"type": "lambertian", "albedo": 0.9}}}},
+    {{"shape": {{"type": "rectangle", "size_m": [0.15, 0.3], "subdivisions": 2}},
+      "rotation": {{"axis": [0, 1, 0], "angle_deg": 15}}, "translation": [0.0724, 0, 0.4306],
+      "material": {{"type": "lambertian", "albedo": 0.3}}}}
+  ],
+  "sensor": {{"jitter": {{"sigma_ps": 40}}, "bias": 0.05, "poisson": true, "seed": 11}}
+}}"#
+    )
+}
+
+fn read_json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+fn deviance(y: &[f32], mu: &[f32], window: [usize; 2], bins: usize) -> f64 {
+    let mut d = 0.0;
+    for k in 0..y.len() / bins {
+        for b in window[0]..window[1] {
+            let (y, m) = (
+                f64::from(y[k * bins + b]),
+                f64::from(mu[k * bins + b]).max(1e-12),
+            );
+            d += 2.0 * (if y > 0.0 { y * (y / m).ln() } else { 0.0 } - (y - m));
+        }
+    }
+    d
+}
+
+fn fit_case(scan: &str, name: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("scene.json"), scene(scan)).unwrap();
+    run(&["--quiet", "render", "scene.json", "-o", "cap.h5"], d);
+    run(
+        &[
+            "--quiet",
+            "fit",
+            "cap.counts.h5",
+            "-o",
+            "fit",
+            "--resolution",
+            "8,8",
+            "--levels",
+            "2",
+            "--iterations",
+            "15",
+            "--lambda",
+            "1",
+        ],
+        d,
+    );
+    for f in [
+        "scene.json",
+        "surface.obj",
+        "fit.json",
+        "fit.log",
+        "depth.png",
+        "albedo.png",
+        "normals.png",
+        "residual_xt_before.png",
+        "residual_xt_after.png",
+    ] {
+        assert!(d.join("fit").join(f).is_file(), "{name}: fit/{f} missing");
+    }
+    let rep = read_json(&d.join("fit/fit.json"));
+    let ratio = rep["deviance_ratio"].as_f64().unwrap();
+    let before = rep["start_deviance_ratio"].as_f64().unwrap();
+    let chi2 = rep["chi2_per_dof"].as_f64().unwrap();
+    eprintln!("{name}: deviance ratio {before:.3} -> {ratio:.3}, chi2/dof {chi2:.3}");
+    assert!(chi2.is_finite() && ratio.is_finite());
+    // The fit removes at least half of its start's excess deviance (over the Poisson
+    // noise's expectation, ratio 1).
+    assert!(
+        before - ratio >= 0.5 * (before - 1.0),
+        "{name}: deviance ratio {before} -> {ratio}"
+    );
+    // Depth at the surface's interior vertices (|x|, |y| < 0.1 m) against the plane
+    // z = 0.45 − x·tan 15°.
+    let obj = std::fs::read_to_string(d.join("fit/surface.obj")).unwrap();
+    let (mut se, mut n) = (0.0, 0);
+    for l in obj.lines().filter(|l| l.starts_with("v ")) {
+        let v: Vec<f64> = l[2..]
+            .split_whitespace()
+            .map(|t| t.parse().unwrap())
+            .collect();
+        if v[0].abs() < 0.1 && v[1].abs() < 0.1 {
+            se += (v[2] - (0.45 - v[0] * 15f64.to_radians().tan())).powi(2);
+            n += 1;
+        }
+    }
+    let rmse = (se / f64::from(n)).sqrt();
+    eprintln!(
+        "{name}: depth RMSE {:.2} mm over {n} interior vertices",
+        1e3 * rmse
+    );
+    assert!(
+        n >= 4 && rmse < 0.01,
+        "{name}: depth RMSE {rmse} m over {n} vertices"
+    );
+    // The scene it writes renders, with `nlos render`, to the fit's own expectation: the
+    // deviance of the counts against the re-render is the fit's (visibility, which the
+    // fit leaves out, changes nothing on this unoccluded plane).
+    run(&["--quiet", "render", "fit/scene.json", "-o", "re.h5"], d);
+    let y = nlos_io::load_any(d.join("cap.counts.h5")).unwrap();
+    let mu = nlos_io::load_any(d.join("re.h5")).unwrap();
+    assert_eq!(
+        y.data.len(),
+        mu.data.len(),
+        "{name}: re-render has another shape"
+    );
+    let w = rep["window"].as_array().unwrap();
+    let window = [
+        w[0].as_u64().unwrap() as usize,
+        w[1].as_u64().unwrap() as usize,
+    ];
+    let dev = deviance(&y.data, &mu.data, window, y.time.bins);
+    let fit_dev = rep["deviance"].as_f64().unwrap();
+    assert!(
+        (dev - fit_dev).abs() <= 0.02 * fit_dev,
+        "{name}: the re-rendered scene's deviance {dev} is not the fit's {fit_dev}"
+    );
+}
+
+#[test]
+fn fit_of_a_grid_capture_rerenders_to_its_own_expectation() {
+    fit_case(
+        r#"{"type": "grid", "n": [12, 12], "size_m": [0.5, 0.5]}"#,
+        "grid",
+    );
+}
+
+#[test]
+fn fit_of_a_concentric_circle_capture_rerenders_to_its_own_expectation() {
+    fit_case(
+        r#"{"type": "circles", "rings": 4, "points_per_ring": 24, "radius_m": 0.3}"#,
+        "circles",
+    );
+}
+
+#[test]
+fn fit_refuses_a_window_outside_the_capture_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(
+        d.join("scene.json"),
+        scene(r#"{"type": "grid", "n": [4, 4], "size_m": [0.5, 0.5]}"#),
+    )
+    .unwrap();
+    run(&["--quiet", "render", "scene.json", "-o", "cap.h5"], d);
+    let out = nlos()
+        .current_dir(d)
+        .args([
+            "--quiet",
+            "fit",
+            "cap.counts.h5",
+            "-o",
+            "fit",
+            "--bins",
+            "100,400",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--bins") && err.contains("160"), "{err}");
+    assert!(
+        !d.join("fit").exists(),
+        "a refused fit created its output folder"
+    );
+}
