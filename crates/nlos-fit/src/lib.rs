@@ -52,6 +52,7 @@ pub mod frame;
 pub mod operator;
 pub mod phasor;
 pub mod poisson_tv;
+pub mod surface;
 pub mod volume;
 
 pub use confocal_op::ConfocalOperator;
