@@ -35,13 +35,14 @@ from ._native import (
     SceneError,
 )
 from .capture import Capture
-from .results import Calibration, Comparison, Diagnosis, Reconstruction, RenderResult
+from .results import Calibration, Comparison, Diagnosis, Fit, Reconstruction, RenderResult
 
 __version__: str = _native.__version__
 
 __all__ = [
     "Capture", "RenderResult", "Reconstruction", "Calibration", "Comparison", "Diagnosis",
-    "read_capture", "write_capture", "render", "reconstruct", "calibrate", "compare",
+    "Fit", "read_capture", "write_capture", "render", "reconstruct", "calibrate", "compare",
+    "fit",
     "diagnose", "tqdm_progress", "METHODS",
     "NlosError", "FileError", "SceneError", "RenderError", "ReconstructError",
     "CalibrationError", "DiagnoseError", "CompareError",
@@ -276,6 +277,57 @@ def compare(a: CaptureLike, b: CaptureLike, counts: str = "auto") -> Comparison:
     """
     return Comparison._from_json(
         _native.compare(_capture(a, "a")._native(), _capture(b, "b")._native(), counts))
+
+
+def fit(
+    capture: CaptureLike,
+    *,
+    bins: Optional[Sequence[int]] = None,
+    resolution: Optional[Sequence[int]] = None,
+    levels: Optional[int] = None,
+    iterations: Optional[int] = None,
+    lam: Union[float, str] = "auto",
+    fixed_jitter: bool = False,
+    progress: Progress = None,
+) -> Fit:
+    """Fits the hidden surface and the instrument with the full forward model, as
+    ``nlos fit`` (docs/fit.md).
+
+    Args:
+        capture: a Capture or a capture file (any scan pattern, confocal or not).
+        bins: the likelihood window ``(FIRST, END)``, END excluded (default: every bin).
+        resolution: cells of the height field along x, y (default 32, 32).
+        levels: coarse-to-fine levels (default 3).
+        iterations: quasi-Newton iterations per round (default 40).
+        lam: the regulariser's weight, a number or ``"auto"`` (the discrepancy principle).
+        fixed_jitter: keep the timing response at its start.
+        progress: ``callable(done, total)``.
+
+    Returns:
+        A :class:`Fit`; ``Fit.write(folder)`` writes the scene ``nlos render`` renders.
+
+    Raises:
+        ReconstructError: no signal in the window, or a parameter out of range.
+    """
+    cap = _capture(capture)
+    if isinstance(lam, str):
+        if lam != "auto":
+            raise ValueError(f"lam: expected 'auto' or a number >= 0, got {lam!r}")
+        fl: Optional[float] = None
+    else:
+        fl = float(lam)
+    def pair(v: Optional[Sequence[Any]], name: str) -> Any:
+        if v is None:
+            return None
+        v = [int(x) for x in v]
+        if len(v) != 2:
+            raise ValueError(f"{name} takes 2 values, got {len(v)}")
+        return v
+    d = _native.fit(
+        cap._native(), bins=pair(bins, "bins"), resolution=pair(resolution, "resolution"),
+        levels=levels, iterations=iterations, fit_lambda=fl, fixed_jitter=fixed_jitter,
+        progress=progress)
+    return Fit._from_native(d)
 
 
 def diagnose(

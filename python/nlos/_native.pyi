@@ -60,6 +60,17 @@ def calibrate(
     galvo: Optional[str] = ...,
 ) -> str: ...
 def compare(a: CaptureDict, b: CaptureDict, counts: str = ...) -> str: ...
+def fit(
+    capture: CaptureDict,
+    *,
+    bins: Optional[Sequence[int]] = ...,
+    resolution: Optional[Sequence[int]] = ...,
+    levels: Optional[int] = ...,
+    iterations: Optional[int] = ...,
+    fit_lambda: Optional[float] = ...,
+    fixed_jitter: bool = ...,
+    progress: Optional[Callable[[int, int], object]] = ...,
+) -> Dict[str, Any]: ...
 def diagnose(
     measured: CaptureDict,
     *,

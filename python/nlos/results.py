@@ -243,3 +243,55 @@ class Diagnosis:
 
     def to_dict(self) -> Dict[str, Any]:
         return {k: _plain(getattr(self, k)) for k in self.__dataclass_fields__}
+
+
+@dataclass
+class Fit:
+    """What :func:`nlos.fit` returns: the fitted scene (``scene``, the JSON of
+    ``scene.json``, naming the files in ``files``), the report (``report``: the numbers
+    of ``nlos fit``'s fit.json), and per-cell ``depth`` (m along the wall normal) and
+    ``albedo`` maps, ``[ix, iy]``, over ``extent = (x0, x1, y0, y1)`` in the wall frame.
+    """
+
+    scene: Dict[str, Any]
+    files: Dict[str, str]
+    report: Dict[str, Any]
+    depth: np.ndarray
+    albedo: np.ndarray
+    extent: Tuple[float, float, float, float]
+    seconds: float
+
+    @classmethod
+    def _from_native(cls, d: Dict[str, Any]) -> "Fit":
+        return cls(
+            scene=json.loads(d["scene_json"]),
+            files={name: text for name, text in d["files"]},
+            report=json.loads(d["report_json"]),
+            depth=np.asarray(d["depth"]),
+            albedo=np.asarray(d["albedo"]),
+            extent=tuple(d["extent"]),  # type: ignore[arg-type]
+            seconds=float(d["seconds"]),
+        )
+
+    @property
+    def chi2_per_dof(self) -> float:
+        return float(self.report["chi2_per_dof"])
+
+    @property
+    def deviance_ratio(self) -> float:
+        return float(self.report["deviance_ratio"])
+
+    def write(self, folder: Union[str, "os.PathLike[str]"]) -> str:
+        """Writes ``scene.json`` and the files it names into ``folder`` (created);
+        returns the scene's path, which :func:`nlos.render` takes."""
+        os.makedirs(folder, exist_ok=True)
+        for name, text in self.files.items():
+            with open(os.path.join(folder, name), "w") as f:
+                f.write(text)
+        path = os.path.join(folder, "scene.json")
+        with open(path, "w") as f:
+            json.dump(self.scene, f, indent=2)
+        return path
+
+    def to_dict(self) -> Dict[str, Any]:
+        return {k: _plain(getattr(self, k)) for k in self.__dataclass_fields__}

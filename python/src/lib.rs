@@ -362,6 +362,117 @@ fn reconstruct<'py>(
     Ok(d)
 }
 
+/// `fit(...)`: `nlos fit` — the hidden surface and the instrument fitted with the full
+/// forward model (nlos_fit::surface), returned as the scene's files and the report.
+#[pyfunction]
+#[pyo3(signature = (capture, *, bins=None, resolution=None, levels=None, iterations=None, fit_lambda=None, fixed_jitter=false, progress=None))]
+#[allow(clippy::too_many_arguments)]
+fn fit<'py>(
+    py: Python<'py>,
+    capture: &Dict<'py>,
+    bins: Option<[usize; 2]>,
+    resolution: Option<[usize; 2]>,
+    levels: Option<usize>,
+    iterations: Option<usize>,
+    fit_lambda: Option<f64>,
+    fixed_jitter: bool,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<Dict<'py>> {
+    use nlos_fit::surface::{
+        fit_capture, report_json, scene_files, CaptureFitOptions, FitSettings, LambdaChoice,
+    };
+    let cap = capture::from_py(capture)?;
+    let mut settings = FitSettings::default();
+    if let Some(r) = resolution {
+        if r[0] == 0 || r[1] == 0 || r[0] > 1024 || r[1] > 1024 {
+            return Err(invalid(format!(
+                "resolution: expected two cell counts in 1..=1024, got {r:?}"
+            ))
+            .into());
+        }
+        settings.resolution = r;
+    }
+    if let Some(l) = levels {
+        if l == 0 || l > 8 {
+            return Err(invalid(format!("levels: expected 1..=8, got {l}")).into());
+        }
+        settings.levels = l;
+    }
+    if let Some(i) = iterations {
+        if i == 0 {
+            return Err(invalid("iterations: expected at least 1").into());
+        }
+        settings.iterations = i;
+    }
+    settings.lambda = match fit_lambda {
+        None => LambdaChoice::Discrepancy,
+        Some(l) if l.is_finite() && l >= 0.0 => LambdaChoice::Fixed(l),
+        Some(l) => {
+            return Err(invalid(format!("lam: expected 'auto' or a number >= 0, got {l}")).into())
+        }
+    };
+    settings.fit_jitter = !fixed_jitter;
+    if let Some(b) = bins {
+        if b[0] >= b[1] || b[1] > cap.time.bins {
+            return Err(invalid(format!(
+                "bins ({}, {}): expected FIRST < END <= {} (the capture's bins; END is excluded)",
+                b[0], b[1], cap.time.bins
+            ))
+            .into());
+        }
+    }
+    let opts = CaptureFitOptions {
+        window: bins,
+        settings,
+        ..CaptureFitOptions::default()
+    };
+    let material = opts.settings.material;
+    let bar = Progress::new(progress);
+    let t0 = std::time::Instant::now();
+    let fitted = py
+        .detach(|| fit_capture(&cap, &opts, &|d, t| bar.report(d, t), &mut |_| {}))
+        .map_err(|source| BindError::Fit {
+            method: "surface fit",
+            source,
+        })?;
+    bar.finish()?;
+    let seconds = t0.elapsed().as_secs_f64();
+    let files = scene_files(&cap, &fitted, material).map_err(|source| BindError::Fit {
+        method: "surface fit",
+        source,
+    })?;
+    let hf = &fitted.result.field;
+    let d = PyDict::new(py);
+    d.set_item("scene_json", files.scene)?;
+    d.set_item("files", files.files)?;
+    d.set_item(
+        "report_json",
+        json_text(&report_json(&fitted), "the report")?,
+    )?;
+    d.set_item("seconds", seconds)?;
+    let depth: Vec<f64> = (0..hf.n_cells())
+        .map(|c| {
+            hf.cell_triangles(c)[0]
+                .iter()
+                .map(|&n| hf.depth[n])
+                .sum::<f64>()
+                / 3.0
+        })
+        .collect();
+    d.set_item("depth", array2(py, depth, hf.nx)?)?;
+    d.set_item("albedo", array2(py, hf.albedo.clone(), hf.nx)?)?;
+    d.set_item(
+        "extent",
+        vec![
+            hf.x0,
+            hf.x0 + hf.nx as f64 * hf.dx,
+            hf.y0,
+            hf.y0 + hf.ny as f64 * hf.dy,
+        ],
+    )?;
+    Ok(d)
+}
+
 /// `calibrate(...)`: `nlos calibrate` (wall pose, time zero, jitter, Γ) as JSON text.
 #[pyfunction]
 #[pyo3(signature = (direct, *, gamma_scale=1.0, voltages=None, galvo=None))]
@@ -662,6 +773,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(reconstruct, m)?)?;
     m.add_function(wrap_pyfunction!(calibrate, m)?)?;
     m.add_function(wrap_pyfunction!(compare, m)?)?;
+    m.add_function(wrap_pyfunction!(fit, m)?)?;
     m.add_function(wrap_pyfunction!(diagnose, m)?)?;
     Ok(())
 }

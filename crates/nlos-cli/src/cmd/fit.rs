@@ -162,7 +162,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         crate::output::write_text_atomic(&st.path(name), text)?;
     }
     crate::output::write_text_atomic(&st.path("fit.log"), &log_text)?;
-    let report = report_json(&args, &fit, window, wall_s, cpu_s);
+    let report = report_json(&args, &fit, wall_s, cpu_s);
     crate::output::write_text_atomic(
         &st.path("fit.json"),
         &serde_json::to_string_pretty(&report)?,
@@ -186,48 +186,23 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
 fn report_json(
     args: &Args,
     fit: &CaptureFit,
-    window: [usize; 2],
     wall_s: f64,
     cpu_s: Option<f64>,
 ) -> serde_json::Value {
-    let r = &fit.result;
-    let i = &r.instrument;
-    let m_per_ps = nlos_core::M_PER_PS;
-    serde_json::json!({
-        "capture": args.capture.display().to_string(),
-        "calibration": args.calibration.as_ref().map(|p| p.display().to_string()),
-        "window": window,
-        "window_end_inclusive": false,
-        "chi2_per_dof": r.chi2_per_dof,
-        "dof": r.dof,
-        "deviance": r.deviance,
-        "expected_deviance": r.expected_deviance,
-        "deviance_ratio": r.deviance_ratio,
-        "start_deviance_ratio": fit.start_deviance_ratio,
-        "lambda": r.lambda,
-        "iterations": r.iterations,
-        "seconds": wall_s,
-        "cpu_seconds": cpu_s,
-        "start": fit.start_method,
-        "surface": {
-            "representation": "height field over the wall frame, two triangles per cell",
-            "cells": [r.field.nx, r.field.ny],
-            "cell_m": [r.field.dx, r.field.dy],
-            "origin_m": [r.field.x0, r.field.y0],
-            "material": "lambertian",
-        },
-        "instrument": {
-            "scale": i.scale,
-            "sigma_scale": i.sigma_scale,
-            "time_zero_ps": i.t0_m / m_per_ps,
-            "sigma_time_zero_ps": i.sigma_t0_m.map(|s| s / m_per_ps),
-            "bias_per_bin": i.bias,
-            "sigma_bias_per_bin": i.sigma_bias,
-            "jitter": i.jitter,
-            "sigma_jitter": i.sigma_jitter,
-            "on_bound": i.on_bound,
-        },
-    })
+    let mut v = nlos_fit::surface::capture::report_json(fit);
+    if let Some(o) = v.as_object_mut() {
+        o.insert("capture".into(), args.capture.display().to_string().into());
+        o.insert(
+            "calibration".into(),
+            args.calibration
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .into(),
+        );
+        o.insert("seconds".into(), wall_s.into());
+        o.insert("cpu_seconds".into(), cpu_s.into());
+    }
+    v
 }
 
 /// Cell values as an image, x to the right and y up, upscaled to about 256 px.

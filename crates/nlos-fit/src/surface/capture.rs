@@ -175,6 +175,49 @@ pub fn fit_capture(
     })
 }
 
+/// The fit's numbers as JSON (what `nlos fit` writes into fit.json, less the run's
+/// paths and times): goodness on the window, λ, iterations, the start, the surface's
+/// cells and the instrument with its 1σ (null where not known, `on_bound` listed).
+pub fn report_json(fit: &CaptureFit) -> serde_json::Value {
+    let r = &fit.result;
+    let i = &r.instrument;
+    let ps = nlos_core::M_PER_PS;
+    serde_json::json!({
+        "window": fit.window,
+        "window_end_inclusive": false,
+        "chi2_per_dof": r.chi2_per_dof,
+        "dof": r.dof,
+        "deviance": r.deviance,
+        "expected_deviance": r.expected_deviance,
+        "deviance_ratio": r.deviance_ratio,
+        "start_deviance_ratio": fit.start_deviance_ratio,
+        "lambda": r.lambda,
+        "iterations": r.iterations,
+        "start": fit.start_method,
+        "surface": {
+            "representation": "height field over the wall frame, two triangles per cell",
+            "cells": [r.field.nx, r.field.ny],
+            "cell_m": [r.field.dx, r.field.dy],
+            "origin_m": [r.field.x0, r.field.y0],
+            "material": "lambertian",
+        },
+        "instrument": {
+            "scale": i.scale,
+            "sigma_scale": i.sigma_scale,
+            "time_zero_ps": i.t0_m / ps,
+            "sigma_time_zero_ps": i.sigma_t0_m.map(|s| s / ps),
+            "bias_per_bin": i.bias,
+            "sigma_bias_per_bin": i.sigma_bias,
+            "jitter": i.jitter.map(|j| serde_json::json!({
+                "sigma_ps": j.sigma_ps, "mu_ps": j.mu_ps, "kappa0_ps": j.kappa0_ps,
+                "kappa1": j.kappa1, "gamma": j.gamma,
+            })),
+            "sigma_jitter": i.sigma_jitter,
+            "on_bound": i.on_bound,
+        },
+    })
+}
+
 /// The files of a fitted scene: the scene (JSON text), the surface mesh (OBJ text) and the
 /// point files it names, each as (file name, text).
 #[derive(Debug, Clone, PartialEq)]

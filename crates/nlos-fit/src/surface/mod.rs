@@ -8,7 +8,9 @@ pub mod lbfgs;
 pub mod model;
 pub mod solve;
 
-pub use capture::{fit_capture, scene_files, CaptureFit, CaptureFitOptions, SceneFiles};
+pub use capture::{
+    fit_capture, report_json, scene_files, CaptureFit, CaptureFitOptions, SceneFiles,
+};
 pub use model::{evaluate, expected_counts, HeightField, Instrument, Problem, SurfaceMaterial};
 pub use solve::{
     fit_surface, resample, FitResult, FitSettings, FittedInstrument, IterLog, LambdaChoice,
