@@ -16,6 +16,10 @@ pub enum CoreError {
     },
     #[error("invalid sensor model: {0}")]
     Sensor(String),
+    /// An input path that is not a regular file, or a file over its size limit
+    /// ([`crate::limits::check_input`]).
+    #[error("{0}")]
+    Input(String),
     #[error("data length {got} does not match {expected} (transients x bins)")]
     DataLength { got: usize, expected: usize },
 }

@@ -5,7 +5,8 @@
 //! [`Capture`] container of transients, and the SPAD/TCSPC sensor model of Eq. S18–S21,
 //! plus the small numerics every crate shares ([`numerics`]: erfc, small matrix
 //! inverses, the Poisson deviance, binned kernels and their convolution).
-//! This crate does no I/O.
+//! This crate does no I/O (its [`limits`] judge metadata and `/proc/meminfo` text that the
+//! caller reads).
 //!
 //! ```
 //! use nlos_core::{TimeAxis, PathTiming, Capture, ScanPoints, CaptureMode};
@@ -22,6 +23,7 @@
 mod capture;
 pub mod compare;
 mod error;
+pub mod limits;
 pub mod numerics;
 pub mod rng;
 pub mod rows;

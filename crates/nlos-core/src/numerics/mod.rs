@@ -2,7 +2,8 @@
 //! [`ln_erfc`]), small dense linear algebra ([`invert`], [`invert_spd`], [`invert3`],
 //! [`sym3_eigen`]), the Poisson deviance with its one floor ([`poisson_deviance`],
 //! [`DEVIANCE_FLOOR`]), binned delay kernels ([`midpoint_kernel`], [`gaussian_kernel`])
-//! and their convolution ([`convolve_delay`], [`convolve_delay_f32`]).
+//! and their convolution ([`convolve_delay`], [`convolve_delay_f32`]), and parallel sums
+//! with the same bits at any thread count ([`par_sum`], [`ordered_sum`], [`par_dot_f32`]).
 //!
 //! Matrices here are at most ~10 × 10 and kernels a few hundred bins, so plain slices
 //! and O(n³) or O(n·k) loops are the right tool.
@@ -24,8 +25,10 @@ mod kernel;
 mod linalg;
 mod poisson;
 mod special;
+mod sum;
 
 pub use kernel::{convolve_delay, convolve_delay_f32, gaussian_kernel, midpoint_kernel};
 pub use linalg::{invert, invert3, invert_spd, sym3_eigen};
 pub use poisson::{poisson_deviance, poisson_deviance_term, DEVIANCE_FLOOR};
 pub use special::{erfc, ln_erfc};
+pub use sum::{ordered_sum, par_dot_f32, par_sum, SUM_BLOCK};
