@@ -134,9 +134,11 @@ fn default_threshold() -> f32 {
 impl SweepSpec {
     /// Reads and checks a sweep file (and that its `scene` or `capture` is a file).
     pub fn load(path: &Path) -> Result<Self, AblationError> {
-        let text = std::fs::read_to_string(path).map_err(|source| AblationError::ReadSpec {
-            path: path.to_path_buf(),
-            source,
+        let text = nlos_render::scene::read_input_text(path, "sweep file").map_err(|source| {
+            AblationError::ReadSpec {
+                path: path.to_path_buf(),
+                source,
+            }
         })?;
         let bad = |detail: String| AblationError::Spec {
             path: path.to_path_buf(),
@@ -681,9 +683,11 @@ fn load_sources(
 }
 
 fn load_calibration(path: &Path) -> Result<Calibration, AblationError> {
-    let text = std::fs::read_to_string(path).map_err(|source| AblationError::ReadCalibration {
-        path: path.to_path_buf(),
-        source,
+    let text = nlos_render::scene::read_input_text(path, "calibration").map_err(|source| {
+        AblationError::ReadCalibration {
+            path: path.to_path_buf(),
+            source,
+        }
     })?;
     Calibration::from_json(&text).map_err(|source| AblationError::Calibration {
         path: path.to_path_buf(),

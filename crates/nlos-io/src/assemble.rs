@@ -46,6 +46,16 @@ pub fn check_complete(files: &[RowsFile], extra_per_transient: usize) -> Result<
                 first_fingerprint: h0.fingerprint.clone(),
             });
         }
+        if let (Some([k, n]), Some([k0, n0])) = (h.shard, h0.shard) {
+            if n != n0 {
+                return Err(IoError::ShardSplits {
+                    path: f.path.clone(),
+                    shard: format!("{k}/{n}"),
+                    first: first.path.clone(),
+                    first_shard: format!("{k0}/{n0}"),
+                });
+            }
+        }
         if h.extra_per_transient != extra_per_transient {
             return Err(IoError::RowCounters {
                 path: f.path.clone(),

@@ -5,7 +5,7 @@ use thiserror::Error;
 /// variants about a part of a file also name the variable / dataset.
 #[derive(Debug, Error)]
 pub enum IoError {
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         path: PathBuf,
         #[source]
@@ -53,7 +53,7 @@ pub enum IoError {
     #[error("{}: not a recognised capture file: {detail}", path.display())]
     UnknownFormat { path: PathBuf, detail: String },
     /// The capture read from a file (or passed in) is inconsistent.
-    #[error("{}: invalid capture: {source}", path.display())]
+    #[error("{}: invalid capture", path.display())]
     Capture {
         path: PathBuf,
         #[source]
@@ -92,6 +92,14 @@ pub enum IoError {
         end: usize,
         of_shards: Option<usize>,
     },
+    /// Shards of different splits (`--shard K/N` with different N) given together.
+    #[error("{} is shard {shard} but {} is shard {first_shard}: shards of one render all split it into the same N parts", path.display(), first.display())]
+    ShardSplits {
+        path: PathBuf,
+        shard: String,
+        first: PathBuf,
+        first_shard: String,
+    },
     /// Two row files holding the same transients.
     #[error("{} overlaps another file (transients {start}..{end}): the same shard given twice?", path.display())]
     RowsOverlap {
@@ -106,6 +114,10 @@ pub enum IoError {
         #[source]
         source: Box<IoError>,
     },
+    /// An input that is not a regular file or is over its size limit
+    /// (`nlos_core::limits`).
+    #[error("{}: {detail}", path.display())]
+    Input { path: PathBuf, detail: String },
     /// An image could not be encoded or its arguments are inconsistent.
     #[error("{}: image: {detail}", path.display())]
     Image { path: PathBuf, detail: String },

@@ -381,6 +381,7 @@ impl Reader<'_> {
 /// Reads a y-tal capture file (written by y-tal, mitransient or [`write_capture`]).
 pub fn read_capture(path: impl AsRef<Path>) -> Result<Capture, IoError> {
     let path = path.as_ref();
+    crate::check_input(path, "HDF5 capture", true)?;
     let file = hdf5_pure::File::open(path).map_err(|e| h5err(path, "/", e))?;
     let names = file.root().datasets().map_err(|e| h5err(path, "/", e))?;
     let r = Reader { path, file, names };
@@ -593,6 +594,7 @@ pub fn write_volume(path: impl AsRef<Path>, v: &VolumeFile) -> Result<(), IoErro
 /// Reads a [`VolumeFile`] written by [`write_volume`].
 pub fn read_volume(path: impl AsRef<Path>) -> Result<VolumeFile, IoError> {
     let path = path.as_ref();
+    crate::check_input(path, "HDF5 volume", true)?;
     let file = hdf5_pure::File::open(path).map_err(|e| h5err(path, "/", e))?;
     let ds = |name: &str| file.dataset(name).map_err(|e| h5err(path, name, e));
     let shape = ds("volume")?

@@ -380,6 +380,7 @@ fn fit_wall_frame(p: &[[f64; 2]], s: &[DVec3]) -> Option<(DVec3, f64)> {
 /// `.mat` with `data` and `positions` as Onsite.
 pub fn load_any(path: impl AsRef<Path>) -> Result<Capture, IoError> {
     let path = path.as_ref();
+    crate::check_input(path, "capture file", true)?;
     let mut head = [0u8; 8];
     {
         use std::io::Read;

@@ -54,6 +54,25 @@ use std::io::{BufWriter, Write};
 pub const CAPTURE_LIMIT_BYTES: u128 = 8 << 30;
 use std::path::Path;
 
+/// Checks that `path` is a regular file of at most the limit for its kind
+/// (`nlos_core::limits`: `binary` files are read whole, text files have the text limit)
+/// and returns its length. `what` names the expected content in the error.
+pub fn check_input(path: &Path, what: &str, binary: bool) -> Result<u64, IoError> {
+    use nlos_core::limits;
+    let meta = std::fs::metadata(path).map_err(|e| IoError::io(path, e))?;
+    let meminfo = std::fs::read_to_string("/proc/meminfo").ok();
+    let budget = limits::memory_budget_bytes(meminfo.as_deref());
+    let limit = if binary {
+        limits::binary_limit_bytes(budget)
+    } else {
+        limits::text_limit_bytes(budget)
+    };
+    limits::check_input(&meta, limit, what).map_err(|e| IoError::Input {
+        path: path.to_path_buf(),
+        detail: e.to_string(),
+    })
+}
+
 /// Writes a file atomically: `fill` writes into a temporary file in the destination's
 /// folder, which is then renamed over `path`. On any error the temporary file is removed
 /// and `path` is untouched.

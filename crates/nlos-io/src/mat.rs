@@ -180,6 +180,7 @@ impl MatFile {
 /// Reads a MATLAB v5 or v7.3 file.
 pub fn read_mat(path: impl AsRef<Path>) -> Result<MatFile, IoError> {
     let path = path.as_ref();
+    crate::check_input(path, "MAT file", true)?;
     let mut f = std::fs::File::open(path).map_err(|e| IoError::io(path, e))?;
     let mut head = [0u8; 128];
     let mut got = 0;

@@ -215,6 +215,14 @@ impl RowsFile {
     pub fn open(path: impl AsRef<Path>) -> Result<Self, IoError> {
         let path = path.as_ref();
         let io = |e| IoError::io(path, e);
+        // Row files are streamed, never read whole: only the kind of file is checked.
+        let meta = std::fs::metadata(path).map_err(io)?;
+        nlos_core::limits::check_input(&meta, u64::MAX, "row file").map_err(|e| {
+            IoError::Input {
+                path: path.to_path_buf(),
+                detail: e.to_string(),
+            }
+        })?;
         let mut f = std::io::BufReader::new(File::open(path).map_err(io)?);
         let file_len = f.get_ref().metadata().map_err(io)?.len();
         let mut magic = [0u8; 10];

@@ -18,7 +18,7 @@ pub enum RenderError {
     #[error("invalid Gamma map: {0}")]
     Gamma(String),
     /// The local thread pool could not be created.
-    #[error("could not build a thread pool of {threads} threads: {source}")]
+    #[error("could not build a thread pool of {threads} threads")]
     ThreadPool {
         threads: usize,
         #[source]

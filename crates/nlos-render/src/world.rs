@@ -274,3 +274,50 @@ pub struct RenderJob {
     pub sensor: SensorModel,
     pub settings: RenderSettings,
 }
+
+impl RenderJob {
+    /// Set-ups that render without error but are almost certainly not what was meant:
+    /// no hidden surface (an all-zero capture unless direct returns are rendered), a
+    /// laser or detector behind the wall (the side away from its normal, from which the
+    /// wall's front cannot be lit or seen: every cosine of Eq. S13 at l or s is
+    /// negative), or a time window starting at a negative path length. One sentence
+    /// each, saying why; empty when none applies.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if !self.geometry.role.contains(&Role::Hidden) {
+            out.push(if self.settings.direct {
+                "the scene has no hidden objects: the main capture is all zero (only the \
+                 direct returns hold signal)"
+                    .to_string()
+            } else {
+                "the scene has no hidden objects: the capture will be all zero".to_string()
+            });
+        }
+        for (name, o) in [
+            ("laser origin", self.setup.laser_origin),
+            ("sensor origin", self.setup.sensor_origin),
+        ] {
+            let h = (o - self.wall.centre).dot(self.wall.normal);
+            if h <= 0.0 {
+                out.push(format!(
+                    "the {name} {:?} is {} the wall plane ({:.3} m along its normal): \
+                     its rays would meet the wall from behind, which no real set-up does",
+                    o.to_array(),
+                    if h < 0.0 { "behind" } else { "in" },
+                    h
+                ));
+            }
+        }
+        let t = self.setup.time;
+        if t.t_start_m < 0.0 {
+            out.push(format!(
+                "the time window starts at a negative optical path ({:.4} m, {:.1} ps): \
+                 its first {} bins can never receive light",
+                t.t_start_m,
+                t.t_start_m / nlos_core::M_PER_PS,
+                ((-t.t_start_m / t.bin_width_m).ceil() as usize).min(t.bins)
+            ));
+        }
+        out
+    }
+}

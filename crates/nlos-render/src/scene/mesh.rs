@@ -393,7 +393,8 @@ pub(crate) fn build_hidden(
 
 /// Loads a mesh file by extension: `.obj`, `.gltf`, `.glb`. Positions only.
 pub fn load_mesh(file: &Path) -> Result<Vec<[DVec3; 3]>, String> {
-    let bytes = std::fs::read(file).map_err(|e| format!("cannot read the mesh file: {e}"))?;
+    let bytes = super::read_input(file, "mesh file", true)
+        .map_err(|e| format!("cannot read the mesh file: {e}"))?;
     let ext = file
         .extension()
         .and_then(|e| e.to_str())
@@ -444,6 +445,61 @@ fn index_tris(pos: &[[f64; 3]], idx: &[u32], what: &str) -> Result<Vec<Tri>, Str
     Ok(out)
 }
 
+/// The 1-based line of an OBJ file that `err` (tobj's error, which names no line) is
+/// about: the first line that is not UTF-8, the first `v`/`vn`/`vt` line whose numbers
+/// do not parse, or the first `f` line with a bad or out-of-range index.
+fn obj_error_line(bytes: &[u8], err: &tobj::LoadError) -> Option<usize> {
+    use tobj::LoadError as E;
+    let lines = bytes.split(|&b| b == b'\n');
+    let numbers = |rest: &[&str], min: usize| {
+        rest.len() >= min && rest.iter().all(|t| t.parse::<f32>().is_ok())
+    };
+    let mut counts = [0usize; 3]; // v, vt, vn
+    for (i, raw) in lines.enumerate() {
+        let Ok(text) = std::str::from_utf8(raw) else {
+            return Some(i + 1);
+        };
+        let mut toks = text.split_whitespace();
+        let key = toks.next().unwrap_or("");
+        let rest: Vec<&str> = toks.collect();
+        let bad = match (key, err) {
+            ("v", E::PositionParseError) => !numbers(&rest, 3),
+            ("vt", E::TexcoordParseError) => !numbers(&rest, 1),
+            ("vn", E::NormalParseError) => !numbers(&rest, 3),
+            (
+                "f",
+                E::FaceParseError
+                | E::FaceVertexOutOfBounds
+                | E::FaceTexCoordOutOfBounds
+                | E::FaceNormalOutOfBounds
+                | E::InvalidPolygon,
+            ) => {
+                rest.len() < 3
+                    || rest.iter().any(|t| {
+                        t.split('/').zip(counts).any(|(ix, n)| {
+                            !ix.is_empty()
+                                && match ix.parse::<i64>() {
+                                    Ok(v) => v == 0 || v.unsigned_abs() as usize > n,
+                                    Err(_) => true,
+                                }
+                        })
+                    })
+            }
+            _ => false,
+        };
+        if bad {
+            return Some(i + 1);
+        }
+        match key {
+            "v" => counts[0] += 1,
+            "vt" => counts[1] += 1,
+            "vn" => counts[2] += 1,
+            _ => {}
+        }
+    }
+    None
+}
+
 /// OBJ via tobj: faces triangulated as fans, materials ignored.
 fn load_obj(bytes: &[u8]) -> Result<Vec<Tri>, String> {
     let opts = tobj::LoadOptions {
@@ -454,8 +510,12 @@ fn load_obj(bytes: &[u8]) -> Result<Vec<Tri>, String> {
     };
     let mut reader = std::io::BufReader::new(bytes);
     let (models, _materials) =
-        tobj::load_obj_buf(&mut reader, &opts, |_| Err(tobj::LoadError::OpenFileFailed))
-            .map_err(|e| format!("malformed OBJ: {e}"))?;
+        tobj::load_obj_buf(&mut reader, &opts, |_| Err(tobj::LoadError::OpenFileFailed)).map_err(
+            |e| match obj_error_line(bytes, &e) {
+                Some(line) => format!("malformed OBJ: line {line}: {e}"),
+                None => format!("malformed OBJ: {e}"),
+            },
+        )?;
     let mut out = Vec::new();
     for (mi, m) in models.iter().enumerate() {
         let pos: Vec<[f64; 3]> = m

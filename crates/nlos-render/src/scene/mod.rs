@@ -48,7 +48,7 @@ pub use pattern::{EDGE_TOLERANCE_M, PLANE_TOLERANCE_M};
 #[derive(Debug, Error)]
 pub enum SceneError {
     /// The scene file itself could not be read.
-    #[error("{file}: cannot read the scene file: {source}")]
+    #[error("{file}: cannot read the scene file")]
     Io {
         file: String,
         #[source]
@@ -182,29 +182,57 @@ impl Ctx {
 pub const UNIT_TOLERANCE: f64 = 1e-3;
 
 /// Default memory limit when /proc/meminfo cannot be read: 8 GiB.
-pub const FALLBACK_MEMORY_BYTES: u128 = 8 << 30;
+pub const FALLBACK_MEMORY_BYTES: u128 = nlos_core::limits::FALLBACK_MEMORY_BYTES as u128;
 
 /// The largest capture the loader accepts, in bytes: half of `MemAvailable` from
 /// /proc/meminfo (the renderer keeps the expectation and the Poisson draw), or half of
-/// 8 GiB when that cannot be read.
+/// 8 GiB when that cannot be read (`nlos_core::limits::memory_budget_bytes`).
 pub fn memory_limit_bytes() -> u128 {
-    let avail = std::fs::read_to_string("/proc/meminfo").ok().and_then(|s| {
-        s.lines()
-            .find(|l| l.starts_with("MemAvailable:"))
-            .and_then(|l| {
-                l.split_whitespace()
-                    .nth(1)
-                    .and_then(|kb| kb.parse::<u128>().ok())
-                    .map(|kb| kb * 1024)
-            })
-    });
-    avail.unwrap_or(FALLBACK_MEMORY_BYTES) / 2
+    let meminfo = std::fs::read_to_string("/proc/meminfo").ok();
+    nlos_core::limits::memory_budget_bytes(meminfo.as_deref()) as u128
+}
+
+/// Reads an input file whole within its limit (`nlos_core::limits`: the text limit for
+/// scene, point and Γ files, the memory budget for meshes); a device, pipe or folder, or
+/// a file over the limit, is an error that says so.
+pub fn read_input(path: &Path, what: &str, binary: bool) -> std::io::Result<Vec<u8>> {
+    use nlos_core::limits;
+    use std::io::Read;
+    let invalid = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidInput, m);
+    let meta = std::fs::metadata(path)?;
+    let budget = memory_limit_bytes() as u64;
+    let limit = if binary {
+        limits::binary_limit_bytes(budget)
+    } else {
+        limits::text_limit_bytes(budget)
+    };
+    limits::check_input(&meta, limit, what).map_err(|e| invalid(e.to_string()))?;
+    let mut out = Vec::new();
+    std::fs::File::open(path)?
+        .take(limit.saturating_add(1))
+        .read_to_end(&mut out)?;
+    if out.len() as u64 > limit {
+        return Err(invalid(format!(
+            "{what} grew over the limit of {limit} bytes while being read"
+        )));
+    }
+    Ok(out)
+}
+
+/// [`read_input`] of a UTF-8 text file.
+pub fn read_input_text(path: &Path, what: &str) -> std::io::Result<String> {
+    String::from_utf8(read_input(path, what, false)?).map_err(|e| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("{what} is not UTF-8 text: {e}"),
+        )
+    })
 }
 
 /// Reads and compiles a scene file. Relative paths in it are relative to its folder.
 pub fn load_scene(path: &Path) -> Result<RenderJob, SceneError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+    let text = read_input_text(path, "scene file").map_err(|source| SceneError::Io {
         file: file.clone(),
         source,
     })?;

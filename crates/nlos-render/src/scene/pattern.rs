@@ -289,7 +289,7 @@ fn csv_rows(
 }
 
 fn read_text(file: &Path, ctx: &Ctx, path: &str) -> Result<String, SceneError> {
-    std::fs::read_to_string(file)
+    super::read_input_text(file, "point or Γ file")
         .map_err(|e| ctx.referenced(path, file, format!("cannot read: {e}")))
 }
 

@@ -38,6 +38,25 @@ pub struct SceneFile {
     pub render: RenderSpec,
 }
 
+impl SceneFile {
+    /// Every file the scene names (meshes, point files, the Γ map file), as written in
+    /// the scene (relative paths are relative to the scene file's folder).
+    pub fn referenced_files(&self) -> Vec<&str> {
+        let c = &self.capture;
+        let patterns = [&c.scan, &c.lasers, &c.sensors];
+        self.hidden
+            .iter()
+            .filter_map(|h| h.mesh.as_deref())
+            .chain(
+                patterns
+                    .into_iter()
+                    .filter_map(|p| p.as_ref().and_then(|p| p.path.as_deref())),
+            )
+            .chain(self.gamma.as_ref().and_then(|g| g.map_file.as_deref()))
+            .collect()
+    }
+}
+
 /// `"wall": {"center": [0,0,0], "normal": [0,0,1], "u_axis": [1,0,0], "size_m": [2,2], "albedo": 1}`
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
