@@ -4,8 +4,7 @@
 
 use crate::effects::{n_params, predict, Effect, Transform};
 use crate::{DiagnoseError, Problem};
-use nlos_core::numerics::{invert_spd, poisson_deviance};
-use rayon::prelude::*;
+use nlos_core::numerics::{invert_spd, par_sum, poisson_deviance};
 use serde::Serialize;
 
 /// A fitted model.
@@ -78,11 +77,16 @@ fn transforms(effects: &[Effect]) -> Vec<(Transform, &'static str)> {
 
 /// Pearson χ² over the bins with μ ≥ 1, and their number.
 fn pearson(y: &[f64], mu: &[f64]) -> (f64, usize) {
-    y.par_iter()
-        .zip(mu)
-        .filter(|(_, &m)| m >= 1.0)
-        .map(|(&y, &m)| ((y - m) * (y - m) / m, 1))
-        .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+    // Blocks added in order: the same bits at any thread count.
+    let chi2 = par_sum(y.len().min(mu.len()), |r| {
+        y[r.clone()]
+            .iter()
+            .zip(&mu[r])
+            .filter(|(_, &m)| m >= 1.0)
+            .map(|(&y, &m)| (y - m) * (y - m) / m)
+            .sum()
+    });
+    (chi2, mu.iter().take(y.len()).filter(|&&m| m >= 1.0).count())
 }
 
 /// Fits `effects` (which must start with [`Effect::Scale`]) from the natural starting
@@ -159,14 +163,20 @@ pub fn fit(p: &Problem, effects: &[Effect], theta0: &[f64]) -> Result<Fit, Diagn
         let r: Vec<f64> = p.y.iter().zip(&mu).map(|(y, m)| (y - m) / m).collect();
         let mut g = vec![0.0; k];
         for a in 0..k {
-            g[a] = cols[a].par_iter().zip(&r).map(|(j, r)| j * r).sum();
+            let ca = &cols[a];
+            g[a] = par_sum(ca.len(), |i| {
+                ca[i.clone()].iter().zip(&r[i]).map(|(j, r)| j * r).sum()
+            });
             for b in 0..=a {
-                let v: f64 = cols[a]
-                    .par_iter()
-                    .zip(&cols[b])
-                    .zip(&w)
-                    .map(|((x, y), w)| x * y * w)
-                    .sum();
+                let cb = &cols[b];
+                let v: f64 = par_sum(ca.len(), |i| {
+                    ca[i.clone()]
+                        .iter()
+                        .zip(&cb[i.clone()])
+                        .zip(&w[i])
+                        .map(|((x, y), w)| x * y * w)
+                        .sum()
+                });
                 info[a * k + b] = v;
                 info[b * k + a] = v;
             }

@@ -53,6 +53,7 @@ pub mod operator;
 pub mod phasor;
 pub mod poisson_tv;
 pub mod volume;
+pub mod window;
 
 pub use confocal_op::ConfocalOperator;
 pub use error::FitError;
