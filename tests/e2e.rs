@@ -148,6 +148,10 @@ fn bad_inputs_fail_clearly_and_leave_nothing_behind() {
         ("degenerate.json", &["degenerate"]),
         ("empty_pattern.json", &["capture.scan"]),
         ("huge_window.json", &["memory"]),
+        (
+            "bad_face.json",
+            &["bad_face.obj", "line 5", "out of bounds"],
+        ),
     ];
     for (file, needles) in cases {
         let dir = tempfile::tempdir().unwrap();
@@ -1779,4 +1783,771 @@ fn bad_h5_layout_flags_fail_before_anything_is_written() {
             files_in(dir.path())
         );
     }
+}
+
+// ---- Issue 15: hardening for real users -------------------------------------------
+
+/// `scenes/patch.json` on a 4 × 4 grid of 256 bins of 16 ps (renders in well under a
+/// second), changed by `edit`, written to `dir/name`.
+fn small_patch(dir: &Path, name: &str, edit: impl Fn(&mut serde_json::Value)) -> PathBuf {
+    let text = std::fs::read_to_string(root().join("scenes/patch.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["capture"]["scan"]["n"] = serde_json::json!([4, 4]);
+    v["time"] = serde_json::json!({"bins": 256, "bin_width": {"ps": 16}});
+    edit(&mut v);
+    let p = dir.join(name);
+    std::fs::write(&p, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    p
+}
+
+fn stderr_of(st: &std::process::Output) -> String {
+    String::from_utf8_lossy(&st.stderr).into_owned()
+}
+
+/// Issue 15 item 1: `nlos render DIR/foo.json -o DIR/foo.h5` would write its run record
+/// over the scene; any other JSON that is not an earlier run record is kept too. An
+/// earlier render's record is replaced as before.
+#[test]
+fn render_never_writes_its_record_over_the_scene_or_another_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = small_patch(dir.path(), "foo.json", |_| {});
+    let before = std::fs::read(&scene).unwrap();
+    let st = render_scene(&scene, dir.path().join("foo.h5"));
+    let err = stderr_of(&st);
+    assert_eq!(st.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("foo.json") && err.contains("scene") && err.contains("replace"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&scene).unwrap(), before, "the scene changed");
+    assert_eq!(files_in(dir.path()), vec!["foo.json".to_string()]);
+
+    // Another file that is no run record: kept, and the render refused.
+    std::fs::write(dir.path().join("notes.json"), "{\"mine\": true}").unwrap();
+    let st = render_scene(&scene, dir.path().join("notes.h5"));
+    let err = stderr_of(&st);
+    assert_eq!(st.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("notes.json") && err.contains("not the run record"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("notes.json")).unwrap(),
+        "{\"mine\": true}"
+    );
+
+    // A render's own record is replaced by the next render of the same name.
+    let out = dir.path().join("out").join("foo.h5");
+    for _ in 0..2 {
+        let st = render_scene(&scene, &out);
+        assert!(st.status.success(), "{}", stderr_of(&st));
+    }
+    assert_eq!(std::fs::read(&scene).unwrap(), before);
+}
+
+/// Issue 15 item 2: an output that is an input (the same path, another spelling of it,
+/// a symbolic or a hard link) is refused by every subcommand before anything is written.
+#[test]
+fn an_output_that_is_an_input_is_refused_in_every_spelling() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = small_patch(dir.path(), "s.json", |_| {});
+    let g = dir.path().join("g.h5");
+    let st = render_scene(&scene, &g);
+    assert!(st.status.success(), "{}", stderr_of(&st));
+    let bytes = std::fs::read(&g).unwrap();
+    let sub = dir.path().join("sub");
+    std::fs::create_dir(&sub).unwrap();
+    let dotted = sub.join("..").join("g.h5");
+    let hard = dir.path().join("hard.h5");
+    std::fs::hard_link(&g, &hard).unwrap();
+    let mut spellings = vec![g.clone(), dotted, hard.clone()];
+    #[cfg(unix)]
+    {
+        let soft = dir.path().join("soft.h5");
+        std::os::unix::fs::symlink(&g, &soft).unwrap();
+        spellings.push(soft);
+    }
+    for out in &spellings {
+        for args in [
+            vec!["convert".into(), g.clone().into_os_string()],
+            vec![
+                "reconstruct".into(),
+                g.clone().into_os_string(),
+                "--method".into(),
+                "bp".into(),
+                "--resolution".into(),
+                "4,4,8".into(),
+            ],
+        ] {
+            let st = nlos()
+                .arg("--quiet")
+                .args(&args)
+                .arg("-o")
+                .arg(out)
+                .output()
+                .unwrap();
+            let err = stderr_of(&st);
+            assert_eq!(st.status.code(), Some(1), "{args:?} -o {out:?}: {err}");
+            assert!(
+                err.contains("refusing to replace an input") && err.contains("g.h5"),
+                "{args:?} -o {out:?}: {err}"
+            );
+        }
+    }
+    assert_eq!(std::fs::read(&g).unwrap(), bytes, "the capture changed");
+    // Nothing but the render's files, the links and the empty folder.
+    assert!(
+        !files_in(dir.path())
+            .iter()
+            .any(|f| f.starts_with(".nlos-staging") || f.contains("_front")),
+        "{:?}",
+        files_in(dir.path())
+    );
+    // calibrate: the output JSON may not be its voltages or galvo file either.
+    let galvo = dir.path().join("galvo.json");
+    std::fs::write(
+        &galvo,
+        r#"{"beta": [[0.1, 0], [0, 0.1]], "epsilon": [0, 0]}"#,
+    )
+    .unwrap();
+    let volts = dir.path().join("v.csv");
+    std::fs::write(&volts, "0,0\n").unwrap();
+    let st = nlos()
+        .args(["--quiet", "calibrate"])
+        .arg(&g)
+        .arg("--voltages")
+        .arg(&volts)
+        .arg("--galvo")
+        .arg(&galvo)
+        .arg("-o")
+        .arg(&galvo)
+        .output()
+        .unwrap();
+    let err = stderr_of(&st);
+    assert_eq!(st.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("galvo model") && err.contains("refusing"),
+        "{err}"
+    );
+}
+
+/// Issue 15 item 3: a device, a folder or an oversized file where a file is expected is
+/// refused at once, naming the file and what it is, whatever the reader.
+#[test]
+fn devices_folders_and_oversized_files_are_refused_by_every_reader() {
+    let dir = tempfile::tempdir().unwrap();
+    let big = dir.path().join("big.json");
+    std::fs::File::create(&big)
+        .unwrap()
+        .set_len(300 << 20)
+        .unwrap(); // sparse: over the 256 MiB text limit
+    let huge = dir.path().join("huge.h5");
+    std::fs::File::create(&huge)
+        .unwrap()
+        .set_len(1 << 40)
+        .unwrap(); // sparse 1 TiB: over any memory budget
+    let out = dir.path().join("o");
+    let cases: Vec<(Vec<std::ffi::OsString>, &str, &str)> = vec![
+        (
+            vec![
+                "render".into(),
+                "/dev/zero".into(),
+                "-o".into(),
+                out.join("x.h5").into(),
+            ],
+            "/dev/zero",
+            "found a device",
+        ),
+        (
+            vec![
+                "render".into(),
+                dir.path().into(),
+                "-o".into(),
+                out.join("x.h5").into(),
+            ],
+            "scene file",
+            "found a folder",
+        ),
+        (
+            vec![
+                "render".into(),
+                big.clone().into(),
+                "-o".into(),
+                out.join("x.h5").into(),
+            ],
+            "big.json",
+            "over the limit",
+        ),
+        (
+            vec!["info".into(), "/dev/zero".into()],
+            "/dev/zero",
+            "found a device",
+        ),
+        (
+            vec!["info".into(), huge.clone().into()],
+            "huge.h5",
+            "over the limit",
+        ),
+        (
+            vec![
+                "dataset".into(),
+                "/dev/zero".into(),
+                "-o".into(),
+                out.clone().into(),
+            ],
+            "/dev/zero",
+            "found a device",
+        ),
+        (
+            vec![
+                "sweep".into(),
+                "/dev/zero".into(),
+                "-o".into(),
+                out.clone().into(),
+            ],
+            "/dev/zero",
+            "found a device",
+        ),
+    ];
+    for (args, name, want) in cases {
+        let t = std::time::Instant::now();
+        let st = nlos().arg("--quiet").args(&args).output().unwrap();
+        let err = stderr_of(&st);
+        assert_eq!(st.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.contains(name) && err.contains(want), "{args:?}: {err}");
+        assert!(
+            t.elapsed().as_secs() < 20,
+            "{args:?} took {:?}",
+            t.elapsed()
+        );
+    }
+    assert!(!out.exists(), "{:?}", files_in(&out));
+}
+
+/// Issue 15 item 4: a flag that fails its check (`--memory-limit 1`,
+/// `--checkpoint-every 0`) leaves no checkpoint behind, so the next plain render starts.
+#[test]
+fn a_flag_that_fails_its_check_leaves_no_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = small_patch(dir.path(), "s.json", |_| {});
+    let out = dir.path().join("o").join("x.h5");
+    for (flags, want) in [
+        (
+            &["--memory-limit", "1"][..],
+            "--memory-limit 1 bytes is below",
+        ),
+        (&["--checkpoint-every", "0"][..], "--checkpoint-every 0"),
+    ] {
+        let st = nlos()
+            .args(["--quiet", "render"])
+            .arg(&scene)
+            .arg("-o")
+            .arg(&out)
+            .args(flags)
+            .output()
+            .unwrap();
+        let err = stderr_of(&st);
+        assert_eq!(st.status.code(), Some(1), "{flags:?}: {err}");
+        assert!(err.contains(want), "{flags:?}: {err}");
+        assert!(
+            files_in(&dir.path().join("o")).is_empty(),
+            "{flags:?}: left {:?}",
+            files_in(&dir.path().join("o"))
+        );
+    }
+    let st = render_scene(&scene, &out);
+    assert!(st.status.success(), "{}", stderr_of(&st));
+}
+
+/// Issue 15 item 5: `--resume` with no checkpoint is refused and renders nothing, also
+/// when a finished output exists (which it leaves as it is).
+#[test]
+fn resume_without_a_checkpoint_is_refused_and_keeps_the_finished_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = small_patch(dir.path(), "s.json", |_| {});
+    let out = dir.path().join("o").join("x.h5");
+    let resume = || {
+        nlos()
+            .args(["--quiet", "render"])
+            .arg(&scene)
+            .arg("-o")
+            .arg(&out)
+            .arg("--resume")
+            .output()
+            .unwrap()
+    };
+    let st = resume();
+    let err = stderr_of(&st);
+    assert_eq!(st.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("no checkpoint") && err.contains("x.h5.partial"),
+        "{err}"
+    );
+    assert!(files_in(&dir.path().join("o")).is_empty());
+    let st = render_scene(&scene, &out);
+    assert!(st.status.success(), "{}", stderr_of(&st));
+    let files = output_bytes(&dir.path().join("o"));
+    let record = std::fs::read(dir.path().join("o/x.json")).unwrap();
+    let st = resume();
+    let err = stderr_of(&st);
+    assert_eq!(st.status.code(), Some(1), "{err}");
+    assert!(err.contains("is a finished render"), "{err}");
+    assert_eq!(output_bytes(&dir.path().join("o")), files);
+    assert_eq!(std::fs::read(dir.path().join("o/x.json")).unwrap(), record);
+}
+
+/// Issue 15 item 7: a scene with no hidden objects, a laser or sensor behind the wall,
+/// or a negative time start renders, with a warning on stderr and in the run record.
+#[test]
+fn impossible_set_ups_warn_on_stderr_and_in_the_record() {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, want, edit) in [
+        (
+            "empty",
+            "no hidden objects",
+            (|v: &mut serde_json::Value| v["hidden"] = serde_json::json!([]))
+                as fn(&mut serde_json::Value),
+        ),
+        ("behind", "laser origin", |v| {
+            v["capture"]["laser_origin"] = serde_json::json!([1.5, 0, -0.5])
+        }),
+        ("sensor", "sensor origin", |v| {
+            v["capture"]["sensor_origin"] = serde_json::json!([0.5, 0, -0.2])
+        }),
+        ("negative", "negative optical path", |v| {
+            v["time"]["start"] = serde_json::json!({"ps": -200})
+        }),
+    ] {
+        let scene = small_patch(dir.path(), &format!("{name}.json"), edit);
+        let out = dir.path().join(name).join("c.h5");
+        let st = render_scene(&scene, &out);
+        let err = stderr_of(&st);
+        assert!(st.status.success(), "{name}: {err}");
+        assert!(
+            err.contains("warning") && err.contains(want),
+            "{name}: {err}"
+        );
+        let rec: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join(name).join("c.json")).unwrap(),
+        )
+        .unwrap();
+        let w = rec["warnings"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{name}: {rec}"));
+        assert!(
+            w.iter().any(|s| s.as_str().unwrap().contains(want)),
+            "{name}: {w:?}"
+        );
+    }
+    // The plain patch warns of nothing, and its record has no warnings.
+    let scene = small_patch(dir.path(), "ok.json", |_| {});
+    let st = render_scene(&scene, dir.path().join("ok").join("c.h5"));
+    assert!(!stderr_of(&st).contains("warning"), "{}", stderr_of(&st));
+}
+
+/// Issue 15 item 10: with stderr not a terminal, a long run prints a progress line
+/// (done/total, rate, time left) at a steady interval (`NLOS_PROGRESS_SECS`).
+#[test]
+fn progress_is_printed_as_lines_when_stderr_is_not_a_terminal() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = small_patch(dir.path(), "s.json", |v| {
+        v["capture"]["scan"]["n"] = serde_json::json!([16, 16]);
+        v["time"] = serde_json::json!({"bins": 2048, "bin_width": {"ps": 4}});
+    });
+    let st = nlos()
+        .env("NLOS_PROGRESS_SECS", "0.01")
+        .args(["render"])
+        .arg(&scene)
+        .arg("-o")
+        .arg(dir.path().join("x.h5"))
+        .args(["--checkpoint-every", "16", "--threads", "1"])
+        .output()
+        .unwrap();
+    let err = stderr_of(&st);
+    assert!(st.status.success(), "{err}");
+    let lines: Vec<&str> = err
+        .lines()
+        .filter(|l| l.starts_with("render: ") && l.contains("/256 (") && l.contains(" left"))
+        .collect();
+    assert!(lines.len() >= 2, "{err}");
+    assert!(lines.last().unwrap().contains("256/256 (100.0 %)"), "{err}");
+}
+
+/// Issue 15 item 13: the OS error is printed once; argument errors exit 1 like every
+/// other error (help exits 0); shards of different splits are named as such; the record
+/// holds the method as JSON; `reconstruct --help` shows its defaults and the end of
+/// --bins; `compare --help` describes the values of --counts.
+#[test]
+fn errors_are_printed_once_exit_1_and_help_shows_defaults() {
+    let dir = tempfile::tempdir().unwrap();
+    let st = render_scene("no/such/scene.json", dir.path().join("x.h5"));
+    let err = stderr_of(&st);
+    assert_eq!(err.matches("os error 2").count(), 1, "{err}");
+    assert!(err.contains("no/such/scene.json"), "{err}");
+    let st = nlos().args(["info", "no/such/file.h5"]).output().unwrap();
+    assert_eq!(
+        stderr_of(&st).matches("os error 2").count(),
+        1,
+        "{}",
+        stderr_of(&st)
+    );
+
+    let st = nlos().args(["render", "x.json"]).output().unwrap();
+    assert_eq!(st.status.code(), Some(1), "{}", stderr_of(&st));
+    assert!(stderr_of(&st).contains("--output"), "{}", stderr_of(&st));
+    let st = nlos().args(["reconstruct", "--help"]).output().unwrap();
+    assert_eq!(st.status.code(), Some(0));
+    let help = String::from_utf8_lossy(&st.stdout);
+    for want in [
+        "[default: 64,64,64]",
+        "[default: 0.8]",
+        "[default: 50]",
+        "[default: 1e-3",
+        "LAST excluded",
+    ] {
+        assert!(
+            help.contains(want),
+            "reconstruct --help lacks {want}: {help}"
+        );
+    }
+    let st = nlos().args(["compare", "--help"]).output().unwrap();
+    let help = String::from_utf8_lossy(&st.stdout);
+    for want in [
+        "A holds photon counts",
+        "B holds photon counts",
+        "no Poisson deviance",
+    ] {
+        assert!(help.contains(want), "compare --help lacks {want}: {help}");
+    }
+
+    let scene = small_patch(dir.path(), "s.json", |_| {});
+    let out = dir.path().join("m").join("c.h5");
+    for shard in ["1/2", "2/3"] {
+        let st = nlos()
+            .args(["--quiet", "render"])
+            .arg(&scene)
+            .arg("-o")
+            .arg(&out)
+            .args(["--shard", shard])
+            .output()
+            .unwrap();
+        assert!(st.status.success(), "{}", stderr_of(&st));
+    }
+    let st = nlos()
+        .args(["--quiet", "merge"])
+        .arg(dir.path().join("m/c.shard-1-of-2.rows"))
+        .arg(dir.path().join("m/c.shard-2-of-3.rows"))
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = stderr_of(&st);
+    assert_eq!(st.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("shard 2/3") && err.contains("shard 1/2"),
+        "{err}"
+    );
+    assert!(!err.contains("given twice"), "{err}");
+
+    let st = render_scene(&scene, dir.path().join("r").join("c.h5"));
+    assert!(st.status.success(), "{}", stderr_of(&st));
+    let rec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("r/c.json")).unwrap())
+            .unwrap();
+    assert!(rec["method"]["type"].is_string(), "{}", rec["method"]);
+    assert!(rec["sampling"].is_string(), "{}", rec["sampling"]);
+}
+
+/// Issue 15 item 12: diagnose, Poisson-TV reconstruction and calibration give the same
+/// bits at 1, 2 and 3 threads, run after run (as render's determinism is tested).
+#[test]
+fn diagnose_reconstruct_and_calibrate_are_the_same_bits_at_any_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenes = root().join("scenes");
+    let m = dir.path().join("m.h5");
+    let st = render_scene(scenes.join("diagnose_demo_measured.json"), &m);
+    assert!(st.status.success(), "{}", stderr_of(&st));
+    let tilt = dir.path().join("tilt.h5");
+    let st = render_scene(scenes.join("calib_tilted.json"), &tilt);
+    assert!(st.status.success(), "{}", stderr_of(&st));
+    let run = |threads: &str, i: usize| -> Vec<Vec<u8>> {
+        let rep = dir.path().join(format!("rep_{threads}_{i}"));
+        let st = nlos()
+            .env("RAYON_NUM_THREADS", threads)
+            .args(["--quiet", "diagnose", "--bootstrap", "40", "--nominal"])
+            .arg(dir.path().join("m.h5"))
+            .arg("--measured")
+            .arg(dir.path().join("m.counts.h5"))
+            .arg("-o")
+            .arg(&rep)
+            .output()
+            .unwrap();
+        assert!(st.status.success(), "{}", stderr_of(&st));
+        let vol = dir.path().join(format!("v_{threads}_{i}.h5"));
+        let st = nlos()
+            .env("RAYON_NUM_THREADS", threads)
+            .args(["--quiet", "reconstruct"])
+            .arg(dir.path().join("m.counts.h5"))
+            .args([
+                "--method",
+                "poisson-tv",
+                "--lambda",
+                "auto",
+                "--iterations",
+                "8",
+                "--resolution",
+                "8,8,16",
+                "-o",
+            ])
+            .arg(&vol)
+            .output()
+            .unwrap();
+        assert!(st.status.success(), "{}", stderr_of(&st));
+        let cal = dir.path().join(format!("cal_{threads}_{i}.json"));
+        let st = nlos()
+            .env("RAYON_NUM_THREADS", threads)
+            .args(["--quiet", "calibrate"])
+            .arg(dir.path().join("tilt.direct_counts.h5"))
+            .arg("-o")
+            .arg(&cal)
+            .output()
+            .unwrap();
+        assert!(st.status.success(), "{}", stderr_of(&st));
+        let v = nlos_io::hdf5::read_volume(&vol).unwrap();
+        vec![
+            std::fs::read(rep.join("diagnosis.json")).unwrap(),
+            v.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            std::fs::read(&cal).unwrap(),
+        ]
+    };
+    let one = run("1", 0);
+    for (t, i) in [("2", 0), ("3", 0), ("2", 1), ("2", 2), ("3", 1)] {
+        let got = run(t, i);
+        for (what, (a, b)) in ["diagnosis.json", "Poisson-TV volume", "calibration.json"]
+            .iter()
+            .zip(one.iter().zip(&got))
+        {
+            assert!(a == b, "{what} differs at {t} threads (run {i})");
+        }
+    }
+}
+
+/// The command lines of the README's tour (its first ```sh block after "A 30-second
+/// tour"), with their trailing comments removed.
+fn readme_tour() -> Vec<String> {
+    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    let tour = readme.split("## A 30-second tour").nth(1).expect("a tour");
+    let block = tour
+        .split("```sh")
+        .nth(1)
+        .unwrap()
+        .split("```")
+        .next()
+        .unwrap();
+    block
+        .lines()
+        .filter(|l| !l.trim().is_empty() && !l.starts_with(char::is_whitespace))
+        .map(|l| l.split("  #").next().unwrap().trim().to_string())
+        .collect()
+}
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let p = e.path();
+        if p.is_dir() {
+            copy_tree(&p, &to.join(e.file_name()));
+        } else {
+            std::fs::copy(&p, to.join(e.file_name())).unwrap();
+        }
+    }
+}
+
+/// Issue 15 item 6: every command line of the README's tour runs as written (through
+/// `sh`, with `nlos` on the PATH) from a folder holding a copy of `scenes/` whose scans
+/// are shrunk to at most 8 × 8 points (the occluder of `validate`: 4 × 4), and `../shared/data` linked to `$NLOS_DATA`
+/// (lines that read it are skipped with a message when it is absent). The sharded
+/// render merges to the bits of the unsharded one.
+#[test]
+fn the_readme_tour_runs_as_written() {
+    let lines = readme_tour();
+    assert!(lines.len() >= 14, "{lines:?}");
+    assert!(
+        lines
+            .iter()
+            .all(|l| l.starts_with("nlos ") || l.starts_with("for ")),
+        "{lines:?}"
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let work = tmp.path().join("nlos");
+    copy_tree(&root().join("scenes"), &work.join("scenes"));
+    for e in std::fs::read_dir(work.join("scenes")).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_none_or(|x| x != "json") {
+            continue;
+        }
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+        // validate renders the occluder 13 times: 4 × 4 points; every other scene 8 × 8.
+        let most = if p.ends_with("occluder.json") { 4 } else { 8 };
+        let Some(cap) = v.get_mut("capture") else {
+            continue; // a dataset spec
+        };
+        for key in ["scan", "lasers", "sensors"] {
+            let Some(s) = cap.get_mut(key).filter(|s| s.is_object()) else {
+                continue;
+            };
+            match s["type"].as_str() {
+                Some("grid") => {
+                    let n: Vec<u64> = s["n"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|x| x.as_u64().unwrap().min(most))
+                        .collect();
+                    s["n"] = serde_json::json!(n);
+                }
+                Some("circles") => {
+                    s["rings"] = 2.into();
+                    s["points_per_ring"] = 6.into();
+                }
+                Some("random" | "spiral") => s["count"] = 12.into(),
+                _ => {}
+            }
+        }
+        std::fs::write(&p, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    }
+    let data = nlos_testkit::data::shared_data_dir().ok();
+    #[cfg(unix)]
+    if let Some(d) = &data {
+        std::fs::create_dir_all(tmp.path().join("shared")).unwrap();
+        std::os::unix::fs::symlink(d, tmp.path().join("shared/data")).unwrap();
+    }
+    let bin = PathBuf::from(env!("CARGO_BIN_EXE_nlos"));
+    let path = format!(
+        "{}:{}",
+        bin.parent().unwrap().display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    for line in &lines {
+        if line.contains("../shared/data") && (data.is_none() || cfg!(not(unix))) {
+            println!("SKIPPED: {line} (the shared data folder is not found)");
+            continue;
+        }
+        let t = std::time::Instant::now();
+        let st = Command::new("sh")
+            .arg("-c")
+            .arg(line)
+            .current_dir(&work)
+            .env("PATH", &path)
+            .output()
+            .unwrap();
+        println!("{:6.1} s  {line}", t.elapsed().as_secs_f64());
+        assert!(
+            st.status.success(),
+            "tour line `{line}` failed ({:?}): {}{}",
+            st.status.code(),
+            String::from_utf8_lossy(&st.stdout),
+            stderr_of(&st)
+        );
+    }
+    let a = nlos_io::hdf5::read_capture(work.join("out/bunny.h5")).unwrap();
+    let b = nlos_io::hdf5::read_capture(work.join("out/b.h5")).unwrap();
+    assert!(
+        a.data == b.data,
+        "the merged shards differ from the unsharded render"
+    );
+}
+
+/// Issue 15 item 11: without --bins, reconstruct takes the window from the data and
+/// prints it: for a 4096-bin capture whose object spans bins ~2000–2200 (which the
+/// README's old `--bins 600,2048` cut) the window holds the whole object, and the patch
+/// is found at its depth; --bins still overrides.
+#[test]
+fn reconstruct_chooses_the_time_window_from_the_data_and_prints_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = small_patch(dir.path(), "deep.json", |v| {
+        v["capture"]["scan"]["n"] = serde_json::json!([16, 16]);
+        v["time"] = serde_json::json!({"bins": 4096, "bin_width": {"ps": 4}});
+        v["hidden"][0]["translation"] = serde_json::json!([0, 0, 1.2]);
+        v["hidden"][0]["shape"]["size_m"] = serde_json::json!([0.3, 0.3]);
+    });
+    let cap = dir.path().join("deep_capture.h5");
+    let st = render_scene(&scene, &cap);
+    assert!(st.status.success(), "{}", stderr_of(&st));
+    let out = dir.path().join("v.h5");
+    let st = nlos()
+        .arg("reconstruct")
+        .arg(&cap)
+        .args(["--method", "fbp", "--resolution", "16,16,32", "-o"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = stderr_of(&st);
+    assert!(st.status.success(), "{err}");
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("time window: bins "))
+        .unwrap_or_else(|| panic!("no window printed: {err}"));
+    let range = line["time window: bins ".len()..]
+        .split(' ')
+        .next()
+        .unwrap();
+    let (a, b) = range.split_once("..").unwrap();
+    let (a, b): (usize, usize) = (a.parse().unwrap(), b.parse().unwrap());
+    // The patch's paths: 2·sqrt(1.2² + r²) for r up to the grid corner and patch edge.
+    let c = nlos_io::hdf5::read_capture(&cap).unwrap();
+    let (first, last) = (0..c.time.bins)
+        .filter(|&t| (0..c.n_transients()).any(|k| c.transient(k)[t] > 0.0))
+        .fold((usize::MAX, 0), |(lo, hi), t| (lo.min(t), hi.max(t)));
+    assert!(first > 1900 && last < 2400, "signal at {first}..{last}");
+    assert!(
+        a <= first && b > last && b <= 4096,
+        "window {a}..{b}, signal {first}..{last}"
+    );
+    let v = nlos_io::hdf5::read_volume(&out).unwrap();
+    let info: serde_json::Value = serde_json::from_str(&v.info).unwrap();
+    assert_eq!(info["bin_range"], serde_json::json!([a, b]));
+    assert!(info["bin_window"]
+        .as_str()
+        .unwrap()
+        .contains("from the data"));
+    let (imax, _) = v
+        .data
+        .iter()
+        .enumerate()
+        .max_by(|x, y| x.1.total_cmp(y.1))
+        .unwrap();
+    let nz = v.dims[2];
+    let z =
+        v.bbox_min[2] + ((imax % nz) as f64 + 0.5) * (v.bbox_max[2] - v.bbox_min[2]) / nz as f64;
+    assert!(
+        (z - 1.2).abs() < 0.06,
+        "peak depth {z:.3} m in {:?}..{:?}",
+        v.bbox_min,
+        v.bbox_max
+    );
+    // --bins overrides, and nothing is printed about the window.
+    let st = nlos()
+        .arg("reconstruct")
+        .arg(&cap)
+        .args([
+            "--method",
+            "bp",
+            "--resolution",
+            "4,4,8",
+            "--bins",
+            "1800,2600",
+            "-o",
+        ])
+        .arg(dir.path().join("w.h5"))
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", stderr_of(&st));
+    assert!(
+        !stderr_of(&st).contains("time window"),
+        "{}",
+        stderr_of(&st)
+    );
 }

@@ -6,7 +6,7 @@
 #   nlos merge out/bunny.shard-*-of-16.rows -o out/bunny.h5 --remove-shards
 #
 # Each array task renders shard K = $SLURM_ARRAY_TASK_ID of N = $SLURM_ARRAY_TASK_COUNT.
-# A task that is pre-empted or hits its time limit is simply resubmitted: --resume picks
+# A task that is pre-empted or hits its time limit is simply resubmitted: --resume=if-present picks
 # its checkpoint (OUT-stem.shard-K-of-N.rows.partial) up where it stopped, and a shard that
 # is already complete is left alone. The result is bit-identical to `nlos render` on one
 # machine with the same seed, whatever N and whatever the thread counts.
@@ -30,5 +30,5 @@ if [ "${SLURM_ARRAY_TASK_MIN:-1}" != 1 ]; then
 fi
 
 exec nlos --quiet render "$scene" -o "$out" \
-  --shard "$k/$n" --threads "${SLURM_CPUS_PER_TASK:-0}" --resume \
+  --shard "$k/$n" --threads "${SLURM_CPUS_PER_TASK:-0}" --resume=if-present \
   --memory-limit "${NLOS_MEMORY_LIMIT:-2G}"

@@ -7,8 +7,7 @@ use nlos_render::scene::SceneFile;
 use std::path::Path;
 
 pub fn load(path: &Path) -> Result<Calibration> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read calibration {}", path.display()))?;
+    let text = crate::output::read_text_input(path, "calibration")?;
     Calibration::from_json(&text).with_context(|| format!("calibration {}", path.display()))
 }
 
@@ -55,7 +54,8 @@ pub fn load_job(
     };
     let cal = load(cal_path)?;
     let file = scene.display().to_string();
-    let text = std::fs::read_to_string(scene).with_context(|| format!("cannot read {file}"))?;
+    let text = nlos_render::scene::read_input_text(scene, "scene file")
+        .with_context(|| format!("cannot read {file}"))?;
     let mut spec = nlos_render::scene::parse_scene_file(&text, &file)?;
     apply_to_scene(&cal, &mut spec);
     let base = scene.parent().map(Path::to_path_buf).unwrap_or_default();

@@ -49,8 +49,7 @@ fn load_galvo(path: &Path) -> Result<GalvoModel> {
             epsilon: [e.data[0], e.data[1]],
         }
     } else {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read galvo model {}", path.display()))?;
+        let text = crate::output::read_text_input(path, "galvo model")?;
         serde_json::from_str(&text).with_context(|| {
             format!(
                 "galvo model {}: expected a .mat or JSON {{\"beta\": [[b00, b01], [b10, b11]], \"epsilon\": [e0, e1]}}",
@@ -83,8 +82,7 @@ fn load_voltages(path: &Path) -> Result<Vec<[f64; 2]>> {
         let a = m.get(name)?;
         return Ok(a.data.chunks_exact(2).map(|c| [c[0], c[1]]).collect());
     }
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read voltages {file}"))?;
+    let text = crate::output::read_text_input(path, "voltages")?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.split('#').next().unwrap_or("").trim();
@@ -117,6 +115,11 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             args.output.display()
         );
     }
+    crate::output::Inputs::new()
+        .add("capture", &args.direct)
+        .add_opt("voltages", args.voltages.as_deref())
+        .add_opt("galvo model", args.galvo.as_deref())
+        .check(&args.output)?;
     let cap = nlos_io::load_any(&args.direct)?;
     let opts = CalibrateOptions {
         gamma_scale: args.gamma_scale,

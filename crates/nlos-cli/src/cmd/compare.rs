@@ -10,10 +10,14 @@ use std::process::ExitCode;
 
 #[derive(Clone, Copy, clap::ValueEnum)]
 pub enum Counts {
-    /// Decide from the data: a side whose samples are all whole numbers holds counts.
+    /// Decide from the data: a side whose samples are all non-negative whole numbers
+    /// holds counts (when both or neither do: none).
     Auto,
+    /// A holds photon counts, B their expectation.
     A,
+    /// B holds photon counts, A their expectation.
     B,
+    /// Neither: no Poisson deviance.
     None,
 }
 
@@ -23,7 +27,8 @@ pub struct Args {
     a: PathBuf,
     /// The reference capture; A is rebinned onto B's time axis when they differ.
     b: PathBuf,
-    /// Which side holds photon counts (enables the Poisson deviance).
+    /// Which side holds photon counts (enables the Poisson deviance of the counts
+    /// against the other side as their expectation).
     #[arg(long, value_enum, default_value = "auto")]
     counts: Counts,
     /// Report folder: compare.json, residual_map.png, residual_xt.png.
@@ -51,6 +56,13 @@ fn per_point_capture(like: &Capture, values: &[f64]) -> Result<Capture> {
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
+    let mut inputs = crate::output::Inputs::new();
+    inputs.add("capture A", &args.a).add("capture B", &args.b);
+    if let Some(dir) = &args.output {
+        inputs.check_all(
+            ["compare.json", "residual_map.png", "residual_xt.png"].map(|f| dir.join(f)),
+        )?;
+    }
     let a = nlos_io::load_any(&args.a)?;
     let b = nlos_io::load_any(&args.b)?;
     let counts = match args.counts {
@@ -104,7 +116,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         if dir.exists() && !dir.is_dir() {
             bail!("report folder {} is a file", dir.display());
         }
-        let mut st = Staging::new(dir)?;
+        let mut st = Staging::guarded(dir, &inputs)?;
         let rel: Vec<f64> = cmp.per_transient.iter().map(|m| m.rel_l2).collect();
         let map = per_point_capture(&b, &rel)?;
         let (w, h, img) = nlos_io::image::steady_image(&map);

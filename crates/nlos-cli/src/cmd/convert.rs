@@ -16,6 +16,9 @@ pub struct Args {
 
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     crate::output::h5_output(&args.output)?;
+    crate::output::Inputs::new()
+        .add("capture", &args.input)
+        .check(&args.output)?;
     let cap = nlos_io::load_any(&args.input)?;
     nlos_io::hdf5::write_capture(&args.output, &cap)
         .with_context(|| format!("converting {}", args.input.display()))?;

@@ -25,8 +25,7 @@ pub struct Args {
 
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let file = args.spec.display().to_string();
-    let text =
-        std::fs::read_to_string(&args.spec).with_context(|| format!("cannot read {file}"))?;
+    let text = crate::output::read_text_input(&args.spec, "dataset spec")?;
     let spec: DatasetSpec =
         serde_json::from_str(&text).with_context(|| format!("{file}: invalid dataset spec"))?;
     let base_dir = args
@@ -35,9 +34,17 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         .map(Path::to_path_buf)
         .unwrap_or_default();
     spec.validate(&file)?;
+    let mut inputs = crate::output::Inputs::new();
+    inputs.add("dataset spec", &args.spec);
     let base_path = base_dir.join(&spec.base);
-    let base_text = std::fs::read_to_string(&base_path)
-        .with_context(|| format!("{file}: `base`: cannot read {}", base_path.display()))?;
+    let base_text = crate::output::read_text_input(&base_path, "base scene")
+        .with_context(|| format!("{file}: `base`"))?;
+    inputs.add("base scene", &base_path);
+    let index_path = args.output.join(match args.shard.as_deref() {
+        None => "dataset.json".to_string(),
+        Some(s) => format!("dataset.shard-{}.json", s.replace('/', "-of-")),
+    });
+    inputs.check(&index_path)?;
     let base: serde_json::Value = serde_json::from_str(&base_text)
         .with_context(|| format!("{}: malformed JSON", base_path.display()))?;
     let mesh_dir = base_dir.join(&spec.meshes);
@@ -83,6 +90,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         scene["hidden"] = serde_json::json!(objects);
         scene["description"] = format!("dataset {file}, scene {i}").into();
         let scene_path = dir.join("scene.json");
+        inputs.check(&scene_path)?;
         crate::output::write_text_atomic(&scene_path, &serde_json::to_string_pretty(&scene)?)?;
         if !quiet {
             let names: Vec<&str> = objects.iter().filter_map(|o| o["mesh"].as_str()).collect();
@@ -99,10 +107,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         write_ground_truth(&job, &dir)?;
     }
     crate::output::write_text_atomic(
-        &args.output.join(match args.shard.as_deref() {
-            None => "dataset.json".to_string(),
-            Some(s) => format!("dataset.shard-{}.json", s.replace('/', "-of-")),
-        }),
+        &index_path,
         &serde_json::to_string_pretty(
             &serde_json::json!({"spec": spec_value(&text), "scenes": index}),
         )?,

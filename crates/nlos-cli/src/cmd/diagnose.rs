@@ -220,6 +220,25 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     if args.geometry && args.scene.is_none() {
         bail!("--geometry needs --scene: it renders components of the scene itself");
     }
+    let mut inputs = crate::output::Inputs::new();
+    inputs
+        .add("measured capture", &args.measured)
+        .add_opt("scene", args.scene.as_deref())
+        .add_opt("nominal capture", args.nominal.as_deref())
+        .add_opt("calibration", args.calibration.as_deref())
+        .add_opt("response", args.response.as_deref());
+    inputs.check_all(
+        [
+            "diagnosis.json",
+            "diagnosis.txt",
+            "residual_xt_before.png",
+            "residual_xt_after.png",
+            "residual_map_before.png",
+            "residual_map_after.png",
+            "worst_points.png",
+        ]
+        .map(|f| args.output.join(f)),
+    )?;
     let mut measured = nlos_io::load_any(&args.measured)?;
     let raw = measured.clone();
     let mut cal = None;
@@ -333,7 +352,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         text.push_str(t);
     }
 
-    let mut st = Staging::new(&args.output)?;
+    let mut st = Staging::guarded(&args.output, &inputs)?;
     write_xt(
         &st.path("residual_xt_before.png"),
         &as_capture(&measured, &p, &pearson_residuals(&p, &before.mu)),

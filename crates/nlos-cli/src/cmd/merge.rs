@@ -39,6 +39,18 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         .map(RowsFile::open)
         .collect::<Result<Vec<_>, _>>()?;
     nlos_io::assemble::check_complete(&files, nlos_render::driver::EXTRA_PER_TRANSIENT)?;
+    let mut inputs = crate::output::Inputs::new();
+    for p in &args.shards {
+        inputs.add("shard", p);
+    }
+    let tags: Vec<&str> = files[0]
+        .header
+        .outputs
+        .iter()
+        .map(|o| o.tag.as_str())
+        .collect();
+    inputs.check_all(crate::output::render_outputs(&dest_dir, &stem, &ext, &tags))?;
+    crate::output::check_record_slot(&dest_dir.join(format!("{stem}.json")))?;
     let mut record = files[0].header.meta["record"].clone();
     record["merged_from"] = args
         .shards
@@ -46,7 +58,9 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         .map(|p| p.display().to_string())
         .collect::<Vec<_>>()
         .into();
-    let written = crate::output::assemble(&files, &dest_dir, &stem, &ext, record, budget, layout)?;
+    let written = crate::output::assemble(
+        &files, &dest_dir, &stem, &ext, record, budget, layout, &inputs,
+    )?;
     if args.remove_shards {
         for p in &args.shards {
             std::fs::remove_file(p)?;

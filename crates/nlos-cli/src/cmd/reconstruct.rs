@@ -38,28 +38,32 @@ pub struct Args {
     /// Output volume (.h5); PNGs `<stem>_front/side/top/depth.png` go beside it.
     #[arg(short, long)]
     output: PathBuf,
-    /// Voxels along x,y,z (e.g. 64,64,64).
-    #[arg(long, value_delimiter = ',')]
+    /// Voxels along x,y,z [default: 64,64,64].
+    #[arg(long, value_delimiter = ',', value_name = "NX,NY,NZ")]
     resolution: Option<Vec<usize>>,
     /// Volume box in the wall frame: xmin,ymin,zmin,xmax,ymax,zmax (m). Default: the
     /// scanned area and the depths the time window sees.
     #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
     volume: Option<Vec<f64>>,
-    /// Use only bins FIRST..LAST (e.g. 600,2048 for the LCT captures, whose first 600
-    /// bins hold the direct return).
-    #[arg(long, value_delimiter = ',')]
+    /// Use only bins FIRST up to LAST, LAST excluded (0-based; e.g. 600,2048 for the LCT
+    /// captures, whose first 600 bins hold the direct return) [default: chosen from the
+    /// data, from after the direct return to where the signal ends, and printed; all
+    /// bins when no signal stands out].
+    #[arg(long, value_delimiter = ',', value_name = "FIRST,LAST")]
     bins: Option<Vec<usize>>,
-    /// LCT Wiener SNR.
+    /// LCT Wiener SNR [default: 0.8].
     #[arg(long)]
     snr: Option<f64>,
     /// λ of Eq. S23 (Poisson-TV): a number, or `auto` (the default) for Poisson thinning
     /// cross-validation (nlos_fit::poisson_tv::solve_cv_lambda; needs photon counts).
     #[arg(long, value_parser = parse_lambda)]
     lambda: Option<Lambda>,
-    /// Poisson-TV iterations.
+    /// Poisson-TV iterations (at most; it stops earlier when the relative change is
+    /// below 1e-4) [default: 50].
     #[arg(long)]
     iterations: Option<usize>,
-    /// Background counts per bin b (Poisson-TV).
+    /// Background counts per bin b (Poisson-TV) [default: 1e-3, or the calibration's
+    /// background with --calibration].
     #[arg(long)]
     bias: Option<f64>,
     /// A calibration (from `nlos calibrate` on the same scan): scan points move onto the
@@ -134,8 +138,37 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         p.phasor.cycles = c;
     }
 
+    let mut inputs = crate::output::Inputs::new();
+    inputs
+        .add("capture", &args.capture)
+        .add_opt("calibration", args.calibration.as_deref());
+    inputs.check(&args.output)?;
+    for v in ["front", "side", "top", "depth"] {
+        inputs.check(&dest.join(format!("{stem}_{v}.png")))?;
+    }
+
     let t_load = Instant::now();
     let mut cap = nlos_io::load_any(&args.capture)?;
+    let mut warnings = Vec::new();
+    if cap.time.t_start_m < 0.0 {
+        warnings.push(format!(
+            "the time axis starts at a negative optical path ({:.4} m): its first bins can \
+             hold no light from the hidden scene",
+            cap.time.t_start_m
+        ));
+    }
+    if matches!(method, Method::Lct | Method::Fk) && cap.time.timing.includes_device_legs() {
+        warnings.push(format!(
+            "{} assumes a time axis of wall-to-wall path; this capture's counts the device \
+             legs |l−o| + |d−s|, which are removed per transient by moving each sample to \
+             the nearest bin (up to half a bin of timing error); convert the capture to \
+             exclude them for exact timing",
+            method.name()
+        ));
+    }
+    for w in &warnings {
+        eprintln!("warning: {}: {w}", args.capture.display());
+    }
     let mut gain_note = None;
     if let Some(cp) = &args.calibration {
         let cal = crate::calibration::load(cp)?;
@@ -162,6 +195,33 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             eprintln!("note: {}", note.unwrap_or_else(|e| e));
         }
     }
+    let mut window_note = serde_json::Value::Null;
+    if args.bins.is_none() {
+        let w = nlos_fit::window::signal_window(&cap);
+        if let Some(w) = w {
+            p.bin_range = Some(w.bins);
+        }
+        let text = match w {
+            Some(w) => format!(
+                "bins {}..{} of {} (chosen from the data{}, to where the signal ends; \
+                 --bins overrides)",
+                w.bins[0],
+                w.bins[1],
+                cap.time.bins,
+                w.direct_end
+                    .map(|e| format!(": after the direct return, which ends at bin {e}"))
+                    .unwrap_or_default()
+            ),
+            None => format!(
+                "all {} bins (no signal stands out from the floor; --bins chooses a window)",
+                cap.time.bins
+            ),
+        };
+        if !quiet {
+            eprintln!("time window: {text}");
+        }
+        window_note = text.into();
+    }
     let load_s = t_load.elapsed().as_secs_f64();
     let bar = Progress::new(method.name(), quiet);
     let t0 = Instant::now();
@@ -176,7 +236,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     bar.finish();
     let secs = t0.elapsed().as_secs_f64();
 
-    let mut st = Staging::new(&dest)?;
+    let mut st = Staging::guarded(&dest, &inputs)?;
     let info = serde_json::json!({
         "capture": args.capture.display().to_string(),
         "calibration": args.calibration.as_ref().map(|p| p.display().to_string()),
@@ -196,6 +256,13 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         "seconds": secs,
         "objective": report.as_ref().map(|r| r.objective.clone()),
     });
+    let mut info = info;
+    if !warnings.is_empty() {
+        info["warnings"] = warnings.clone().into();
+    }
+    if !window_note.is_null() {
+        info["bin_window"] = window_note;
+    }
     write_volume(
         st.path(&format!("{stem}.h5")),
         &VolumeFile {

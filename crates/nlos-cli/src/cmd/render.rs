@@ -3,6 +3,7 @@
 //! `nlos_io::rows`), then assembled into the final captures (`nlos_io::assemble`).
 
 use crate::args::{memory_limit, parse_shard, H5Args};
+use crate::output::Inputs;
 use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use nlos_core::rows::shard_range;
@@ -42,11 +43,15 @@ pub struct Args {
     #[arg(long, value_name = "K/N")]
     shard: Option<String>,
     /// Continue an interrupted render from its checkpoint (OUT.partial, or the shard's
-    /// .rows.partial) instead of refusing to overwrite it.
-    #[arg(long)]
-    resume: bool,
-    /// Transients per checkpoint block (default: about 1/64 of the run, at least one per
-    /// thread, within --memory-limit).
+    /// .rows.partial) instead of refusing to overwrite it. Without a checkpoint to
+    /// continue, `--resume` is an error (nothing is rendered or replaced);
+    /// `--resume=if-present` then renders from the start, as batch jobs that may be
+    /// requeued want (tools/slurm_render.sh). A shard already complete exits at once.
+    #[arg(long, value_enum, num_args = 0..=1, require_equals = true,
+          default_missing_value = "required", value_name = "WHEN")]
+    resume: Option<ResumeArg>,
+    /// Transients per checkpoint block, at least 1 (default: about 1/64 of the run, at
+    /// least one per thread, within --memory-limit).
     #[arg(long, value_name = "N")]
     checkpoint_every: Option<usize>,
     /// Budget for the working set of finished rows, e.g. 512M or 4G (default 1G): the
@@ -62,9 +67,28 @@ pub struct Args {
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
+pub enum ResumeArg {
+    /// A checkpoint must exist (the meaning of a bare `--resume`).
+    Required,
+    /// Continue a checkpoint if there is one, else render from the start.
+    IfPresent,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
 pub enum SamplingArg {
     Independent,
     Stratified,
+}
+
+/// What to do with a checkpoint left by an interrupted render.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Resume {
+    /// Refuse to start while a checkpoint exists (`nlos render`).
+    No,
+    /// Continue the checkpoint; refuse when there is none (`nlos render --resume`).
+    Required,
+    /// Continue a checkpoint if there is one, else start afresh (`nlos dataset`).
+    IfPresent,
 }
 
 /// A render as `nlos render` runs it, from its flags or from another subcommand
@@ -78,13 +102,14 @@ pub struct Request {
     pub calibration: Option<PathBuf>,
     /// (K, N), and the flag's text for the report.
     pub shard: Option<((usize, usize), String)>,
-    pub resume: bool,
+    pub resume: Resume,
     pub blocks: BlockOptions,
     pub layout: HLayout,
 }
 
 impl Request {
-    /// `nlos render SCENE -o OUTPUT --resume` with every other flag at its default.
+    /// `nlos render SCENE -o OUTPUT`, continuing a checkpoint if one exists, with every
+    /// other flag at its default.
     pub fn resume_default(scene: &Path, output: &Path, threads: Option<usize>) -> Result<Self> {
         Ok(Self {
             scene: scene.to_path_buf(),
@@ -94,7 +119,7 @@ impl Request {
             sampling: None,
             calibration: None,
             shard: None,
-            resume: true,
+            resume: Resume::IfPresent,
             blocks: BlockOptions::default(),
             layout: H5Args::default().layout(memory_limit(None)?)?,
         })
@@ -110,6 +135,9 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let budget = memory_limit(args.memory_limit.as_deref())?;
     // Checked before anything is rendered or written.
     let layout = args.h5.layout(budget)?;
+    if args.checkpoint_every == Some(0) {
+        bail!("--checkpoint-every 0: expected at least 1 transient per block");
+    }
     render(
         Request {
             scene: args.scene,
@@ -122,7 +150,11 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             }),
             calibration: args.calibration,
             shard,
-            resume: args.resume,
+            resume: match args.resume {
+                None => Resume::No,
+                Some(ResumeArg::Required) => Resume::Required,
+                Some(ResumeArg::IfPresent) => Resume::IfPresent,
+            },
             blocks: BlockOptions {
                 checkpoint_every: args.checkpoint_every,
                 memory_limit: budget,
@@ -157,6 +189,25 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
         job.settings.sampling = s;
     }
     let load_s = t0.elapsed().as_secs_f64();
+    let scene_text = nlos_render::scene::read_input_text(scene, "scene file")
+        .with_context(|| format!("cannot read {}", scene.display()))?;
+    let warnings = job.warnings();
+    for w in &warnings {
+        eprintln!("warning: {}: {w}", scene.display());
+    }
+
+    // Every file the render reads: none may be replaced by an output.
+    let mut inputs = Inputs::new();
+    inputs.add("scene", scene);
+    inputs.add_opt("calibration", req.calibration.as_deref());
+    if let Ok(spec) =
+        nlos_render::scene::parse_scene_file(&scene_text, &scene.display().to_string())
+    {
+        let base = scene.parent().map(Path::to_path_buf).unwrap_or_default();
+        for f in spec.referenced_files() {
+            inputs.add("file named by the scene", &base.join(f));
+        }
+    }
 
     let driver = Driver::new(&job, &Default::default())
         .with_context(|| format!("rendering {}", scene.display()))?;
@@ -178,7 +229,19 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
             PathBuf::from(format!("{}.partial", req.output.display())),
         ),
     };
-    let scene_text = std::fs::read_to_string(scene).unwrap_or_default();
+    let mut record = serde_json::json!({
+        "nlos_version": env!("CARGO_PKG_VERSION"),
+        "scene_file": scene.display().to_string(),
+        "scene": serde_json::from_str::<serde_json::Value>(&scene_text).unwrap_or(serde_json::Value::Null),
+        "calibration": req.calibration.as_ref().map(|p| p.display().to_string()),
+        "seed": job.settings.seed,
+        "sensor_seed": job.sensor.seed,
+        "method": serde_json::to_value(job.settings.method)?,
+        "sampling": serde_json::to_value(job.settings.sampling)?,
+    });
+    if !warnings.is_empty() {
+        record["warnings"] = warnings.clone().into();
+    }
     let header = RowsHeader {
         fingerprint: driver.fingerprint(),
         n_transients: n,
@@ -193,20 +256,25 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
         extra_per_transient: EXTRA_PER_TRANSIENT,
         meta: serde_json::json!({
             "scene_text": scene_text,
-            "record": {
-                "nlos_version": env!("CARGO_PKG_VERSION"),
-                "scene_file": scene.display().to_string(),
-                "scene": serde_json::from_str::<serde_json::Value>(&scene_text).unwrap_or(serde_json::Value::Null),
-                "calibration": req.calibration.as_ref().map(|p| p.display().to_string()),
-                "seed": job.settings.seed,
-                "sensor_seed": job.sensor.seed,
-                "method": format!("{:?}", job.settings.method),
-                "sampling": format!("{:?}", job.settings.sampling),
-            },
+            "record": record,
         }),
     };
+    let tags: Vec<&str> = header.outputs.iter().map(|o| o.tag.as_str()).collect();
+    let finals = crate::output::render_outputs(&dest_dir, &stem, &ext, &tags);
+    inputs.check(&partial)?;
+    match &rows_final {
+        Some(f) => inputs.check(f)?,
+        None => {
+            inputs.check_all(&finals)?;
+            crate::output::check_record_slot(&dest_dir.join(format!("{stem}.json")))?;
+        }
+    }
+    // The block size within --memory-limit, checked before any file is created.
+    driver
+        .block_size::<std::io::Error>(range.len(), &req.blocks)
+        .map_err(budget_error)?;
     if let Some(f) = rows_final.as_ref().filter(|f| f.exists()) {
-        if req.resume && RowsFile::open(f)?.header.fingerprint == header.fingerprint {
+        if req.resume != Resume::No && RowsFile::open(f)?.header.fingerprint == header.fingerprint {
             if !quiet {
                 eprintln!("{} is already complete", f.display());
             }
@@ -219,8 +287,21 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
     }
     std::fs::create_dir_all(&dest_dir)
         .with_context(|| format!("cannot create output folder {}", dest_dir.display()))?;
+    if req.resume == Resume::Required && !partial.exists() {
+        let done = rows_final.as_ref().unwrap_or(&req.output);
+        bail!(
+            "--resume: there is no checkpoint {} to continue{}; run without --resume to \
+             render from the start",
+            partial.display(),
+            if done.exists() {
+                format!(" ({} is a finished render)", done.display())
+            } else {
+                String::new()
+            }
+        );
+    }
     let (mut writer, todo) = if partial.exists() {
-        if !req.resume {
+        if req.resume == Resume::No {
             bail!(
                 "{} is left from an interrupted render: pass --resume to continue it, or delete it",
                 partial.display()
@@ -235,18 +316,19 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
     let bar = Progress::new("render", quiet);
     let t1 = Instant::now();
     let finished = driver
-        .run(range.clone(), &todo, &req.blocks, &mut writer, &bar.callback())
+        .run(
+            range.clone(),
+            &todo,
+            &req.blocks,
+            &mut writer,
+            &bar.callback(),
+        )
         .map_err(|e| match e {
             DriveError::Render(e) => {
                 anyhow::Error::new(e).context(format!("rendering {}", scene.display()))
             }
-            DriveError::Budget {
-                memory_limit,
-                per_transient,
-            } => anyhow::anyhow!(
-                "--memory-limit {memory_limit} bytes is below one transient's working set ({per_transient} bytes)"
-            ),
             DriveError::Sink(e) => e.into(),
+            e @ DriveError::Budget { .. } => budget_error(e),
         })?;
     if let Finished::Stopped { blocks } = finished {
         bar.finish();
@@ -288,6 +370,7 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
         record,
         req.blocks.memory_limit,
         req.layout,
+        &inputs,
     )?;
     std::fs::remove_file(&partial)
         .with_context(|| format!("cannot remove the checkpoint {}", partial.display()))?;
@@ -302,4 +385,17 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn budget_error<E: std::error::Error + Send + Sync + 'static>(e: DriveError<E>) -> anyhow::Error {
+    match e {
+        DriveError::Budget {
+            memory_limit,
+            per_transient,
+        } => anyhow::anyhow!(
+            "--memory-limit {memory_limit} bytes is below one transient's working set ({per_transient} bytes)"
+        ),
+        DriveError::Render(e) => e.into(),
+        DriveError::Sink(e) => e.into(),
+    }
 }

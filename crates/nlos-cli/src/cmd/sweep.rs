@@ -24,6 +24,9 @@ pub struct Args {
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
+    let mut inputs = crate::output::Inputs::new();
+    inputs.add("sweep file", &args.spec);
+    inputs.check_all(["metrics.csv", "metrics.json", "sweep.png"].map(|f| args.output.join(f)))?;
     let spec = SweepSpec::load(&args.spec)?;
     // One bar for the scene's render (if it is not cached), one for the cells.
     let render_bar: Mutex<Option<Progress>> = Mutex::new(None);
@@ -47,7 +50,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     if let Some(bar) = cells_bar.get() {
         bar.finish();
     }
-    let mut st = Staging::new(&args.output)?;
+    let mut st = Staging::guarded(&args.output, &inputs)?;
     write_text_atomic(&st.path("metrics.csv"), &done.metrics_csv)?;
     write_text_atomic(&st.path("metrics.json"), &done.metrics_json)?;
     let (w, h, rgb) = &done.figure;

@@ -61,10 +61,13 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     if let Some(n) = args.grid {
         validation::subsample(&mut job, n)?;
     }
+    let mut inputs = crate::output::Inputs::new();
+    inputs.add("scene", &args.scene);
     if let Some(dir) = &args.output {
         if dir.exists() && !dir.is_dir() {
             bail!("report folder {} is a file", dir.display());
         }
+        inputs.check(&dir.join("validate.json"))?;
     }
     let opts = ValidateOptions {
         a1_resolution: args.a1_resolution,
@@ -100,7 +103,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     print!("{}", v.table(&args.scene.display().to_string()));
 
     if let Some(dir) = &args.output {
-        let mut st = Staging::new(dir)?;
+        let mut st = Staging::guarded(dir, &inputs)?;
         for r in rows {
             let rel: Vec<f64> = r
                 .comparison
