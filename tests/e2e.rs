@@ -2382,8 +2382,13 @@ fn the_readme_tour_runs_as_written() {
     let tmp = tempfile::tempdir().unwrap();
     let work = tmp.path().join("nlos");
     copy_tree(&root().join("scenes"), &work.join("scenes"));
-    for e in std::fs::read_dir(work.join("scenes")).unwrap() {
-        let p = e.unwrap().path();
+    let mut jsons = Vec::new();
+    for sub in ["scenes", "scenes/dataset"] {
+        for e in std::fs::read_dir(work.join(sub)).unwrap() {
+            jsons.push(e.unwrap().path());
+        }
+    }
+    for p in jsons {
         if p.extension().is_none_or(|x| x != "json") {
             continue;
         }

@@ -82,7 +82,7 @@ pub fn signal_window(cap: &Capture) -> Option<SignalWindow> {
     );
     let sigma = 1.4826 * mad / std::f64::consts::SQRT_2 / ((2 * h + 1) as f64).sqrt();
     let peak = smooth.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    if !(peak > floor) {
+    if peak.is_nan() || peak <= floor {
         return None;
     }
     // Noisy data: 8 noise units; noise-free data (no spread at all): 0.1 % of the peak.
