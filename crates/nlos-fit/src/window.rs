@@ -166,13 +166,15 @@ mod tests {
 
     /// The case of issue 15: 4096 bins, the object at bins ~1900–2300, which the old
     /// `--bins 600,2048` default of the README cut; a direct return with a long tail
-    /// and a background of 1 count per bin (deterministic "noise" of ±1).
+    /// and a background of 1.5 counts per bin with white noise of ±1.
     #[test]
     fn the_window_skips_the_direct_return_and_keeps_the_whole_object() {
         let cap = capture(4096, |k, t| {
             let direct = 5000.0 * (-(t as f32) / 40.0).exp();
             let object = if (1900..2300).contains(&t) { 6.0 } else { 0.0 };
-            let noise = ((t * 7919 + k * 104_729) % 7) as f32 / 3.0 - 1.0;
+            // White noise, uniform in [-1, 1), from a counter-based hash.
+            let h = nlos_core::rng::mix64(((k as u64) << 32) | t as u64);
+            let noise = (h >> 11) as f32 / (1u64 << 53) as f32 * 2.0 - 1.0;
             1.5 + direct + object + noise
         });
         let w = signal_window(&cap).unwrap();
