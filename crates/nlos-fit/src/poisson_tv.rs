@@ -53,33 +53,35 @@ pub struct SolveReport {
 /// Isotropic TV with forward differences and Neumann boundaries: Σ_v |∇f(v)|.
 pub fn total_variation(f: &[f32], dims: [usize; 3]) -> f64 {
     let [nx, ny, nz] = dims;
-    // Slabs added in order: the same bits at any thread count.
-    nlos_core::numerics::ordered_sum((0..nx).into_par_iter().map(|ix| {
-        let mut s = 0.0f64;
-        for iy in 0..ny {
-            for iz in 0..nz {
-                let i = (ix * ny + iy) * nz + iz;
-                let v = f[i] as f64;
-                let gx = if ix + 1 < nx {
-                    f[i + ny * nz] as f64 - v
-                } else {
-                    0.0
-                };
-                let gy = if iy + 1 < ny {
-                    f[i + nz] as f64 - v
-                } else {
-                    0.0
-                };
-                let gz = if iz + 1 < nz {
-                    f[i + 1] as f64 - v
-                } else {
-                    0.0
-                };
-                s += (gx * gx + gy * gy + gz * gz).sqrt();
+    (0..nx)
+        .into_par_iter()
+        .map(|ix| {
+            let mut s = 0.0f64;
+            for iy in 0..ny {
+                for iz in 0..nz {
+                    let i = (ix * ny + iy) * nz + iz;
+                    let v = f[i] as f64;
+                    let gx = if ix + 1 < nx {
+                        f[i + ny * nz] as f64 - v
+                    } else {
+                        0.0
+                    };
+                    let gy = if iy + 1 < ny {
+                        f[i + nz] as f64 - v
+                    } else {
+                        0.0
+                    };
+                    let gz = if iz + 1 < nz {
+                        f[i + 1] as f64 - v
+                    } else {
+                        0.0
+                    };
+                    s += (gx * gx + gy * gy + gz * gz).sqrt();
+                }
             }
-        }
-        s
-    }))
+            s
+        })
+        .sum()
 }
 
 /// Forward differences L f (3 components per voxel).
@@ -194,9 +196,10 @@ pub fn prox_tv_nonneg(
 fn deviance(mu_minus_b: &[f32], tau: &[f32], b: f64, op: &dyn LinearModel) -> f64 {
     let bins = op.row_len();
     let [lo, hi] = op.bin_range();
-    // Rows added in order: the same bits at any thread count.
-    nlos_core::numerics::ordered_sum(mu_minus_b.par_chunks(bins).zip(tau.par_chunks(bins)).map(
-        |(m, t)| {
+    mu_minus_b
+        .par_chunks(bins)
+        .zip(tau.par_chunks(bins))
+        .map(|(m, t)| {
             let mut s = 0.0f64;
             for i in lo..hi {
                 let mu = m[i] as f64 + b;
@@ -207,8 +210,8 @@ fn deviance(mu_minus_b: &[f32], tau: &[f32], b: f64, op: &dyn LinearModel) -> f6
                 }
             }
             s
-        },
-    ))
+        })
+        .sum()
 }
 
 /// Gradient of the Poisson term: Ψᵀ(1 − τ/μ).
@@ -227,7 +230,10 @@ fn nll_grad(op: &dyn LinearModel, mu_minus_b: &[f32], tau: &[f32], b: f64) -> Ve
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f64 {
-    nlos_core::numerics::par_dot_f32(a, b)
+    a.par_iter()
+        .zip(b.par_iter())
+        .map(|(&x, &y)| x as f64 * y as f64)
+        .sum()
 }
 
 /// Minimises Eq. S23, F(f) = NLL(Ψf + b; τ) + λ TV(f) over f ≥ 0, from a constant start
