@@ -54,6 +54,7 @@ pub mod phasor;
 pub mod poisson_tv;
 pub mod surface;
 pub mod volume;
+pub mod window;
 
 pub use confocal_op::ConfocalOperator;
 pub use error::FitError;

@@ -43,7 +43,7 @@ pub enum RenderError {
     #[error("{file}: {detail}")]
     DatasetSpec { file: String, detail: String },
     /// The local thread pool could not be created.
-    #[error("could not build a thread pool of {threads} threads: {source}")]
+    #[error("could not build a thread pool of {threads} threads")]
     ThreadPool {
         threads: usize,
         #[source]
