@@ -158,10 +158,9 @@ impl Progress {
     /// A log line above the bar (plain stderr when the bar is hidden or not on a
     /// terminal).
     pub fn println(&self, line: String) {
-        if self.bar.is_hidden() {
-            eprintln!("{line}");
-        } else {
-            self.bar.println(line);
+        match &self.sink {
+            Sink::Bar(bar) => bar.println(line),
+            Sink::Hidden | Sink::Lines { .. } => eprintln!("{line}"),
         }
     }
 

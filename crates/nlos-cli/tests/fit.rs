@@ -203,3 +203,29 @@ fn fit_refuses_a_window_outside_the_capture_and_writes_nothing() {
         "a refused fit created its output folder"
     );
 }
+
+#[test]
+fn fit_refuses_to_write_over_its_capture() {
+    // The capture named as if it were one of the outputs (DIR/fit.json): refused before any
+    // work, and the capture is unchanged.
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(
+        d.join("scene.json"),
+        scene(r#"{"type": "grid", "n": [4, 4], "size_m": [0.5, 0.5]}"#),
+    )
+    .unwrap();
+    run(&["--quiet", "render", "scene.json", "-o", "cap.h5"], d);
+    std::fs::create_dir(d.join("out")).unwrap();
+    std::fs::copy(d.join("cap.counts.h5"), d.join("out/fit.json")).unwrap();
+    let before = std::fs::read(d.join("out/fit.json")).unwrap();
+    let out = nlos()
+        .current_dir(d)
+        .args(["--quiet", "fit", "out/fit.json", "-o", "out"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("refusing to replace an input"), "{err}");
+    assert_eq!(std::fs::read(d.join("out/fit.json")).unwrap(), before);
+}

@@ -89,6 +89,27 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         Lambda::Fixed(l) => LambdaChoice::Fixed(l),
     };
     settings.fit_jitter = !args.fixed_jitter;
+    let mut inputs = crate::output::Inputs::new();
+    inputs
+        .add("capture", &args.capture)
+        .add_opt("calibration", args.calibration.as_deref());
+    inputs.check_all(
+        [
+            "scene.json",
+            "surface.obj",
+            "scan_points.csv",
+            "laser_points.csv",
+            "sensor_points.csv",
+            "fit.json",
+            "fit.log",
+            "depth.png",
+            "albedo.png",
+            "normals.png",
+            "residual_xt_before.png",
+            "residual_xt_after.png",
+        ]
+        .map(|f| args.output.join(f)),
+    )?;
     let mut cap = nlos_io::load_any(&args.capture)?;
     let window = match &args.bins {
         Some(b) => {
@@ -130,7 +151,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     }
 
     // Open the output folder only once everything above is valid.
-    let mut st = Staging::new(&args.output)?;
+    let mut st = Staging::guarded(&args.output, &inputs)?;
     let bar = Progress::new("fit", quiet);
     let cb = bar.callback();
     let mut log_text = String::from("level,round,iteration,objective,step,lambda\n");

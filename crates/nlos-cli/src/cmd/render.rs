@@ -335,7 +335,6 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
                 anyhow::Error::new(e).context(format!("rendering {}", scene.display()))
             }
             DriveError::Sink(e) => e.into(),
-            e @ DriveError::Budget { .. } => budget_error(e),
         })?;
     if let Finished::Stopped { blocks } = finished {
         bar.finish();
@@ -396,10 +395,10 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
 
 fn budget_error<E: std::error::Error + Send + Sync + 'static>(e: DriveError<E>) -> anyhow::Error {
     match e {
-        DriveError::Budget {
+        DriveError::Render(RenderError::Budget {
             memory_limit,
             per_transient,
-        } => anyhow::anyhow!(
+        }) => anyhow::anyhow!(
             "--memory-limit {memory_limit} bytes is below one transient's working set ({per_transient} bytes)"
         ),
         DriveError::Render(e) => e.into(),
