@@ -120,7 +120,8 @@ fn pearson_residuals(p: &Problem, mu: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-fn write_xt(path: &Path, cap: &Capture) -> Result<()> {
+/// Pearson residuals as an x–t slice PNG, colour range ±5 (diagnose and fit).
+pub(crate) fn write_xt(path: &Path, cap: &Capture) -> Result<()> {
     let (w, h, img, _, _) = xt_image(cap);
     let (w, h, img) = upscale(w, h, &img, (h / 2).div_ceil(w.max(1)).max(1), 1);
     write_png(

@@ -11,8 +11,8 @@ use nlos_fit::surface::{
     expected_counts, fit_capture, scene_files, CaptureFit, CaptureFitOptions, FitSettings,
     HeightField, Instrument, LambdaChoice, SurfaceMaterial,
 };
-use nlos_io::image::{upscale, write_png, write_png_rgb, xt_image, PngOptions, Scale};
-use std::path::{Path, PathBuf};
+use nlos_io::image::{upscale, write_png, write_png_rgb, PngOptions};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -300,23 +300,7 @@ fn write_pictures(
                     .collect::<Vec<_>>()
             })
             .collect();
-        write_xt(&st.path(name), &c)?;
+        super::diagnose::write_xt(&st.path(name), &c)?;
     }
-    Ok(())
-}
-
-fn write_xt(path: &Path, cap: &Capture) -> Result<()> {
-    let (w, h, img, _, _) = xt_image(cap);
-    let (w, h, img) = upscale(w, h, &img, (h / 2).div_ceil(w.max(1)).max(1), 1);
-    write_png(
-        path,
-        w,
-        h,
-        &img,
-        &PngOptions {
-            scale: Scale::Linear,
-            range: Some((-5.0, 5.0)),
-        },
-    )?;
     Ok(())
 }
