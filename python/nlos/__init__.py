@@ -188,7 +188,8 @@ def reconstruct(
         resolution: voxels along x, y, z (default 64, 64, 64).
         volume: ``(xmin, ymin, zmin, xmax, ymax, zmax)`` in the wall frame, metres
             (default: the scanned area and the depths the time window sees).
-        bins: use only bins ``FIRST..LAST`` (e.g. ``(600, 2048)`` for the LCT captures).
+        bins: use only bins ``FIRST..END``, END excluded (default: chosen from the data,
+            after the direct return to where the signal ends, as ``nlos reconstruct``).
         snr: LCT's Wiener signal-to-noise ratio (default 0.8).
         tv_lambda: lambda of Eq. S23, a number or ``"auto"`` (Poisson thinning
             cross-validation, the default; needs photon counts).

@@ -301,6 +301,17 @@ fn reconstruct<'py>(
             }
         }
     }
+    // As the CLI: without `bins`, the time window comes from the data (after the
+    // direct return, to where the signal ends; nlos_fit::window).
+    if bins.is_none() {
+        if let Some(w) = nlos_fit::window::signal_window(&cap) {
+            p.bin_range = Some(w.bins);
+            notes.push(format!(
+                "time window: bins {}..{} of {}, chosen from the data (bins overrides)",
+                w.bins[0], w.bins[1], cap.time.bins
+            ));
+        }
+    }
     let bar = Progress::new(progress);
     let t0 = std::time::Instant::now();
     let (vol, report) = py
