@@ -172,16 +172,25 @@ fn fit_of_a_concentric_circle_capture_rerenders_to_its_own_expectation() {
     );
 }
 
-#[test]
-fn fit_refuses_a_window_outside_the_capture_and_writes_nothing() {
+/// A folder holding `cap.counts.h5`: the plane on a 4 × 4 grid.
+fn small_capture() -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
     std::fs::write(
-        d.join("scene.json"),
+        dir.path().join("scene.json"),
         scene(r#"{"type": "grid", "n": [4, 4], "size_m": [0.5, 0.5]}"#),
     )
     .unwrap();
-    run(&["--quiet", "render", "scene.json", "-o", "cap.h5"], d);
+    run(
+        &["--quiet", "render", "scene.json", "-o", "cap.h5"],
+        dir.path(),
+    );
+    dir
+}
+
+#[test]
+fn fit_refuses_a_window_outside_the_capture_and_writes_nothing() {
+    let dir = small_capture();
+    let d = dir.path();
     let out = nlos()
         .current_dir(d)
         .args([
@@ -208,14 +217,8 @@ fn fit_refuses_a_window_outside_the_capture_and_writes_nothing() {
 fn fit_refuses_to_write_over_its_capture() {
     // The capture named as if it were one of the outputs (DIR/fit.json): refused before any
     // work, and the capture is unchanged.
-    let dir = tempfile::tempdir().unwrap();
+    let dir = small_capture();
     let d = dir.path();
-    std::fs::write(
-        d.join("scene.json"),
-        scene(r#"{"type": "grid", "n": [4, 4], "size_m": [0.5, 0.5]}"#),
-    )
-    .unwrap();
-    run(&["--quiet", "render", "scene.json", "-o", "cap.h5"], d);
     std::fs::create_dir(d.join("out")).unwrap();
     std::fs::copy(d.join("cap.counts.h5"), d.join("out/fit.json")).unwrap();
     let before = std::fs::read(d.join("out/fit.json")).unwrap();

@@ -887,27 +887,21 @@ mod tests {
             let mut b = vec![0.0; h.n_cells()];
             regulariser(h, lam, zu, abar, &mut a, &mut b)
         };
-        for n in 0..hf.n_nodes() {
+        // Central differences in every depth and every albedo.
+        let fd = |f: &dyn Fn(&mut HeightField, f64)| {
             let (mut p, mut m) = (hf.clone(), hf.clone());
-            p.depth[n] += 1e-7;
-            m.depth[n] -= 1e-7;
-            let fd = (val(&p) - val(&m)) / 2e-7;
-            assert!(
-                (fd - gz[n]).abs() < 1e-4 * fd.abs().max(1.0),
-                "z{n}: {} vs {fd}",
-                gz[n]
-            );
+            f(&mut p, 1e-7);
+            f(&mut m, -1e-7);
+            (val(&p) - val(&m)) / 2e-7
+        };
+        let close = |fd: f64, g: f64| (fd - g).abs() < 1e-4 * fd.abs().max(1.0);
+        for n in 0..hf.n_nodes() {
+            let d = fd(&|h, e| h.depth[n] += e);
+            assert!(close(d, gz[n]), "z{n}: {} vs {d}", gz[n]);
         }
         for c in 0..hf.n_cells() {
-            let (mut p, mut m) = (hf.clone(), hf.clone());
-            p.albedo[c] += 1e-7;
-            m.albedo[c] -= 1e-7;
-            let fd = (val(&p) - val(&m)) / 2e-7;
-            assert!(
-                (fd - ga[c]).abs() < 1e-4 * fd.abs().max(1.0),
-                "a{c}: {} vs {fd}",
-                ga[c]
-            );
+            let d = fd(&|h, e| h.albedo[c] += e);
+            assert!(close(d, ga[c]), "a{c}: {} vs {d}", ga[c]);
         }
     }
 }
