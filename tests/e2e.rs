@@ -1260,12 +1260,134 @@ fn dataset_renders_scenes_with_ground_truth_seen_from_the_wall() {
     let index: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("dataset.json")).unwrap()).unwrap();
     assert_eq!(index["scenes"].as_array().map(|a| a.len()), Some(2));
+    // The base names no method: the dataset default, said in the index, the scene and the
+    // run record (#20 item 6).
+    assert_eq!(index["method_is_dataset_default"], true);
+    assert_eq!(index["method"]["type"], "hierarchical");
+    let scene: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(s0.join("scene.json")).unwrap()).unwrap();
+    assert_eq!(scene["render"]["method"]["type"], "hierarchical");
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(s0.join("capture.json")).unwrap()).unwrap();
+    assert_eq!(
+        record["method"]["type"], "hierarchical",
+        "{}",
+        record["method"]
+    );
     // The same spec draws the same scenes (here: scene 1 as drawn by the shard run).
     let shard: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(out.join("dataset.shard-2-of-2.json")).unwrap(),
     )
     .unwrap();
     assert_eq!(shard["scenes"][0]["objects"], index["scenes"][1]["objects"]);
+}
+
+#[test]
+fn a_dataset_keeps_the_method_its_base_names_and_says_the_default_otherwise() {
+    let dir = dataset_folder();
+    let d = dir.path();
+    let mut base: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("base.json")).unwrap()).unwrap();
+    base["render"] = serde_json::json!({"method": {"type": "deterministic"}});
+    std::fs::write(d.join("base.json"), base.to_string()).unwrap();
+    std::fs::write(
+        d.join("spec.json"),
+        r#"{"base": "base.json", "count": 1, "seed": 3, "meshes": "meshes", "size_m": [0.3, 0.3],
+            "center_x": [0.004, 0.004], "center_y": [0, 0], "center_z": [0.5, 0.5], "albedo": [0.7, 0.7],
+            "rotate": false}"#,
+    )
+    .unwrap();
+    let out = d.join("out");
+    let st = nlos()
+        .arg("dataset")
+        .arg(d.join("spec.json"))
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(!err.contains("dataset default"), "{err}");
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(index["method_is_dataset_default"], false);
+    assert_eq!(index["method"]["type"], "deterministic");
+    let record: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("scene_0000/capture.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        record["method"]["type"], "deterministic",
+        "{}",
+        record["method"]
+    );
+    // Without a method the default is announced on stderr.
+    base["render"] = serde_json::json!({});
+    std::fs::write(d.join("base.json"), base.to_string()).unwrap();
+    let st = nlos()
+        .arg("dataset")
+        .arg(d.join("spec.json"))
+        .arg("-o")
+        .arg(d.join("out2"))
+        .output()
+        .unwrap();
+    assert!(st.status.success());
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(
+        err.contains("the dataset default") && err.contains("2 %"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_long_deterministic_render_runs_a_pilot_and_records_it() {
+    // patch.json: 256 transients, deterministic (no method named): the pilot renders 4
+    // of them by both methods; its figures go into the run record. `--no-pilot` and
+    // renders under 256 transients skip it.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("p.h5");
+    let st = nlos()
+        .arg("render")
+        .arg(root().join("scenes/patch.json"))
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    assert!(String::from_utf8_lossy(&st.stderr).contains("pilot: 4 scan points"));
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("p.json")).unwrap()).unwrap();
+    let p = &record["pilot"];
+    assert_eq!(p["points"], serde_json::json!([32, 96, 160, 224]), "{p}");
+    assert_eq!(p["n_transients"], 256);
+    assert!(p["seconds_per_point"].as_f64().unwrap() > 0.0);
+    // A 10 cm patch: the clusters are exact to well under 1 % per point.
+    assert!(p["hierarchical_rms"].as_f64().unwrap() < 0.01, "{p}");
+    let st = nlos()
+        .args(["--quiet", "render"])
+        .arg(root().join("scenes/patch.json"))
+        .arg("-o")
+        .arg(dir.path().join("q.h5"))
+        .arg("--no-pilot")
+        .output()
+        .unwrap();
+    assert!(st.status.success());
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("q.json")).unwrap()).unwrap();
+    assert!(record.get("pilot").is_none());
+    // The same capture either way: the pilot changes nothing.
+    assert_eq!(
+        std::fs::read(dir.path().join("p.h5")).unwrap(),
+        std::fs::read(dir.path().join("q.h5")).unwrap()
+    );
 }
 
 #[test]

@@ -95,6 +95,7 @@ pub mod error;
 mod integrators;
 mod kit;
 pub mod partial;
+pub mod pilot;
 mod render;
 pub mod validation;
 

@@ -262,9 +262,15 @@ pub(crate) enum MethodState {
 impl MethodState {
     /// The state of `prep.job`'s method under `options`.
     pub fn new(prep: &Prepared, options: &RenderOptions) -> Self {
+        Self::of(prep, prep.job.settings.method, options)
+    }
+
+    /// The state of `method` on `prep` (which the job's own method need not be: the
+    /// pilot renders the same prepared job by two methods).
+    pub fn of(prep: &Prepared, method: Method, options: &RenderOptions) -> Self {
         let job = prep.job;
         let fast = matches!(options.visibility, Visibility::DepthMap { .. });
-        match job.settings.method {
+        match method {
             Method::Deterministic {
                 max_solid_angle_sr,
                 max_footprint_bins,

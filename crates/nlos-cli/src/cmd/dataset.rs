@@ -45,8 +45,17 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         Some(s) => format!("dataset.shard-{}.json", s.replace('/', "-of-")),
     });
     inputs.check(&index_path)?;
-    let base: serde_json::Value = serde_json::from_str(&base_text)
+    let mut base: serde_json::Value = serde_json::from_str(&base_text)
         .with_context(|| format!("{}: malformed JSON", base_path.display()))?;
+    let defaulted = default_method(&mut base);
+    if defaulted && !quiet {
+        eprintln!(
+            "dataset: {} names no render.method: every scene renders with the hierarchical \
+             integrator at its defaults (the dataset default; {DEFAULT_METHOD_ERROR}); set \
+             render.method in the base scene to choose another",
+            base_path.display()
+        );
+    }
     let mesh_dir = base_dir.join(&spec.meshes);
     let mut meshes: Vec<PathBuf> = std::fs::read_dir(&mesh_dir)
         .with_context(|| format!("{file}: `meshes`: cannot list {}", mesh_dir.display()))?
@@ -108,11 +117,37 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     }
     crate::output::write_text_atomic(
         &index_path,
-        &serde_json::to_string_pretty(
-            &serde_json::json!({"spec": spec_value(&text), "scenes": index}),
-        )?,
+        &serde_json::to_string_pretty(&serde_json::json!({
+            "spec": spec_value(&text),
+            "method": base["render"]["method"],
+            "method_is_dataset_default": defaulted,
+            "scenes": index,
+        }))?,
     )?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// What the dataset default is measured to cost in accuracy (docs/scale.md, "Choosing a
+/// method"; `crates/nlos-render/tests/dataset_default.rs`).
+pub const DEFAULT_METHOD_ERROR: &str =
+    "within 2 % per scan point (RMS) of the exact deterministic integral on the shipped meshes";
+
+/// Gives a base scene without `render.method` the dataset default, the hierarchical
+/// integrator at its default thresholds (a deterministic render of a dataset's first
+/// scene took 736 s where the hierarchical one took 1.5 CPU-s at 0.22 % per point;
+/// #20). True when it did.
+pub fn default_method(base: &mut serde_json::Value) -> bool {
+    let Some(obj) = base.as_object_mut() else {
+        return false; // not a scene: the render reports it
+    };
+    let render = obj.entry("render").or_insert_with(|| serde_json::json!({}));
+    match render.as_object_mut() {
+        Some(r) if !r.contains_key("method") => {
+            r.insert("method".into(), serde_json::json!({"type": "hierarchical"}));
+            true
+        }
+        _ => false,
+    }
 }
 
 fn spec_value(text: &str) -> serde_json::Value {

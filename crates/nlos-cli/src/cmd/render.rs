@@ -61,6 +61,12 @@ pub struct Args {
     memory_limit: Option<String>,
     #[command(flatten)]
     h5: H5Args,
+    /// Skip the pilot: before a deterministic render of at least 256 transients, a few
+    /// scan points are rendered by it and by the hierarchical integrator, and a warning
+    /// says when the hierarchical one would be far faster at a small error (the pilot's
+    /// figures go into the run record; docs/scale.md, "Choosing a method").
+    #[arg(long)]
+    no_pilot: bool,
     /// Test hook: exit with status 3 after writing this many checkpoint blocks, as if the
     /// process had been killed.
     #[arg(long, hide = true)]
@@ -106,7 +112,21 @@ pub struct Request {
     pub resume: Resume,
     pub blocks: BlockOptions,
     pub layout: HLayout,
+    /// Run the cost pilot before a long deterministic render ([`pilot_advice`]).
+    pub pilot: bool,
 }
+
+/// Transients a deterministic render must have before the pilot runs (below, the pilot's
+/// own cost is not worth it).
+pub const PILOT_MIN_TRANSIENTS: usize = 256;
+/// Scan points the pilot renders.
+pub const PILOT_POINTS: usize = 4;
+/// The advice is given when the estimate exceeds this many CPU seconds, is at least
+/// [`PILOT_MIN_RATIO`] times the hierarchical estimate, and the hierarchical pilot is
+/// within [`PILOT_MAX_RMS`] per point.
+pub const PILOT_MIN_SECONDS: f64 = 60.0;
+pub const PILOT_MIN_RATIO: f64 = 10.0;
+pub const PILOT_MAX_RMS: f64 = 0.01;
 
 impl Request {
     /// `nlos render SCENE -o OUTPUT`, continuing a checkpoint if one exists, with every
@@ -123,6 +143,7 @@ impl Request {
             resume: Resume::IfPresent,
             blocks: BlockOptions::default(),
             layout: H5Args::default().layout(memory_limit(None)?)?,
+            pilot: true,
         })
     }
 }
@@ -162,9 +183,38 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                 stop_after_blocks: args.stop_after_blocks,
             },
             layout,
+            pilot: !args.no_pilot,
         },
         quiet,
     )
+}
+
+/// The pilot of a deterministic render of `n` transients (`nlos_render::pilot`), run when
+/// `n` ≥ [`PILOT_MIN_TRANSIENTS`]: its report and, when the hierarchical integrator would
+/// be far faster at a small error, the warning to print.
+fn pilot_advice(
+    job: &nlos_render::RenderJob,
+    n: usize,
+    quiet: bool,
+) -> Result<Option<(nlos_render::pilot::PilotReport, Option<String>)>> {
+    if n < PILOT_MIN_TRANSIENTS
+        || !matches!(
+            job.settings.method,
+            nlos_render::Method::Deterministic { .. }
+        )
+    {
+        return Ok(None);
+    }
+    if !quiet {
+        eprintln!(
+            "pilot: {PILOT_POINTS} scan points by this method and by the hierarchical \
+             integrator, to estimate the cost (--no-pilot skips it)"
+        );
+    }
+    let report = nlos_render::pilot::pilot(job, &Default::default(), PILOT_POINTS)?;
+    let advice =
+        nlos_render::pilot::advice(&report, PILOT_MAX_RMS, PILOT_MIN_SECONDS, PILOT_MIN_RATIO);
+    Ok(Some((report, advice)))
 }
 
 pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
@@ -213,6 +263,24 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
     let driver = Driver::new(&job, &Default::default())
         .with_context(|| format!("rendering {}", scene.display()))?;
     let n = driver.n_transients();
+    // The pilot, unless a checkpoint is continued (the method was chosen then).
+    let resuming = req.resume != Resume::No
+        && match &req.shard {
+            Some(((k, shards), _)) => dest_dir
+                .join(format!("{stem}.shard-{k}-of-{shards}.rows.partial"))
+                .exists(),
+            None => PathBuf::from(format!("{}.partial", req.output.display())).exists(),
+        };
+    let pilot = if req.pilot && !resuming {
+        pilot_advice(&job, n, quiet)
+            .with_context(|| format!("pilot render of {}", scene.display()))?
+    } else {
+        None
+    };
+    if let Some((_, Some(a))) = &pilot {
+        eprintln!("warning: {}: {a}", scene.display());
+    }
+
     let shard = req.shard.as_ref().map(|(ks, _)| *ks);
     let range = match shard {
         Some((k, shards)) => shard_range(k, shards, n),
@@ -368,6 +436,14 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
     let mut record = file.header.meta["record"].clone();
     record["threads"] = job.settings.threads.into();
     record["timings_s"] = serde_json::json!({ "load": load_s, "render": render_s });
+    if let Some((report, advice)) = &pilot {
+        record["pilot"] = serde_json::to_value(report)?;
+        if let Some(a) = advice {
+            let mut w = record["warnings"].as_array().cloned().unwrap_or_default();
+            w.push(a.clone().into());
+            record["warnings"] = w.into();
+        }
+    }
     let written = crate::output::assemble(
         &[file],
         &dest_dir,
