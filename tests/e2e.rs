@@ -1366,7 +1366,7 @@ fn a_long_deterministic_render_runs_a_pilot_and_records_it() {
     let record: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("p.json")).unwrap()).unwrap();
     let p = &record["pilot"];
-    assert_eq!(p["points"], serde_json::json!([32, 96, 160, 224]), "{p}");
+    assert_eq!(p["points"], serde_json::json!([41, 79, 139, 237]), "{p}");
     assert_eq!(p["n_transients"], 256);
     assert!(p["seconds_per_point"].as_f64().unwrap() > 0.0);
     // A 10 cm patch: the clusters are exact to well under 1 % per point.

@@ -21,6 +21,7 @@
 //! ```
 
 mod capture;
+pub mod clock;
 pub mod compare;
 mod error;
 pub mod limits;

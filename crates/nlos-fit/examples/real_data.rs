@@ -44,13 +44,9 @@ fn summary(cap: &Capture) {
     eprintln!("  {} transients × {bins} bins, total {:.3e} counts, summed-histogram peak at bin {peak}, after bin 600 at {after}", cap.n_transients(), cap.total());
 }
 
-/// CPU seconds (user + system, all threads) of this process so far, from /proc.
+/// CPU seconds (user + system, all threads) of this process so far.
 fn cpu_seconds() -> f64 {
-    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    let rest = s.rsplit(')').next().unwrap_or("");
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    (tick(11) + tick(12)) / 100.0
+    nlos_core::clock::process_cpu_seconds().unwrap_or(0.0)
 }
 
 fn run(

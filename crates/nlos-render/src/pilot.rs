@@ -2,7 +2,7 @@
 //! method takes far longer than needed (`nlos render` warns; docs/scale.md, "Choosing a
 //! method").
 //!
-//! The pilot integrates Eq. S13 for `points` transients spread evenly over the capture
+//! The pilot integrates Eq. S13 for `points` transients spread over the capture
 //! with the job's own method and with the hierarchical integrator at its default
 //! thresholds (the default of `nlos dataset`), each on one thread, and reports the seconds
 //! per transient of both and how far the hierarchical transients are from the job's:
@@ -10,8 +10,9 @@
 //! least 10⁻³ of the largest) and the relative L2 distance after summing 8 bins (the
 //! metric of BENCHMARKS.md's equal-error tables). The transients are τ before the sensor.
 //!
-//! The numbers depend only on the job (same bits at any thread count); the seconds are
-//! the wall clock of one thread and so only an estimate of CPU time.
+//! The errors depend only on the job (same bits at any thread count); the seconds are the
+//! pilot thread's CPU time (`nlos_core::clock`), so a loaded machine does not inflate
+//! them, and the estimate assumes the pilot points cost what the average point costs.
 
 use crate::error::RenderError;
 use crate::kit::{validate, Prepared};
@@ -23,6 +24,28 @@ use crate::scene::{
 use crate::world::{Method, RenderJob};
 use serde::Serialize;
 use std::time::Instant;
+
+/// The pilot thread's CPU clock (the wall clock where there is none).
+struct Clock {
+    cpu: Option<f64>,
+    wall: Instant,
+}
+
+impl Clock {
+    fn start() -> Self {
+        Self {
+            cpu: nlos_core::clock::thread_cpu_seconds(),
+            wall: Instant::now(),
+        }
+    }
+
+    fn seconds(&self) -> f64 {
+        match (self.cpu, nlos_core::clock::thread_cpu_seconds()) {
+            (Some(a), Some(b)) => b - a,
+            _ => self.wall.elapsed().as_secs_f64(),
+        }
+    }
+}
 
 /// The hierarchical integrator at its default thresholds (what a scene gets with
 /// `"method": {"type": "hierarchical"}` and nothing else).
@@ -42,11 +65,11 @@ pub struct PilotReport {
     pub points: Vec<usize>,
     /// Transients in the whole capture.
     pub n_transients: usize,
-    /// The job's method, one thread: seconds per transient (mean over `points`).
+    /// The job's method, one thread: CPU seconds per transient (mean over `points`).
     pub seconds_per_point: f64,
-    /// The hierarchical integrator at its defaults, one thread: seconds per transient.
+    /// The hierarchical integrator at its defaults, one thread: CPU seconds per transient.
     pub hierarchical_seconds_per_point: f64,
-    /// What a hierarchical render builds once (BVH, pairs, cluster tree), seconds.
+    /// What a hierarchical render builds once (BVH, pairs, cluster tree), CPU seconds.
     pub hierarchical_build_seconds: f64,
     /// Per-point relative error of the hierarchical totals against the job's method: RMS.
     pub hierarchical_rms: f64,
@@ -69,10 +92,18 @@ impl PilotReport {
     }
 }
 
-/// `points` transient indices spread evenly over `0..n` (the centres of equal slices).
+/// `points` transient indices spread over `0..n` by the golden-ratio sequence
+/// ⌊n · frac((i + ½) φ⁻¹)⌋, sorted: spread along the capture's order and, on a row-major
+/// grid, over rows and columns alike (evenly spaced indices would fall in one column
+/// when the count divides the row length).
 pub fn pilot_points(n: usize, points: usize) -> Vec<usize> {
-    let k = points.min(n);
-    (0..k).map(|i| ((2 * i + 1) * n) / (2 * k)).collect()
+    const INV_PHI: f64 = 0.618_033_988_749_894_9;
+    let mut v: Vec<usize> = (0..points.min(n))
+        .map(|i| ((n as f64 * (((i as f64 + 0.5) * INV_PHI) % 1.0)) as usize).min(n - 1))
+        .collect();
+    v.sort_unstable();
+    v.dedup();
+    v
 }
 
 /// Runs the pilot over `points` transients (see the module doc). The job is validated
@@ -92,19 +123,19 @@ pub fn pilot(
         let empty = job.setup.empty_capture()?;
         let n = empty.n_transients();
         let idx = pilot_points(n, points);
-        let t = Instant::now();
+        let t = Clock::start();
         let prep = Prepared::new(job, &empty)?;
-        let shared_build = t.elapsed().as_secs_f64();
+        let shared_build = t.seconds();
         let run = |method: Method| -> (Vec<Vec<f64>>, f64, f64) {
-            let t = Instant::now();
+            let t = Clock::start();
             let state = MethodState::of(&prep, method, options);
-            let build = t.elapsed().as_secs_f64();
-            let t = Instant::now();
+            let build = t.seconds();
+            let t = Clock::start();
             let rows: Vec<Vec<f64>> = idx
                 .iter()
                 .map(|&k| render_point(&prep, &state, k).acc.bins)
                 .collect();
-            let per = t.elapsed().as_secs_f64() / idx.len().max(1) as f64;
+            let per = t.seconds() / idx.len().max(1) as f64;
             (rows, per, build)
         };
         let (own, own_s, _) = run(job.settings.method);
@@ -210,7 +241,8 @@ mod tests {
 
     #[test]
     fn pilot_points_are_spread_and_distinct() {
-        assert_eq!(pilot_points(1024, 4), vec![128, 384, 640, 896]);
+        // 32 × 32 row-major: rows 5, 9, 17, 29 and columns 7, 28, 14, 21.
+        assert_eq!(pilot_points(1024, 4), vec![167, 316, 558, 949]);
         assert_eq!(pilot_points(3, 4), vec![0, 1, 2]);
         assert_eq!(pilot_points(0, 4), Vec::<usize>::new());
     }

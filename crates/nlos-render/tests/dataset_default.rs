@@ -121,7 +121,7 @@ fn pilot_matches(
 ) {
     let report = pilot::pilot(job, &Default::default(), 4).expect("pilot");
     assert_eq!(report.n_transients, 16);
-    assert_eq!(report.points, vec![2, 6, 10, 14]);
+    assert_eq!(report.points, vec![2, 4, 8, 14]);
     let at = |c: &nlos_core::Capture| -> Vec<Vec<f64>> {
         let r = rows(c);
         report.points.iter().map(|&k| r[k].clone()).collect()

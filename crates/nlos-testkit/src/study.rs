@@ -10,18 +10,10 @@ pub fn env_or<T: std::str::FromStr>(key: &str, default: T) -> T {
         .unwrap_or(default)
 }
 
-/// CPU seconds used by this process so far (user + system, all threads), from
-/// /proc/self/stat; 0 where that file does not exist.
+/// CPU seconds used by this process so far (user + system, all threads;
+/// `nlos_core::clock`); 0 where the platform has no process clock.
 pub fn cpu_seconds() -> f64 {
-    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    let f: Vec<&str> = s
-        .rsplit(')')
-        .next()
-        .unwrap_or("")
-        .split_whitespace()
-        .collect();
-    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    (tick(11) + tick(12)) / 100.0
+    nlos_core::clock::process_cpu_seconds().unwrap_or(0.0)
 }
 
 #[cfg(test)]

@@ -51,15 +51,6 @@ pub struct Args {
     fixed_jitter: bool,
 }
 
-fn cpu_seconds() -> Option<f64> {
-    // utime + stime of every thread, in clock ticks (USER_HZ = 100 on Linux).
-    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
-    let rest = &s[s.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
-}
-
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     check_lengths(&[
         ("--resolution", args.resolution.as_ref().map(Vec::len), 2),
@@ -157,7 +148,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let mut log_text = String::from("level,round,iteration,objective,step,lambda\n");
     let mut last_print = Instant::now();
     let t0 = Instant::now();
-    let cpu0 = cpu_seconds();
+    let cpu0 = nlos_core::clock::process_cpu_seconds();
     let fit = fit_capture(&cap, &opts, &cb, &mut |l| {
         log_text.push_str(&format!(
             "{},{},{},{:.9e},{:.6e},{:.6e}\n",
@@ -174,7 +165,9 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     .with_context(|| format!("fitting {}", args.capture.display()))?;
     bar.finish();
     let wall_s = t0.elapsed().as_secs_f64();
-    let cpu_s = cpu_seconds().zip(cpu0).map(|(a, b)| a - b);
+    let cpu_s = nlos_core::clock::process_cpu_seconds()
+        .zip(cpu0)
+        .map(|(a, b)| a - b);
 
     let material = opts.settings.material;
     let files = scene_files(&cap, &fit, material)?;

@@ -263,24 +263,6 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
     let driver = Driver::new(&job, &Default::default())
         .with_context(|| format!("rendering {}", scene.display()))?;
     let n = driver.n_transients();
-    // The pilot, unless a checkpoint is continued (the method was chosen then).
-    let resuming = req.resume != Resume::No
-        && match &req.shard {
-            Some(((k, shards), _)) => dest_dir
-                .join(format!("{stem}.shard-{k}-of-{shards}.rows.partial"))
-                .exists(),
-            None => PathBuf::from(format!("{}.partial", req.output.display())).exists(),
-        };
-    let pilot = if req.pilot && !resuming {
-        pilot_advice(&job, n, quiet)
-            .with_context(|| format!("pilot render of {}", scene.display()))?
-    } else {
-        None
-    };
-    if let Some((_, Some(a))) = &pilot {
-        eprintln!("warning: {}: {a}", scene.display());
-    }
-
     let shard = req.shard.as_ref().map(|(ks, _)| *ks);
     let range = match shard {
         Some((k, shards)) => shard_range(k, shards, n),
@@ -369,6 +351,18 @@ pub fn render(req: Request, quiet: bool) -> Result<ExitCode> {
             }
         );
     }
+    // The pilot, after every check and before any file, unless a checkpoint is continued
+    // (the method was chosen then).
+    let pilot = if req.pilot && !partial.exists() {
+        pilot_advice(&job, n, quiet)
+            .with_context(|| format!("pilot render of {}", scene.display()))?
+    } else {
+        None
+    };
+    if let Some((_, Some(a))) = &pilot {
+        eprintln!("warning: {}: {a}", scene.display());
+    }
+
     let (mut writer, todo) = if partial.exists() {
         if req.resume == Resume::No {
             bail!(
