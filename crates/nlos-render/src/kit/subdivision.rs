@@ -18,6 +18,16 @@ use glam::DVec3;
 /// Subdivision depth cap: at most 4^MAX_DEPTH pieces per triangle and pair.
 pub const MAX_DEPTH: u32 = 9;
 
+/// A piece is also split while its path-length curvature (centroid minus vertex mean)
+/// exceeds this fraction of its vertex range and [`CURVATURE_MIN_BINS`] bins: near a
+/// stationary point of the path the range is small while the path dips inside the
+/// piece, so its time density is not the linear interpolant's (#20 item 3; the onset bin
+/// of a facing patch was 1.9 % low against an independent integration,
+/// `tests/render_onset.rs`). Elsewhere the range dominates and nothing changes.
+pub const CURVATURE_FRACTION: f64 = 0.25;
+/// See [`CURVATURE_FRACTION`].
+pub const CURVATURE_MIN_BINS: f64 = 0.02;
+
 /// The subdivision state of one transient: its pair, thresholds, histogram and counters.
 pub(crate) struct Subdivision<'p, 'a> {
     prep: &'p Prepared<'a>,
@@ -106,9 +116,16 @@ impl Subdivision<'_, '_> {
         let c = (v[0] + v[1] + v[2]) / 3.0;
         let pair = &self.pair;
         let (lo, hi) = (pl[0].min(pl[1]).min(pl[2]), pl[0].max(pl[1]).max(pl[2]));
+        // The path length's curvature over the piece: its value at the centroid against
+        // the mean of the vertices (0 for a linear function). Where the path is
+        // stationary (a piece facing l and s) the vertex range misses it, so the piece is
+        // also split while the curvature is large against that range (see `CURVATURE_*`).
+        let curv = self.prep.path(pair, c) - (pl[0] + pl[1] + pl[2]) / 3.0;
         let too_big = (area / (c - pair.l).length_squared() > self.max_sa)
             || (area / (c - pair.s).length_squared() > self.max_sa)
-            || (hi - lo > self.max_fp_m);
+            || (hi - lo > self.max_fp_m)
+            || (curv.abs() > CURVATURE_FRACTION * (hi - lo)
+                && curv.abs() > CURVATURE_MIN_BINS * self.prep.time.bin_width_m);
         if too_big && depth < MAX_DEPTH {
             let m = [
                 (v[0] + v[1]) * 0.5,
@@ -160,7 +177,10 @@ impl Subdivision<'_, '_> {
         if self.prep.terms.visibility && !self.visible(c, n) {
             return;
         }
-        let t0 = self.prep.time.t_start_m;
+        // The triangular density of the linear interpolant, moved to the mean path of
+        // the quadratic through the vertices and the centroid: the degree-2 rule
+        // mean = (Σ vertices)/12 + ¾ centroid, i.e. the vertex mean + ¾ · curv.
+        let t0 = self.prep.time.t_start_m - 0.75 * curv;
         let u = pl.map(|x| (x - t0) * self.inv_bin);
         self.acc.deposit_triangular(u, w);
     }
