@@ -128,3 +128,85 @@ fn the_onset_bin_of_a_facing_patch_matches_an_independent_integration() {
     }
     eprintln!("worst bin over all cases: {:.3} %", 100.0 * worst_all);
 }
+
+/// A square of side `a` centred at `c` with normal `n`, as k × k cells of two triangles.
+fn tessellated_square(c: DVec3, n: DVec3, a: f64, k: usize) -> Vec<[glam::Vec3; 3]> {
+    let u = DVec3::X;
+    let v = n.cross(u);
+    let p = |i: usize, j: usize| {
+        let (x, y) = (
+            a * (i as f64 / k as f64 - 0.5),
+            a * (j as f64 / k as f64 - 0.5),
+        );
+        (c + u * x + v * y).as_vec3()
+    };
+    let mut t = Vec::new();
+    for i in 0..k {
+        for j in 0..k {
+            t.push([p(i, j), p(i + 1, j), p(i + 1, j + 1)]);
+            t.push([p(i, j), p(i + 1, j + 1), p(i, j + 1)]);
+        }
+    }
+    t
+}
+
+#[test]
+fn clusters_facing_the_scan_point_deposit_at_their_mean_path() {
+    // The same facing square as 40 × 40 cells: the hierarchical integrator accepts
+    // clusters around the stationary point, whose time kernel must carry the path's
+    // curvature (mean path(c) + ½ tr(H C)). What is not clustered is subdivided at the
+    // deterministic defaults (0.5-bin footprint), so the error left is the clusters'.
+    let (a, d, frac) = (0.1, 0.5, 0.3);
+    let bw = 4.0 * nlos_core::M_PER_PS;
+    let time = TimeAxis::new(
+        400,
+        bw,
+        2.0 * d - (100.0 + frac) * bw,
+        PathTiming::ExcludeDeviceLegs,
+    )
+    .expect("axis");
+    let reference = reference_bins(d, a, &time);
+    let method = Method::Hierarchical {
+        cluster_solid_angle_sr: nlos_render::scene::DEFAULT_CLUSTER_SOLID_ANGLE_SR,
+        cluster_footprint_bins: nlos_render::scene::DEFAULT_CLUSTER_FOOTPRINT_BINS,
+        max_solid_angle_sr: DEFAULT_MAX_SOLID_ANGLE_SR,
+        max_footprint_bins: DEFAULT_MAX_FOOTPRINT_BINS,
+    };
+    let mut j = job(
+        lambert(tessellated_square(DVec3::new(0.0, 0.0, d), DVec3::Z, a, 40)),
+        CaptureMode::Confocal,
+        &[DVec3::ZERO],
+        &[DVec3::ZERO],
+        time,
+        method,
+    );
+    j.gamma = Gamma::Map(vec![1.0]);
+    let out = render(&j, &quiet).expect("render");
+    assert!(
+        out.stats.paths < 3200,
+        "clusters were accepted: {} elements",
+        out.stats.paths
+    );
+    let got = out.transient.transient(0);
+    let e = |i: usize| f64::from(got[i]) / reference[i] - 1.0;
+    let total: f64 = got.iter().map(|&v| f64::from(v)).sum();
+    let rtotal: f64 = reference.iter().sum();
+    eprintln!(
+        "tessellated, hierarchical: {} elements; bins 100..104: {:+.3} %, {:+.3} %, {:+.3} %, \
+         {:+.3} %; total {:+.4} %",
+        out.stats.paths,
+        100.0 * e(100),
+        100.0 * e(101),
+        100.0 * e(102),
+        100.0 * e(103),
+        100.0 * (total / rtotal - 1.0)
+    );
+    // Before the curvature term the onset bin was +3.54 % (bins 101..104: −1.17, +0.63,
+    // +1.90 %); the clusters' symmetric kernel still misshapes the next bins by up to
+    // 1.6 % (the hierarchical approximation, #20 item 2).
+    assert!(e(100).abs() < 0.01, "onset bin: {:+.3} %", 100.0 * e(100));
+    for i in 101..104 {
+        assert!(e(i).abs() < 0.02, "bin {i}: {:+.3} %", 100.0 * e(i));
+    }
+    assert!((total / rtotal - 1.0).abs() < 1e-3);
+}

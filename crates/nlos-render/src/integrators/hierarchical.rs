@@ -44,9 +44,12 @@
 //! everything but M evaluated at c, times the common visibility (Eq. S13, S15). Its time
 //! footprint: the path length |p−l| + |s−p| is linear over the node to first order, with
 //! gradient g = −(ω_p→l + ω_p→s) at c; its area-weighted variance over the node is
-//! σ² = gᵀ C g. The weight is spread with `Accumulator::deposit_triangular` as the
-//! symmetric triangle of that variance (half-width h = √6 σ) centred on the path at c — a
-//! continuous kernel, so no temporal aliasing. Everything else (non-Lambertian triangles,
+//! σ² = gᵀ C g. Its curvature (Hessian H of the path) moves the mean to the path at c
+//! plus ½ tr(H C) and adds that shift²/3 to the variance (what matters where g vanishes,
+//! on a node facing l and s: the onset bin). The weight is spread with
+//! `Accumulator::deposit_triangular` as the symmetric triangle of that variance
+//! (half-width h = √6 σ) centred on the mean path — a continuous kernel, so no temporal
+//! aliasing. Everything else (non-Lambertian triangles,
 //! grazing or wall-straddling nodes, single triangles that fail the tests) goes down the
 //! exact per-triangle subdivision (the kit's `Subdivision`, as in [`super::deterministic`])
 //! with exact shadow rays.
@@ -1069,11 +1072,18 @@ impl Walk<'_, '_, '_> {
         if closed && sign * n.outward < 0.0 && (sealed(pair.l, wl, rl) || sealed(pair.s, ws, rs)) {
             return Verdict::Hidden;
         }
-        // Time footprint: path gradient g = −(ω_l + ω_s), variance gᵀ C g.
+        // Time footprint: path gradient g = −(ω_l + ω_s), variance gᵀ C g, plus the
+        // path's curvature (#20 item 3): its Hessian H = (I − ω_l ω_lᵀ)/r_l +
+        // (I − ω_s ω_sᵀ)/r_s moves the mean path over the node to path(c) + ½ tr(H C)
+        // and, where the gradient vanishes (a node facing l and s), spreads it over
+        // [path(c), path(c) + 2 · shift] (variance shift²/3, exact for a disc).
         // The moments, read only here.
         let n = &self.tree.nodes[id as usize];
         let g = -(wl + ws);
-        let var = sym_form(&n.cov, g, g).max(0.0);
+        let trc = n.cov[0] + n.cov[1] + n.cov[2];
+        let shift =
+            0.5 * ((trc - sym_form(&n.cov, wl, wl)) / rl + (trc - sym_form(&n.cov, ws, ws)) / rs);
+        let var = (sym_form(&n.cov, g, g) + shift * shift / 3.0).max(0.0);
         let h = (6.0 * var).sqrt();
         if 2.0 * h > self.max_fp_m {
             return Verdict::Descend;
@@ -1096,7 +1106,7 @@ impl Walk<'_, '_, '_> {
             * pick(t.wall_cos_sensor, cos_s)
             * pick(t.falloff_laser, 1.0 / rl2)
             * pick(t.falloff_sensor, 1.0 / rs2);
-        Verdict::Accept(w, prep.path(pair, c), h)
+        Verdict::Accept(w, prep.path(pair, c) + shift, h)
     }
 }
 
