@@ -38,6 +38,7 @@
 pub mod assemble;
 mod describe;
 mod error;
+pub mod figure;
 pub mod generic;
 pub mod h5stream;
 pub mod hdf5;
