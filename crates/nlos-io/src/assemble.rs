@@ -137,7 +137,7 @@ pub fn write_final(
         let mut previews = spec
             .tag
             .is_empty()
-            .then(|| Previews::new(spec.mode, &spec.lasers, &spec.sensors, bins));
+            .then(|| Previews::new(spec.mode, &spec.lasers, &spec.sensors, &spec.time));
         let mut cap = CaptureStream::create_with(out.dir.join(&name), &head, out.layout)?;
         let rows_budget = out.memory_limit.saturating_sub(cap.held_bytes() as u64);
         let step = (rows_budget / (8 * bins as u64)).max(1) as usize;

@@ -337,6 +337,22 @@ impl HeatMap {
         })
     }
 
+    pub fn x_axis(&self) -> &Axis {
+        &self.x
+    }
+
+    pub fn y_axis(&self) -> &Axis {
+        &self.y
+    }
+
+    pub fn title(&self) -> &str {
+        &self.title
+    }
+
+    pub fn colour_bar(&self) -> &ColourBar {
+        &self.bar
+    }
+
     /// The pixel size of the figure [`HeatMap::render`] draws.
     pub fn size(&self) -> (u32, u32) {
         let (pw, ph) = self.raster.plot_size();

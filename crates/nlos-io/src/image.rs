@@ -3,8 +3,9 @@
 //!
 //! Pixel arrays are row-major with row 0 at the top.
 
+use crate::figure::{Axis, ColourBar, FigureError, HeatMap, Unit};
 use crate::IoError;
-use nlos_core::{Capture, CaptureMode, DVec3, ScanPoints};
+use nlos_core::{Capture, CaptureMode, DVec3, ScanPoints, TimeAxis, M_PER_PS};
 use std::path::{Path, PathBuf};
 
 /// How values are mapped to [0, 1] before colouring.
@@ -205,6 +206,58 @@ struct Layout {
     pixel_of: Vec<Option<usize>>,
     /// For grids: (number of columns, sensor index of each column along the middle row).
     middle_row: Vec<usize>,
+    /// Wall coordinates (m) of the image's edges: left, right, bottom, top.
+    extent: [f64; 4],
+    /// Whether the middle row is a row of the wall (a grid) rather than every point in
+    /// scan order (a point list).
+    row_is_wall: bool,
+}
+
+/// Edges of `n` pixels whose centres span `[lo, hi]` evenly (a pitch of `fallback` for a
+/// single pixel).
+fn edges(lo: f64, hi: f64, n: usize, fallback: f64) -> (f64, f64) {
+    let pitch = if n > 1 && hi > lo {
+        (hi - lo) / (n - 1) as f64
+    } else {
+        fallback
+    };
+    (lo - pitch / 2.0, hi + pitch / 2.0)
+}
+
+/// The wall-frame extent of `n_u × n_v` pixels over the points' (u, v) bounding box.
+fn extent_of(uv: &[(f64, f64)], n_u: usize, n_v: usize) -> [f64; 4] {
+    let (mut u0, mut u1, mut v0, mut v1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for &(a, b) in uv {
+        u0 = u0.min(a);
+        u1 = u1.max(a);
+        v0 = v0.min(b);
+        v1 = v1.max(b);
+    }
+    if !(u0.is_finite() && v0.is_finite()) {
+        return [-0.5, 0.5, -0.5, 0.5];
+    }
+    let pu = if n_u > 1 {
+        (u1 - u0) / (n_u - 1) as f64
+    } else {
+        0.0
+    };
+    let pv = if n_v > 1 {
+        (v1 - v0) / (n_v - 1) as f64
+    } else {
+        0.0
+    };
+    let fallback = [pu, pv, 0.01]
+        .into_iter()
+        .find(|&p| p > 0.0)
+        .unwrap_or(0.01);
+    let (a, b) = edges(u0, u1, n_u, fallback);
+    let (c, d) = edges(v0, v1, n_v, fallback);
+    [a, b, c, d]
 }
 
 /// A frame in the wall plane: u to the right, v up, as seen from the side the normals
@@ -259,11 +312,14 @@ fn layout(s: &ScanPoints) -> Layout {
                     }
                 }
             }
+            let uv: Vec<(f64, f64)> = s.points.iter().map(|p| (p.dot(u), p.dot(v))).collect();
             return Layout {
                 width,
                 height,
                 pixel_of,
                 middle_row,
+                extent: extent_of(&uv, width, height),
+                row_is_wall: true,
             };
         }
     }
@@ -301,6 +357,8 @@ fn layout(s: &ScanPoints) -> Layout {
         height,
         pixel_of,
         middle_row: (0..s.len()).collect(),
+        extent: extent_of(&uv, width, height),
+        row_is_wall: false,
     }
 }
 
@@ -314,6 +372,7 @@ pub struct Previews {
     mode: CaptureMode,
     n_sensors: usize,
     bins: usize,
+    time: TimeAxis,
     /// Σ_lasers Σ_t of each sensor point's transients.
     total: Vec<f64>,
     /// Column along the middle row of each sensor point, if it is on it.
@@ -325,7 +384,13 @@ pub struct Previews {
 }
 
 impl Previews {
-    pub fn new(mode: CaptureMode, lasers: &ScanPoints, sensors: &ScanPoints, bins: usize) -> Self {
+    pub fn new(
+        mode: CaptureMode,
+        lasers: &ScanPoints,
+        sensors: &ScanPoints,
+        time: &TimeAxis,
+    ) -> Self {
+        let bins = time.bins;
         let lay = layout(sensors);
         let mut col_of = vec![None; sensors.len()];
         for (c, &s) in lay.middle_row.iter().enumerate() {
@@ -336,6 +401,7 @@ impl Previews {
             mode,
             n_sensors: sensors.len(),
             bins,
+            time: *time,
             total: vec![0.0; sensors.len()],
             col_of,
             slice,
@@ -347,7 +413,7 @@ impl Previews {
 
     /// The previews of a whole capture.
     pub fn of(cap: &Capture) -> Self {
-        let mut p = Self::new(cap.mode, &cap.lasers, &cap.sensors, cap.time.bins);
+        let mut p = Self::new(cap.mode, &cap.lasers, &cap.sensors, &cap.time);
         p.add_rows(&cap.data);
         p
     }
@@ -390,38 +456,22 @@ impl Previews {
         }
         let (w, h, steady) = self.steady();
         let p_steady = dir.join(format!("{stem}_steady.png"));
-        // PNGs are for looking at: blow small grids up to at least 256 px (nearest
-        // neighbour, so each scan point stays a visible block); the EXR keeps the raw grid.
-        let f = 256usize.div_ceil(w.max(h)).max(1);
-        let (uw, uh, up) = upscale(w, h, &steady, f, f);
-        write_png(
-            &p_steady,
-            uw,
-            uh,
-            &up,
-            &PngOptions {
-                scale: Scale::Gamma(0.5),
-                range: None,
-            },
-        )?;
+        // PNGs are for looking at (axes, colour bar, title); the EXR keeps the raw grid.
+        self.steady_figure(
+            &format!("{stem}: steady-state image"),
+            ColourBar::new("counts (summed over time)", Scale::Gamma(0.5), None)?,
+        )?
+        .write_png(&p_steady)?;
         let p_exr = dir.join(format!("{stem}_steady.exr"));
         let steady32: Vec<f32> = steady.iter().map(|&v| v as f32).collect();
         write_exr(&p_exr, w, h, &steady32)?;
-        let (xw, xh, xt, _, _) = self.xt();
         let p_xt = dir.join(format!("{stem}_xt.png"));
-        // Widen the columns so the slice is at least half as wide as it is tall.
-        let fx = (xh / 2).div_ceil(xw.max(1)).max(1);
-        let (xw, xh, xt) = upscale(xw, xh, &xt, fx, 1);
-        write_png(
-            &p_xt,
-            xw,
-            xh,
-            &xt,
-            &PngOptions {
-                scale: Scale::Log { floor: 1e-3 },
-                range: None,
-            },
-        )?;
+        let (_, _, _, _, per_row) = self.xt();
+        self.xt_figure(
+            &format!("{stem}: x–t slice through the middle row"),
+            ColourBar::new(&counts_per_row(per_row), Scale::Log { floor: 1e-3 }, None)?,
+        )?
+        .write_png(&p_xt)?;
         Ok(vec![p_steady, p_xt, p_exr])
     }
 
@@ -467,6 +517,58 @@ impl Previews {
         }
         (width, height, img, t0, per_row)
     }
+
+    /// The steady image as a figure: wall x / y in metres (the wall frame of
+    /// [`steady_image`]), colours by `bar`.
+    pub fn steady_figure(&self, title: &str, bar: ColourBar) -> Result<HeatMap, FigureError> {
+        let (w, h, img) = self.steady();
+        let [l, r, b, t] = self.lay.extent;
+        HeatMap::new(
+            title,
+            Axis::new("wall x", Unit::Metre, l, r)?,
+            Axis::new("wall y", Unit::Metre, b, t)?,
+            bar,
+            w,
+            h,
+            img,
+        )
+    }
+
+    /// The x–t slice as a figure: wall x in metres along the middle row of a grid (the
+    /// scan index for a point list), path time in ps or ns downwards.
+    pub fn xt_figure(&self, title: &str, bar: ColourBar) -> Result<HeatMap, FigureError> {
+        let (w, h, img, t0, per_row) = self.xt();
+        let x = if self.lay.row_is_wall {
+            let [l, r, _, _] = self.lay.extent;
+            Axis::new("wall x", Unit::Metre, l, r)?
+        } else {
+            Axis::new("scan point", Unit::ScanIndex, -0.5, w as f64 - 0.5)?
+        };
+        let ps = |bin: usize| (self.time.t_start_m + bin as f64 * self.time.bin_width_m) / M_PER_PS;
+        let (top, bottom) = (ps(t0), ps(t0 + h * per_row));
+        let (unit, f) = Unit::time_for_span(bottom - top);
+        let y = Axis::new("path time", unit, bottom * f, top * f)?;
+        HeatMap::new(title, x, y, bar, w, h, img)
+    }
+}
+
+/// The colour-bar label of an x–t slice whose rows sum `per_row` bins.
+pub fn counts_per_row(per_row: usize) -> String {
+    if per_row > 1 {
+        format!("counts per {per_row} bins")
+    } else {
+        "counts per bin".into()
+    }
+}
+
+/// [`Previews::steady_figure`] of a whole capture.
+pub fn steady_figure(cap: &Capture, title: &str, bar: ColourBar) -> Result<HeatMap, FigureError> {
+    Previews::of(cap).steady_figure(title, bar)
+}
+
+/// [`Previews::xt_figure`] of a whole capture.
+pub fn xt_figure(cap: &Capture, title: &str, bar: ColourBar) -> Result<HeatMap, FigureError> {
+    Previews::of(cap).xt_figure(title, bar)
 }
 
 /// The steady-state (time-summed) image over the wall: `(width, height, values)`, row 0
@@ -533,7 +635,8 @@ pub fn upscale(w: usize, h: usize, img: &[f64], fx: usize, fy: usize) -> (usize,
 }
 
 /// Writes `<stem>_steady.png` (steady-state image over the wall, gamma 0.5),
-/// `<stem>_xt.png` (x–t slice through the middle row, log scale, time downwards) and
+/// `<stem>_xt.png` (x–t slice through the middle row, log scale, time downwards), both
+/// figures with axes, colour bar and title ([`crate::figure`]), and
 /// `<stem>_steady.exr` (the raw steady-state values) into `dir` and returns their paths.
 pub fn write_previews(
     cap: &Capture,

@@ -124,11 +124,64 @@ fn previews_are_written_and_exr_holds_the_steady_values() {
         .map(|p| p.file_name().expect("name").to_string_lossy().into_owned())
         .collect();
     assert_eq!(names, ["cap_steady.png", "cap_xt.png", "cap_steady.exr"]);
-    // PNG previews are enlarged by an integer factor to at least 256 px (5x4 grid x 52).
+    // PNG previews are figures: the 5x4 grid in a 400 x 320 plot, the x–t slice (5 columns,
+    // < 20 rows) in a 200 x 400 plot (aspect clamped to 1/2), each with axes, colour bar,
+    // title.
+    use nlos_io::figure::{BAR_GAP, BAR_LABELS, BAR_W, MARGIN_B, MARGIN_L, PAD, TITLE_BAND};
+    let frame = |pw: u32, ph: u32| {
+        (
+            PAD + MARGIN_L + pw + BAR_GAP + BAR_W + BAR_LABELS + PAD,
+            TITLE_BAND + ph + MARGIN_B,
+        )
+    };
     let (w, h, _) = decode_png(&files[0]);
-    assert_eq!((w, h), (260, 208));
-    let (w, _, _) = decode_png(&files[1]);
-    assert_eq!(w % 5, 0);
+    assert_eq!((w, h), frame(400, 320));
+    let (w, h, _) = decode_png(&files[1]);
+    assert_eq!((w, h), frame(200, 400));
+    // The axes span the wall: pixel centres on the scan points, edges half a pitch out.
+    let f = nlos_io::image::steady_figure(
+        &c,
+        "t",
+        nlos_io::figure::ColourBar::linear("counts", None).expect("bar"),
+    )
+    .expect("figure");
+    let xs: Vec<f64> = c.sensors.points.iter().map(|p| p.x).collect();
+    let ys: Vec<f64> = c.sensors.points.iter().map(|p| p.y).collect();
+    let (x0, x1) = (
+        xs.iter().cloned().fold(f64::INFINITY, f64::min),
+        xs.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+    );
+    let (y0, y1) = (
+        ys.iter().cloned().fold(f64::INFINITY, f64::min),
+        ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+    );
+    let (px, py) = ((x1 - x0) / 4.0, (y1 - y0) / 3.0);
+    let close = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).abs() < 1e-9 && (a.1 - b.1).abs() < 1e-9;
+    assert!(
+        close(f.x_axis().ends(), (x0 - px / 2.0, x1 + px / 2.0)),
+        "{:?}",
+        f.x_axis()
+    );
+    assert!(
+        close(f.y_axis().ends(), (y0 - py / 2.0, y1 + py / 2.0)),
+        "{:?}",
+        f.y_axis()
+    );
+    // The x–t slice's time runs downwards over the cropped bins, in ps (the crop is
+    // < 20 bins of 4 ps).
+    let t = nlos_io::image::xt_figure(
+        &c,
+        "t",
+        nlos_io::figure::ColourBar::linear("counts", None).expect("bar"),
+    )
+    .expect("figure");
+    let (_, hh, _, t0, _) = xt_image(&c);
+    assert_eq!(t.y_axis().label(), "path time (ps)");
+    assert!(
+        close(t.y_axis().ends(), (4.0 * (t0 + hh) as f64, 4.0 * t0 as f64)),
+        "{:?}",
+        t.y_axis()
+    );
     use exr::prelude::*;
     let img = read_first_flat_layer_from_file(&files[2]).expect("exr");
     let ch = &img.layer_data.channel_data.list[0];
