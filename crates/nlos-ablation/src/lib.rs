@@ -69,8 +69,8 @@ pub struct SweepOutcome {
     pub metrics_csv: String,
     /// `metrics.json`: the spec, the wall, the volume box and every cell.
     pub metrics_json: String,
-    /// `sweep.png`: width, height and RGB bytes of the Fig. S3-like grid.
-    pub figure: (usize, usize, Vec<u8>),
+    /// `sweep.png`: the Fig. S3-like grid of front MIPs.
+    pub figure: nlos_io::figure::PanelGrid,
 }
 
 /// The sweep file. Paths are relative to the file's folder.
@@ -848,7 +848,14 @@ fn sweep(
         "seconds": t0.elapsed().as_secs_f64(),
     });
     let metrics_json = serde_json::to_string_pretty(&record)?;
-    let figure = figure(&results, spec, &noise_cases, spec.capture.is_some());
+    let figure = figure(
+        &results,
+        spec,
+        &noise_cases,
+        spec.capture.is_some(),
+        &reference.bbox,
+    )
+    .map_err(nlos_io::IoError::from)?;
     Ok(SweepOutcome {
         total,
         skipped,
@@ -891,65 +898,70 @@ fn metrics_csv(results: &[CellResult]) -> String {
 
 /// The Fig. S3-like grid: one row per (noise case, direction) in the sweep file's order,
 /// one column per angle (the 0° column repeats the correctly calibrated cell of that
-/// noise case); each tile the cell's front MIP in viridis, framed red (noise-free
-/// synthetic), yellow (noisy synthetic) or blue (measured), as in the supplement.
+/// noise case); each tile the cell's front MIP (normalised to its maximum) in viridis over
+/// the volume box's x and y, framed red (noise-free synthetic), yellow (noisy synthetic)
+/// or blue (measured), as in the supplement.
 fn figure(
     results: &[CellResult],
     spec: &SweepSpec,
     noise_cases: &[bool],
     measured: bool,
-) -> (usize, usize, Vec<u8>) {
+    bbox: &VolumeBox,
+) -> Result<nlos_io::figure::PanelGrid, nlos_io::figure::FigureError> {
+    use nlos_io::figure::{Axis, ColourBar, PanelGrid, Tile, Unit};
     let find = |noise: bool, dir: Rotation, angle: f64| {
         results.iter().find(|r| {
             r.noise == noise && r.angle_deg == angle && (angle == 0.0 || r.direction == Some(dir))
         })
     };
-    let (rows_px, cols_px) = results
-        .first()
-        .map_or((1, 1), |r| (r.mip.rows.max(1), r.mip.cols.max(1)));
-    let f = 96usize.div_ceil(rows_px.max(cols_px)).max(1);
-    let (th, tw) = (rows_px * f, cols_px * f);
-    let (frame, gap) = (3usize, 4usize);
-    let cell_w = tw + 2 * frame + gap;
-    let cell_h = th + 2 * frame + gap;
-    let ncol = spec.angles_deg.len();
-    let nrow = noise_cases.len() * spec.directions.len();
-    let (w, h) = (ncol * cell_w + gap, nrow * cell_h + gap);
-    let mut rgb = vec![255u8; w * h * 3];
-    let mut put = |x: usize, y: usize, c: [u8; 3]| {
-        let i = (y * w + x) * 3;
-        rgb[i..i + 3].copy_from_slice(&c);
+    let colour = |noise: bool| match (measured, noise) {
+        (true, _) => [40, 90, 220],
+        (false, false) => [220, 40, 40],
+        (false, true) => [235, 200, 30],
     };
-    for (ni, &noise) in noise_cases.iter().enumerate() {
-        let colour = match (measured, noise) {
-            (true, _) => [40, 90, 220],
-            (false, false) => [220, 40, 40],
-            (false, true) => [235, 200, 30],
-        };
-        for (di, &dir) in spec.directions.iter().enumerate() {
-            let row = ni * spec.directions.len() + di;
-            for (ci, &angle) in spec.angles_deg.iter().enumerate() {
-                let Some(r) = find(noise, dir, angle) else {
-                    continue;
-                };
-                let (x0, y0) = (gap + ci * cell_w, gap + row * cell_h);
-                for y in 0..th + 2 * frame {
-                    for x in 0..tw + 2 * frame {
-                        let inside = x >= frame && y >= frame && x < tw + frame && y < th + frame;
-                        let c = if inside {
-                            let (py, px) = ((y - frame) / f, (x - frame) / f);
-                            let v = r.mip.data.get(py * r.mip.cols + px).copied().unwrap_or(0.0);
-                            nlos_io::image::viridis(v as f64)
-                        } else {
-                            colour
-                        };
-                        put(x0 + x, y0 + y, c);
+    let case = |noise: bool| match (measured, noise) {
+        (true, _) => "measured",
+        (false, false) => "noise-free",
+        (false, true) => "Poisson noise",
+    };
+    let mut rows = Vec::new();
+    let mut tiles = Vec::new();
+    for &noise in noise_cases {
+        for &dir in &spec.directions {
+            rows.push(format!("{}, {}", case(noise), dir.name()));
+            for &angle in &spec.angles_deg {
+                tiles.push(match find(noise, dir, angle) {
+                    Some(r)
+                        if !r.mip.data.is_empty()
+                            && r.mip.data.len() == r.mip.rows * r.mip.cols =>
+                    {
+                        Some(Tile::new(
+                            r.mip.cols,
+                            r.mip.rows,
+                            r.mip.data.iter().map(|&v| v as f64).collect(),
+                            colour(noise),
+                        )?)
                     }
-                }
+                    _ => None,
+                });
             }
         }
     }
-    (w, h, rgb)
+    let caption = if measured {
+        "front MIP of each cell (blue frame: measured); rows: direction of the wall error, columns: its angle"
+    } else {
+        "front MIP of each cell (red frame: noise-free, yellow: Poisson noise); rows: direction, columns: angle of the wall error"
+    };
+    PanelGrid::new(
+        "Relay-wall mis-calibration sweep",
+        caption,
+        Axis::new("x", Unit::Metre, bbox.max[0], bbox.min[0])?,
+        Axis::new("y", Unit::Metre, bbox.min[1], bbox.max[1])?,
+        ColourBar::linear("MIP / cell maximum", Some((0.0, 1.0)))?,
+        spec.angles_deg.iter().map(|a| format!("{a}°")).collect(),
+        rows,
+        tiles,
+    )
 }
 
 #[cfg(test)]

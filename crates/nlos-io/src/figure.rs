@@ -89,6 +89,8 @@ pub enum Unit {
     /// A count of scan points (index along a scan).
     ScanIndex,
     Degree,
+    /// A pure number (e.g. a coordinate of an equal-area map of directions).
+    Dimensionless,
 }
 
 impl Unit {
@@ -99,6 +101,7 @@ impl Unit {
             Unit::Nanosecond => "ns",
             Unit::ScanIndex => "scan index",
             Unit::Degree => "°",
+            Unit::Dimensionless => "dimensionless",
         }
     }
 
@@ -357,7 +360,8 @@ impl HeatMap {
     pub fn size(&self) -> (u32, u32) {
         let (pw, ph) = self.raster.plot_size();
         (
-            PAD + MARGIN_L + pw + BAR_GAP + BAR_W + BAR_LABELS + PAD,
+            (PAD + MARGIN_L + pw + BAR_GAP + BAR_W + BAR_LABELS + PAD)
+                .max(title_width(&self.title)),
             TITLE_BAND + ph + MARGIN_B,
         )
     }
@@ -457,7 +461,9 @@ impl RgbFigure {
     pub fn size(&self) -> (u32, u32) {
         let (pw, ph) = self.plot_size();
         (
-            PAD + MARGIN_L + pw + MARGIN_R,
+            (PAD + MARGIN_L + pw + MARGIN_R)
+                .max(title_width(&self.title))
+                .max(PAD + MARGIN_L + text_width(&self.key.0, 15.0) + PAD),
             TITLE_BAND + ph + MARGIN_B + KEY_BAND,
         )
     }
@@ -789,7 +795,9 @@ impl PanelGrid {
         let (cw, ch) = self.cell();
         let left = Self::ROW_HEAD + MARGIN_L;
         (
-            left + cw * self.columns.len() as u32 + BAR_GAP + BAR_W + BAR_LABELS + PAD,
+            (left + cw * self.columns.len() as u32 + BAR_GAP + BAR_W + BAR_LABELS + PAD)
+                .max(title_width(&self.title))
+                .max(12 + text_width(&self.caption, 14.0) + PAD),
             TITLE_BAND + Self::CAPTION + Self::COL_HEAD + ch * self.rows.len() as u32 + MARGIN_B,
         )
     }
@@ -934,6 +942,20 @@ fn write_figure(
         detail: e.to_string(),
     })?;
     crate::image::write_png_rgb(path, w, h, &rgb)
+}
+
+/// Width of `text` at `size` px in the bundled font (px).
+fn text_width(text: &str, size: f64) -> u32 {
+    register();
+    (FAMILY, size)
+        .into_font()
+        .box_size(text)
+        .map_or(text.chars().count() as u32 * size as u32, |(w, _)| w)
+}
+
+/// Least figure width that holds the title with padding (px).
+fn title_width(text: &str) -> u32 {
+    text_width(text, 19.0) + 4 * PAD
 }
 
 fn title(root: &Area<'_>, text: &str, w: u32) -> Result<(), FigureError> {

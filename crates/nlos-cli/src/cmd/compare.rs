@@ -4,7 +4,8 @@ use crate::output::Staging;
 use anyhow::{bail, Context, Result};
 use nlos_core::compare::{compare, Comparison, CountsSide};
 use nlos_core::{Capture, TimeAxis};
-use nlos_io::image::{upscale, write_png, xt_image, PngOptions, Scale};
+use nlos_io::figure::ColourBar;
+use nlos_io::image::{steady_figure, xt_figure, xt_image};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -119,14 +120,12 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         let mut st = Staging::guarded(dir, &inputs)?;
         let rel: Vec<f64> = cmp.per_transient.iter().map(|m| m.rel_l2).collect();
         let map = per_point_capture(&b, &rel)?;
-        let (w, h, img) = nlos_io::image::steady_image(&map);
-        write_png(
-            st.path("residual_map.png"),
-            w,
-            h,
-            &img,
-            &PngOptions::default(),
-        )?;
+        steady_figure(
+            &map,
+            "Relative L2 difference per scan point (A against B)",
+            ColourBar::linear("relative L2 error", None)?,
+        )?
+        .write_png(st.path("residual_map.png"))?;
         // x–t residual A − B on B's axis through the middle row.
         let mut diff = b.clone();
         for k in 0..b.n_transients() {
@@ -143,19 +142,14 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                 *d = (*x - *y as f64) as f32;
             }
         }
-        let (xw, xh, xt, _, _) = xt_image(&diff);
-        let (xw, xh, xt) = upscale(xw, xh, &xt, (xh / 2).div_ceil(xw.max(1)).max(1), 1);
+        let (_, _, xt, _, _) = xt_image(&diff);
         let m = xt.iter().fold(0.0f64, |acc, v| acc.max(v.abs())).max(1e-30);
-        write_png(
-            st.path("residual_xt.png"),
-            xw,
-            xh,
-            &xt,
-            &PngOptions {
-                scale: Scale::Linear,
-                range: Some((-m, m)),
-            },
-        )?;
+        xt_figure(
+            &diff,
+            "A − B on B's time axis, middle row",
+            ColourBar::symmetric("A − B per bin", m)?,
+        )?
+        .write_png(st.path("residual_xt.png"))?;
         let json = serde_json::json!({
             "a": args.a.display().to_string(),
             "b": args.b.display().to_string(),

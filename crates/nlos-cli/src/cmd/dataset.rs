@@ -127,7 +127,12 @@ fn write_ground_truth(job: &nlos_render::RenderJob, dir: &Path) -> Result<()> {
         let px: Vec<f32> = img.iter().map(|&v| v as f32).collect();
         nlos_io::image::write_exr(dir.join(format!("gt_{name}.exr")), w, h, &px)?;
         if name == "depth" {
-            nlos_io::image::write_png(dir.join("gt_depth.png"), w, h, &img, &Default::default())?;
+            nlos_io::image::steady_figure(
+                &cap,
+                "Ground truth: depth along the wall normal (0: nothing hit)",
+                nlos_io::figure::ColourBar::linear("depth along the wall normal (m)", None)?,
+            )?
+            .write_png(dir.join("gt_depth.png"))?;
         }
     }
     Ok(())

@@ -8,7 +8,8 @@ use nlos_core::{Capture, TimeAxis, M_PER_PS};
 use nlos_diagnose::{
     diagnose, BasisOptions, DiagnoseOptions, Fit, GeometryBasis, LocateOptions, Problem,
 };
-use nlos_io::image::{steady_image, upscale, write_png, xt_image, PngOptions, Scale};
+use nlos_io::figure::{ColourBar, LineFigure, LinePanel, Mark, Series, Unit};
+use nlos_io::image::{steady_figure, xt_figure};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -120,88 +121,80 @@ fn pearson_residuals(p: &Problem, mu: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-/// Pearson residuals as an x–t slice PNG, colour range ±5 (diagnose and fit).
-pub(crate) fn write_xt(path: &Path, cap: &Capture) -> Result<()> {
-    let (w, h, img, _, _) = xt_image(cap);
-    let (w, h, img) = upscale(w, h, &img, (h / 2).div_ceil(w.max(1)).max(1), 1);
-    write_png(
-        path,
-        w,
-        h,
-        &img,
-        &PngOptions {
-            scale: Scale::Linear,
-            range: Some((-5.0, 5.0)),
-        },
-    )?;
+/// Pearson residuals as an x–t slice figure, colour range ±5 σ (diagnose and fit).
+pub(crate) fn write_xt(path: &Path, cap: &Capture, title: &str) -> Result<()> {
+    xt_figure(
+        cap,
+        title,
+        ColourBar::symmetric("Pearson residual (σ)", 5.0)?,
+    )?
+    .write_png(path)?;
     Ok(())
 }
 
-fn write_map(path: &Path, cap: &Capture, range: (f64, f64)) -> Result<()> {
-    let (w, h, img) = steady_image(cap);
-    let f = (256 / w.max(h).max(1)).max(1);
-    let (w, h, img) = upscale(w, h, &img, f, f);
-    write_png(
-        path,
-        w,
-        h,
-        &img,
-        &PngOptions {
-            scale: Scale::Linear,
-            range: Some(range),
-        },
-    )?;
+fn write_map(path: &Path, cap: &Capture, title: &str, zmax: f64) -> Result<()> {
+    steady_figure(
+        cap,
+        title,
+        ColourBar::symmetric("deviance z-score per point", zmax)?,
+    )?
+    .write_png(path)?;
     Ok(())
 }
 
 /// Measured counts (yellow dots), the nuisance fit (blue) and the final fit (green) at
-/// each of `points`, one panel per point, stacked.
-fn write_fits(path: &Path, p: &Problem, points: &[usize], before: &Fit, after: &Fit) -> Result<()> {
-    const W: usize = 640;
-    const H: usize = 160;
-    let mut img = vec![0.0; W * H * points.len().max(1)];
-    for (panel, &k) in points.iter().enumerate() {
-        let row = |v: &[f64]| v[k * p.bins..(k + 1) * p.bins].to_vec();
-        let (y, m0, m1) = (row(&p.y), row(&before.mu), row(&after.mu));
-        let top = y
-            .iter()
-            .chain(&m0)
-            .chain(&m1)
-            .fold(0.0f64, |a, &b| a.max(b))
-            .max(1e-9);
-        let py = |v: f64| {
-            let f = (v / top).clamp(0.0, 1.0);
-            panel * H + (H - 1) - ((H - 6) as f64 * f) as usize - 2
+/// each of `points`, one panel per point, stacked, over path time.
+fn write_fits(
+    path: &Path,
+    p: &Problem,
+    points: &[usize],
+    z: &[f64],
+    before: &Fit,
+    after: &Fit,
+) -> Result<()> {
+    let span_ps = p.bins as f64 * p.bin_ps;
+    let (unit, f) = Unit::time_for_span(span_ps);
+    let t = |i: usize| (p.t_start_ps + (i as f64 + 0.5) * p.bin_ps) * f;
+    let mut panels = Vec::new();
+    for &k in points {
+        let row = |v: &[f64]| -> Vec<(f64, f64)> {
+            v[k * p.bins..(k + 1) * p.bins]
+                .iter()
+                .enumerate()
+                .map(|(i, &y)| (t(i), y))
+                .collect()
         };
-        for x in 0..W {
-            let t = x * p.bins / W;
-            img[py(m0[t]) * W + x] = 0.35;
-            img[py(m1[t]) * W + x] = 0.65;
-        }
-        for (t, &v) in y.iter().enumerate() {
-            let x = (t * W + W / 2) / p.bins;
-            let yy = py(v);
-            for dy in 0..2 {
-                for dx in 0..2 {
-                    let (xx, yy) = ((x + dx).min(W - 1), (yy + dy).min(panel * H + H - 1));
-                    img[yy * W + xx] = 1.0;
-                }
-            }
-        }
-        for x in 0..W {
-            img[(panel * H) * W + x] = 0.15;
-        }
+        panels.push(LinePanel::new(
+            &format!(
+                "scan point {k} (z = {:.1})",
+                z.get(k).copied().unwrap_or(f64::NAN)
+            ),
+            vec![
+                Series::new("measured", [225, 170, 0], Mark::Dots, row(&p.y))?,
+                Series::new("nuisance fit", [40, 90, 220], Mark::Line, row(&before.mu))?,
+                Series::new("final fit", [30, 150, 60], Mark::Line, row(&after.mu))?,
+            ],
+        )?);
     }
-    write_png(
-        path,
-        W,
-        H * points.len().max(1),
-        &img,
-        &PngOptions {
-            scale: Scale::Linear,
-            range: Some((0.0, 1.0)),
-        },
-    )?;
+    if panels.is_empty() {
+        panels.push(LinePanel::new(
+            "no scan points",
+            vec![Series::new(
+                "measured",
+                [225, 170, 0],
+                Mark::Dots,
+                Vec::new(),
+            )?],
+        )?);
+    }
+    LineFigure::new(
+        "Worst points: measured counts and the fits",
+        "path time",
+        unit,
+        "counts per bin",
+        panels,
+    )?
+    .write_png(path)?;
     Ok(())
 }
 
@@ -357,18 +350,22 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     write_xt(
         &st.path("residual_xt_before.png"),
         &as_capture(&measured, &p, &pearson_residuals(&p, &before.mu)),
+        "Residuals before the effects (nuisance fit), middle row",
     )?;
     write_xt(
         &st.path("residual_xt_after.png"),
         &as_capture(&measured, &p, &pearson_residuals(&p, &after.mu)),
+        "Residuals after the accepted effects, middle row",
     )?;
     let zmax = d
         .before
         .point_z
         .iter()
         .fold(d.before.threshold_z, |a, &b| a.max(b));
-    let range = (-zmax, zmax);
-    for (name, l) in [("before", &d.before), ("after", &d.after)] {
+    for (name, l, what) in [
+        ("before", &d.before, "before the effects"),
+        ("after", &d.after, "after the accepted effects"),
+    ] {
         let map = as_capture(&measured, &p, &l.point_z);
         let map = Capture {
             time: TimeAxis {
@@ -377,12 +374,27 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             },
             ..map
         };
-        write_map(&st.path(&format!("residual_map_{name}.png")), &map, range)?;
+        write_map(
+            &st.path(&format!("residual_map_{name}.png")),
+            &map,
+            &format!(
+                "Residual map {what} (flagged above z = {:.1})",
+                l.threshold_z
+            ),
+            zmax,
+        )?;
     }
     let mut worst: Vec<usize> = (0..p.n).collect();
     worst.sort_by(|&a, &b| d.before.point_z[b].total_cmp(&d.before.point_z[a]));
     worst.truncate(3);
-    write_fits(&st.path("worst_points.png"), &p, &worst, &before, &after)?;
+    write_fits(
+        &st.path("worst_points.png"),
+        &p,
+        &worst,
+        &d.before.point_z,
+        &before,
+        &after,
+    )?;
     let json = serde_json::json!({
         "simulation": sim_name,
         "measured": args.measured.display().to_string(),

@@ -11,7 +11,7 @@ use nlos_fit::surface::{
     expected_counts, fit_capture, scene_files, CaptureFit, CaptureFitOptions, FitSettings,
     HeightField, Instrument, LambdaChoice, SurfaceMaterial,
 };
-use nlos_io::image::{upscale, write_png, write_png_rgb, PngOptions};
+use nlos_io::figure::{Axis, ColourBar, ColourKey, HeatMap, RgbFigure, Unit};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -226,7 +226,7 @@ fn report_json(
     v
 }
 
-/// Cell values as an image, x to the right and y up, upscaled to about 256 px.
+/// Cell values as an image, u to the right and v up (row 0 at the top).
 fn cell_image(hf: &HeightField, v: impl Fn(usize) -> f64) -> (usize, usize, Vec<f64>) {
     let (w, h) = (hf.nx, hf.ny);
     let mut img = vec![0.0; w * h];
@@ -235,8 +235,15 @@ fn cell_image(hf: &HeightField, v: impl Fn(usize) -> f64) -> (usize, usize, Vec<
             img[(h - 1 - j) * w + i] = v(i * hf.ny + j);
         }
     }
-    let f = (256 / w.max(h).max(1)).max(1);
-    upscale(w, h, &img, f, f)
+    (w, h, img)
+}
+
+/// The wall-frame axes of the height field's cells (m).
+fn cell_axes(hf: &HeightField) -> Result<(Axis, Axis)> {
+    Ok((
+        Axis::new("wall u", Unit::Metre, hf.x0, hf.x0 + hf.nx as f64 * hf.dx)?,
+        Axis::new("wall v", Unit::Metre, hf.y0, hf.y0 + hf.ny as f64 * hf.dy)?,
+    ))
 }
 
 fn write_pictures(
@@ -250,23 +257,52 @@ fn write_pictures(
         let t = hf.cell_triangles(c)[0];
         t.iter().map(|&n| hf.depth[n]).sum::<f64>() / 3.0
     };
+    let (x, y) = cell_axes(hf)?;
     let (w, h, img) = cell_image(hf, depth);
-    write_png(st.path("depth.png"), w, h, &img, &PngOptions::default())?;
+    HeatMap::new(
+        "Fitted surface: depth",
+        x.clone(),
+        y.clone(),
+        ColourBar::linear("depth along the wall normal (m)", None)?,
+        w,
+        h,
+        img,
+    )?
+    .write_png(st.path("depth.png"))?;
     let (w, h, img) = cell_image(hf, |c| hf.albedo[c]);
-    write_png(st.path("albedo.png"), w, h, &img, &PngOptions::default())?;
+    HeatMap::new(
+        "Fitted surface: albedo",
+        x.clone(),
+        y.clone(),
+        ColourBar::linear("albedo (effective)", None)?,
+        w,
+        h,
+        img,
+    )?
+    .write_png(st.path("albedo.png"))?;
     let normals = hf.cell_normals();
     let mut rgb = Vec::new();
-    let f = (256 / hf.nx.max(hf.ny).max(1)).max(1);
-    for row in 0..hf.ny * f {
-        let j = hf.ny - 1 - row / f;
-        for col in 0..hf.nx * f {
-            let n = -normals[(col / f) * hf.ny + j];
+    for row in 0..hf.ny {
+        let j = hf.ny - 1 - row;
+        for col in 0..hf.nx {
+            let n = -normals[col * hf.ny + j];
             for c in [n.x, n.y, n.z] {
                 rgb.push((((c + 1.0) * 0.5).clamp(0.0, 1.0) * 255.0).round() as u8);
             }
         }
     }
-    write_png_rgb(st.path("normals.png"), hf.nx * f, hf.ny * f, &rgb)?;
+    RgbFigure::new(
+        "Fitted surface: normals",
+        x,
+        y,
+        ColourKey::new(
+            "colour: (R, G, B) = (1 + n)/2, n = -normal in (u, v, depth); face-on = (0.5, 0.5, 1)",
+        )?,
+        hf.nx,
+        hf.ny,
+        rgb,
+    )?
+    .write_png(st.path("normals.png"))?;
 
     let p = &fit.problem;
     let r = &fit.result;
@@ -277,9 +313,19 @@ fn write_pictures(
         r.instrument.jitter.as_ref(),
         p.bin_m,
     );
-    for (name, field, inst) in [
-        ("residual_xt_before.png", &fit.start, &fit.start_instrument),
-        ("residual_xt_after.png", hf, &after),
+    for (name, field, inst, title) in [
+        (
+            "residual_xt_before.png",
+            &fit.start,
+            &fit.start_instrument,
+            "Residuals of the starting surface, middle row",
+        ),
+        (
+            "residual_xt_after.png",
+            hf,
+            &after,
+            "Residuals of the fitted surface, middle row",
+        ),
     ] {
         let mu = expected_counts(p, field, material, inst);
         let [a, b] = fit.window;
@@ -300,7 +346,7 @@ fn write_pictures(
                     .collect::<Vec<_>>()
             })
             .collect();
-        super::diagnose::write_xt(&st.path(name), &c)?;
+        super::diagnose::write_xt(&st.path(name), &c, title)?;
     }
     Ok(())
 }

@@ -6,8 +6,8 @@ use crate::output::Staging;
 use crate::progress::Progress;
 use anyhow::{Context, Result};
 use nlos_fit::{reconstruct_with_report, LambdaRule, Method, Projection, ReconParams, VolumeBox};
+use nlos_io::figure::{Axis, ColourBar, HeatMap, Unit};
 use nlos_io::hdf5::{write_volume, VolumeFile};
-use nlos_io::image::{upscale, write_png, PngOptions, Scale};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -274,37 +274,58 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             info: info.to_string(),
         },
     )?;
-    for (name, proj) in [
-        ("front", Projection::Front),
-        ("side", Projection::Side),
-        ("top", Projection::Top),
+    let (lo, hi) = (vol.bbox.min, vol.bbox.max);
+    let ax = |q: &str, a: f64, b: f64| Axis::new(q, Unit::Metre, a, b);
+    // The MIPs' layouts (Volume::mip): front and top have x mirrored (seen from the
+    // wall), top has depth growing downwards.
+    for (name, proj, x, y, along) in [
+        (
+            "front",
+            Projection::Front,
+            ax("x", hi[0], lo[0])?,
+            ax("y", lo[1], hi[1])?,
+            "depth z",
+        ),
+        (
+            "side",
+            Projection::Side,
+            ax("depth z", lo[2], hi[2])?,
+            ax("y", lo[1], hi[1])?,
+            "x",
+        ),
+        (
+            "top",
+            Projection::Top,
+            ax("x", hi[0], lo[0])?,
+            ax("depth z", hi[2], lo[2])?,
+            "y",
+        ),
     ] {
         let img = vol.mip(proj);
         let vals: Vec<f64> = img.data.iter().map(|&v| v.max(0.0) as f64).collect();
-        let f = 256usize.div_ceil(img.cols.max(img.rows)).max(1);
-        let (w, h, up) = upscale(img.cols, img.rows, &vals, f, f);
-        write_png(
-            st.path(&format!("{stem}_{name}.png")),
-            w,
-            h,
-            &up,
-            &PngOptions::default(),
-        )?;
+        HeatMap::new(
+            &format!("{stem}: {name} MIP ({})", method.name()),
+            x,
+            y,
+            ColourBar::linear(&format!("maximum over {along} (a.u.)"), None)?,
+            img.cols,
+            img.rows,
+            vals,
+        )?
+        .write_png(st.path(&format!("{stem}_{name}.png")))?;
     }
     let depth = vol.depth_map(0.1);
     let vals: Vec<f64> = depth.data.iter().map(|&v| v as f64).collect();
-    let f = 256usize.div_ceil(depth.cols.max(depth.rows)).max(1);
-    let (w, h, up) = upscale(depth.cols, depth.rows, &vals, f, f);
-    write_png(
-        st.path(&format!("{stem}_depth.png")),
-        w,
-        h,
-        &up,
-        &PngOptions {
-            scale: Scale::Linear,
-            range: Some((vol.bbox.min[2], vol.bbox.max[2])),
-        },
-    )?;
+    HeatMap::new(
+        &format!("{stem}: depth of the brightest voxel ({})", method.name()),
+        ax("x", hi[0], lo[0])?,
+        ax("y", lo[1], hi[1])?,
+        ColourBar::linear("depth z (m)", Some((lo[2], hi[2])))?,
+        depth.cols,
+        depth.rows,
+        vals,
+    )?
+    .write_png(st.path(&format!("{stem}_depth.png")))?;
     let written = st.commit()?;
     if !quiet {
         eprintln!(

@@ -53,8 +53,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let mut st = Staging::guarded(&args.output, &inputs)?;
     write_text_atomic(&st.path("metrics.csv"), &done.metrics_csv)?;
     write_text_atomic(&st.path("metrics.json"), &done.metrics_json)?;
-    let (w, h, rgb) = &done.figure;
-    nlos_io::image::write_png_rgb(st.path("sweep.png"), *w, *h, rgb)?;
+    done.figure.write_png(st.path("sweep.png"))?;
     let written = st.commit()?;
     if !quiet {
         eprintln!(

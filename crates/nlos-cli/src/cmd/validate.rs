@@ -6,7 +6,8 @@ use crate::output::Staging;
 use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use nlos_core::{Capture, CaptureMode, TimeAxis};
-use nlos_io::image::{write_png, xt_image, PngOptions, Scale};
+use nlos_io::figure::{Axis, ColourBar, HeatMap, Unit};
+use nlos_io::image::{steady_figure, xt_figure, xt_image, Scale};
 use nlos_render::simplified::{self, Algorithm1Options, BinRule};
 use nlos_render::validation::{self, validate, Stage, ValidateOptions};
 use std::path::PathBuf;
@@ -112,30 +113,24 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                 .map(|m| m.rel_l2)
                 .collect();
             let map = per_point_capture(full, &rel);
-            let (w, h, img) = nlos_io::image::steady_image(&map);
-            write_png(
-                st.path(&format!("{}_residual_map.png", r.name)),
-                w,
-                h,
-                &img,
-                &PngOptions::default(),
-            )?;
+            steady_figure(
+                &map,
+                &format!("{}: relative L2 difference per scan point", r.name),
+                ColourBar::linear("relative L2 error against the full model", None)?,
+            )?
+            .write_png(st.path(&format!("{}_residual_map.png", r.name)))?;
             let mut diff = full.clone();
             for ((d, a), b) in diff.data.iter_mut().zip(&r.capture.data).zip(&full.data) {
                 *d = a - b;
             }
-            let (xw, xh, xt, _, _) = xt_image(&diff);
+            let (_, _, xt, _, _) = xt_image(&diff);
             let m = xt.iter().fold(0.0f64, |acc, v| acc.max(v.abs())).max(1e-30);
-            write_png(
-                st.path(&format!("{}_residual_xt.png", r.name)),
-                xw,
-                xh,
-                &xt,
-                &PngOptions {
-                    scale: Scale::Linear,
-                    range: Some((-m, m)),
-                },
-            )?;
+            xt_figure(
+                &diff,
+                &format!("{} − full model, middle row", r.name),
+                ColourBar::symmetric("difference per bin", m)?,
+            )?
+            .write_png(st.path(&format!("{}_residual_xt.png", r.name)))?;
         }
         if confocal && opts.wants("algorithm1") {
             // Algorithm 1's D(u,v) and L(u,v) at the scan point nearest the wall centre.
@@ -164,28 +159,50 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                     .flat_map(|j| v[j * res..(j + 1) * res].to_vec())
                     .collect()
             };
-            write_png(
-                st.path("algorithm1_depth_map.png"),
+            // Equal-area hemisphere coordinates of the view direction, camera frame.
+            let axes = || -> Result<(Axis, Axis)> {
+                Ok((
+                    Axis::new(
+                        "direction x (equal-area map)",
+                        Unit::Dimensionless,
+                        -1.0,
+                        1.0,
+                    )?,
+                    Axis::new(
+                        "direction y (equal-area map)",
+                        Unit::Dimensionless,
+                        -1.0,
+                        1.0,
+                    )?,
+                ))
+            };
+            let (x, y) = axes()?;
+            HeatMap::new(
+                "Algorithm 1: depth D(u, v) seen from the central scan point",
+                x,
+                y,
+                ColourBar::linear("depth (m)", None)?,
                 res,
                 res,
-                &flip_rows(&m.depth_m),
-                &PngOptions::default(),
-            )?;
-            write_png(
-                st.path("algorithm1_intensity_map.png"),
+                flip_rows(&m.depth_m),
+            )?
+            .write_png(st.path("algorithm1_depth_map.png"))?;
+            let (x, y) = axes()?;
+            HeatMap::new(
+                "Algorithm 1: intensity L(u, v) seen from the central scan point",
+                x,
+                y,
+                ColourBar::new("share of τ per pixel", Scale::Gamma(0.5), None)?,
                 res,
                 res,
-                &flip_rows(
+                flip_rows(
                     &m.intensity
                         .iter()
                         .map(|&v| if v > 0.0 { v } else { f64::NAN })
                         .collect::<Vec<_>>(),
                 ),
-                &PngOptions {
-                    scale: Scale::Gamma(0.5),
-                    range: None,
-                },
-            )?;
+            )?
+            .write_png(st.path("algorithm1_intensity_map.png"))?;
         }
         let json = serde_json::json!({
             "scene": args.scene.display().to_string(),
