@@ -720,7 +720,7 @@ pub struct PanelGrid {
 }
 
 /// Size of one [`PanelGrid`] tile's plotting area (long side, px).
-pub const GRID_TILE: u32 = 120;
+pub const GRID_TILE: u32 = 160;
 
 impl PanelGrid {
     /// `tiles`: `rows.len() × columns.len()`, row-major.
@@ -783,7 +783,7 @@ impl PanelGrid {
     const ROW_HEAD: u32 = 150;
     const COL_HEAD: u32 = 24;
     const GAP_X: u32 = 30;
-    const GAP_Y: u32 = 12;
+    const GAP_Y: u32 = 22;
     const CAPTION: u32 = 22;
 
     fn cell(&self) -> (u32, u32) {
@@ -992,7 +992,7 @@ fn tick(v: f64, span: f64) -> String {
     if span >= 1e5 || span < 1e-3 {
         return format!("{v:.2e}");
     }
-    let decimals = (2.0 - span.log10().floor()).clamp(0.0, 6.0) as usize;
+    let decimals = (1.0 - span.log10().floor()).clamp(0.0, 6.0) as usize;
     format!("{v:.decimals$}")
 }
 
@@ -1030,7 +1030,7 @@ fn grid_mesh(
     x_labels: bool,
     y_labels: bool,
 ) -> Result<(), FigureError> {
-    mesh(chart, axes, (x_labels, y_labels), 12.0, 3)
+    mesh(chart, axes, (x_labels, y_labels), 13.0, 5)
 }
 
 /// Axes, ticks and (where asked) axis labels, no grid lines over the image.
@@ -1212,7 +1212,7 @@ fn colour_bar(
         area.draw_text(
             "grey: no data",
             &text_style(13.0),
-            (0, h as i32 - bottom as i32 + 8),
+            (0, h as i32 - bottom as i32 + 30),
         )
         .map_err(err)?;
     }

@@ -308,7 +308,8 @@ fn a_panel_grid_frames_its_tiles_and_leaves_missing_ones_blank() {
     let (w, h, px) = g.render().expect("draw");
     assert_eq!((w as u32, h as u32), g.size());
     let red = px.chunks(3).filter(|p| *p == [220, 40, 40]).count();
-    // One frame, 3 px wide around a 120 px tile (126² − 120² = 1476 pixels), less what
-    // the left and bottom axes with their ticks draw over.
-    assert!((900..=1476).contains(&red), "{red} frame pixels");
+    // One frame, 3 px wide around a 160 px tile (166² − 160² = 1956 pixels); the left and
+    // bottom axes with their ticks draw over part of two sides, the top and right sides
+    // (≈ 2 · 166 · 3 = 996) stay. No second frame for the missing tile.
+    assert!((996..=1956).contains(&red), "{red} frame pixels");
 }

@@ -233,3 +233,32 @@ fn an_inconsistent_capture_is_an_error_not_a_panic() {
     assert!(write_previews(&c, dir.path(), "odd").is_ok());
     assert_eq!(std::fs::read_dir(dir.path()).expect("ls").count(), 3);
 }
+
+#[test]
+fn a_per_point_map_is_drawn_at_the_size_of_the_previews() {
+    // compare / validate / diagnose draw one value per scan point (a one-bin capture)
+    // with steady_figure: the PNG must be as large as the capture's steady preview, not
+    // the raw 5 x 4 grid.
+    let c = grid_capture();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let files = write_previews(&c, dir.path(), "cap").expect("previews");
+    let (pw, ph, _) = decode_png(&files[0]);
+    let mut per_point = c.clone();
+    per_point.time.bins = 1;
+    per_point.data = (0..c.n_transients()).map(|k| k as f32).collect();
+    let p = dir.path().join("residual_map.png");
+    nlos_io::image::steady_figure(
+        &per_point,
+        "Residual map",
+        nlos_io::figure::ColourBar::symmetric("z", 3.0).expect("bar"),
+    )
+    .expect("figure")
+    .write_png(&p)
+    .expect("png");
+    let (w, h, _) = decode_png(&p);
+    assert!(
+        w >= pw && h >= ph,
+        "{w}x{h} against the preview's {pw}x{ph}"
+    );
+    assert!(w >= 400 && h >= 400, "{w}x{h}");
+}

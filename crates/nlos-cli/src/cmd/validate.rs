@@ -163,13 +163,13 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             let axes = || -> Result<(Axis, Axis)> {
                 Ok((
                     Axis::new(
-                        "direction x (equal-area map)",
+                        "direction x, equal-area map",
                         Unit::Dimensionless,
                         -1.0,
                         1.0,
                     )?,
                     Axis::new(
-                        "direction y (equal-area map)",
+                        "direction y, equal-area map",
                         Unit::Dimensionless,
                         -1.0,
                         1.0,
