@@ -386,7 +386,6 @@ impl HeatMap {
                 &opts,
                 (&self.x, &self.y),
                 (MARGIN_L, MARGIN_B),
-                true,
             )?;
             let bar_area = root.clone().shrink(
                 (PAD + MARGIN_L + pw + BAR_GAP, TITLE_BAND),
@@ -476,7 +475,7 @@ impl RgbFigure {
             let plot = root
                 .clone()
                 .shrink((PAD, TITLE_BAND), (MARGIN_L + pw, ph + MARGIN_B));
-            let mut chart = axes_chart(&plot, (&self.x, &self.y), (MARGIN_L, MARGIN_B), true)?;
+            let mut chart = axes_chart(&plot, (&self.x, &self.y), (MARGIN_L, MARGIN_B))?;
             let (xr, yr) = chart.plotting_area().get_pixel_range();
             let (aw, ah) = ((xr.end - xr.start) as u32, (yr.end - yr.start) as u32);
             for py in 0..ah {
@@ -989,7 +988,7 @@ fn tick(v: f64, span: f64) -> String {
     if span == 0.0 || !span.is_finite() {
         return format!("{v}");
     }
-    if span >= 1e5 || span < 1e-3 {
+    if !(1e-3..1e5).contains(&span) {
         return format!("{v:.2e}");
     }
     let decimals = (1.0 - span.log10().floor()).clamp(0.0, 6.0) as usize;
@@ -1006,7 +1005,6 @@ fn axes_chart<'a, 'b>(
     area: &'a Area<'b>,
     (x, y): (&Axis, &Axis),
     (left, bottom): (u32, u32),
-    _labels: bool,
 ) -> Result<Chart<'a, 'b>, FigureError> {
     ChartBuilder::on(area)
         .x_label_area_size(bottom as i32)
@@ -1103,9 +1101,8 @@ fn heat_panel(
     opts: &PngOptions,
     axes: (&Axis, &Axis),
     margins: (u32, u32),
-    labels: bool,
 ) -> Result<(), FigureError> {
-    let mut chart = axes_chart(area, axes, margins, labels)?;
+    let mut chart = axes_chart(area, axes, margins)?;
     // The root area of the figure: the chart's pixel range is in its coordinates.
     let root = area.clone();
     let (ox, oy) = root.get_base_pixel();
