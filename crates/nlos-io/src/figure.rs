@@ -9,18 +9,22 @@
 //! panels of series, with a legend) and a [`PanelGrid`] (a grid of heat maps sharing axes
 //! and one colour bar, with row and column headers) complete the set.
 //!
-//! Drawing is by [`plotters`] 0.3.7, chosen on evidence: it is the one maintained pure-Rust
-//! plotting crate that draws axes, ticks, rotated labels and legends into an in-memory RGB
-//! buffer, and with `default-features = false` and only `bitmap_backend`, `ab_glyph`,
+//! Drawing is by [`plotters`] 0.3.7, chosen on evidence: the widely used pure-Rust plotting
+//! crate that draws axes, ticks, rotated labels and legends into an in-memory RGB buffer
+//! (the alternatives draw SVG only, e.g. poloto, or through a JavaScript engine, e.g.
+//! charming), and with `default-features = false` and only `bitmap_backend`, `ab_glyph`,
 //! `line_series` and `point_series` it adds seven small crates (plotters, plotters-backend,
 //! plotters-bitmap, ab_glyph, ab_glyph_rasterizer, owned_ttf_parser, ttf-parser; no `image`,
-//! no font-kit/fontconfig, no SVG), about 10 s of one-core build time and ~1 MB to the
-//! binary, most of it the bundled font. The PNG encoding stays this crate's own
+//! no font-kit/fontconfig, no SVG); building that stack from scratch took 30 CPU-seconds
+//! (51 s wall on the shared 2-core machine, one job), and the bundled font adds 760 KB
+//! to each binary that draws. The PNG encoding stays this crate's own
 //! (`png`, written atomically like every output), so plotters' `image` encoder is not built.
 //!
 //! Text renders identically on any machine: the font is DejaVu Sans, bundled with
 //! `include_bytes!` (its licence, `fonts/DejaVuSans-LICENSE.txt`, beside it) and registered
-//! with plotters' `register_font`; there is no system font lookup.
+//! with plotters' `register_font`; there is no system font lookup. (plotters' ab_glyph
+//! path places glyphs to whole pixels, so at tick-label sizes a decimal point can sit a
+//! pixel high.)
 
 use crate::image::{normalise, viridis, PngOptions, Scale};
 use crate::IoError;
