@@ -2,6 +2,28 @@
 //! FISTA (Beck & Teboulle, IEEE TIP 2009, "MFISTA") with backtracking, the TV prox
 //! computed by their fast gradient projection (FGP) on the dual with the non-negativity
 //! constraint inside the prox.
+//!
+//! **Same bits at any thread count.** Every float reduction (the deviance, TV, the dot
+//! products of the backtracking test) adds fixed pieces in index order
+//! (`nlos_core::numerics::{ordered_sum, par_dot_f32}`); the rest is element-wise or
+//! per-row work, so a solve and the automatic λ give identical bits at 1, 2 or 3 rayon
+//! threads, run after run (`tests/determinism.rs`).
+//!
+//! **The automatic λ** ([`solve_cv_lambda`], Poisson thinning cross-validation) compares
+//! held-out deviances of fits at neighbouring λ, which near the optimum differ by about
+//! 0.1 % (a few counts in thousands). Its half solves therefore (i) all start from the
+//! same constant guess as [`solve`] — warm-started from the previous λ, the first step's
+//! relative decrease was below `rel_tol`, so the solve "converged" after 2–3 iterations
+//! and the trials below the first such λ were copies of the previous fit: the flat
+//! cross-validation curve at 200 photons whose minimum moved from 1.8× to 5.7× the
+//! oracle's λ with the last bits of a sum; and (ii) stop on the objective's decrease over
+//! the last 10 iterations, to `rel_tol`/100 — one small accelerated step no longer
+//! counts as convergence, and a run of rejected steps (the over-smoothed plateau at
+//! large λ, where the start is already the solution) ends the solve after 10 iterations
+//! instead of `max_iters`. The final solve at the chosen λ is exactly [`solve`].
+//! Measured on `tests/lambda.rs` (docs/reconstruction.md): λ within 0.93–3.9× of the
+//! oracle's over four thinning seeds at 8 and 200 photons per point, against 3.8× and
+//! 1.8× (one seed, and 5.7× once the sums were made order-independent) before.
 
 use crate::operator::LinearModel;
 use crate::FitError;
@@ -53,35 +75,33 @@ pub struct SolveReport {
 /// Isotropic TV with forward differences and Neumann boundaries: Σ_v |∇f(v)|.
 pub fn total_variation(f: &[f32], dims: [usize; 3]) -> f64 {
     let [nx, ny, nz] = dims;
-    (0..nx)
-        .into_par_iter()
-        .map(|ix| {
-            let mut s = 0.0f64;
-            for iy in 0..ny {
-                for iz in 0..nz {
-                    let i = (ix * ny + iy) * nz + iz;
-                    let v = f[i] as f64;
-                    let gx = if ix + 1 < nx {
-                        f[i + ny * nz] as f64 - v
-                    } else {
-                        0.0
-                    };
-                    let gy = if iy + 1 < ny {
-                        f[i + nz] as f64 - v
-                    } else {
-                        0.0
-                    };
-                    let gz = if iz + 1 < nz {
-                        f[i + 1] as f64 - v
-                    } else {
-                        0.0
-                    };
-                    s += (gx * gx + gy * gy + gz * gz).sqrt();
-                }
+    // Slabs added in order: the same bits at any thread count.
+    nlos_core::numerics::ordered_sum((0..nx).into_par_iter().map(|ix| {
+        let mut s = 0.0f64;
+        for iy in 0..ny {
+            for iz in 0..nz {
+                let i = (ix * ny + iy) * nz + iz;
+                let v = f[i] as f64;
+                let gx = if ix + 1 < nx {
+                    f[i + ny * nz] as f64 - v
+                } else {
+                    0.0
+                };
+                let gy = if iy + 1 < ny {
+                    f[i + nz] as f64 - v
+                } else {
+                    0.0
+                };
+                let gz = if iz + 1 < nz {
+                    f[i + 1] as f64 - v
+                } else {
+                    0.0
+                };
+                s += (gx * gx + gy * gy + gz * gz).sqrt();
             }
-            s
-        })
-        .sum()
+        }
+        s
+    }))
 }
 
 /// Forward differences L f (3 components per voxel).
@@ -196,10 +216,9 @@ pub fn prox_tv_nonneg(
 fn deviance(mu_minus_b: &[f32], tau: &[f32], b: f64, op: &dyn LinearModel) -> f64 {
     let bins = op.row_len();
     let [lo, hi] = op.bin_range();
-    mu_minus_b
-        .par_chunks(bins)
-        .zip(tau.par_chunks(bins))
-        .map(|(m, t)| {
+    // Rows added in order: the same bits at any thread count.
+    nlos_core::numerics::ordered_sum(mu_minus_b.par_chunks(bins).zip(tau.par_chunks(bins)).map(
+        |(m, t)| {
             let mut s = 0.0f64;
             for i in lo..hi {
                 let mu = m[i] as f64 + b;
@@ -210,8 +229,8 @@ fn deviance(mu_minus_b: &[f32], tau: &[f32], b: f64, op: &dyn LinearModel) -> f6
                 }
             }
             s
-        })
-        .sum()
+        },
+    ))
 }
 
 /// Gradient of the Poisson term: Ψᵀ(1 − τ/μ).
@@ -230,10 +249,7 @@ fn nll_grad(op: &dyn LinearModel, mu_minus_b: &[f32], tau: &[f32], b: f64) -> Ve
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f64 {
-    a.par_iter()
-        .zip(b.par_iter())
-        .map(|(&x, &y)| x as f64 * y as f64)
-        .sum()
+    nlos_core::numerics::par_dot_f32(a, b)
 }
 
 /// Minimises Eq. S23, F(f) = NLL(Ψf + b; τ) + λ TV(f) over f ≥ 0, from a constant start
@@ -245,16 +261,19 @@ pub fn solve(
     s: &PoissonTvSettings,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Vec<f32>, SolveReport), FitError> {
-    solve_from(op, tau, s, None, progress).map(|(x, _, r)| (x, r))
+    solve_from(op, tau, s, 1, progress).map(|(x, _, r)| (x, r))
 }
 
-/// [`solve`] from `x0` (a warm start, ≥ 0) instead of the constant guess; also returns
-/// Ψx of the result.
+/// [`solve`], also returning Ψx of the result. With `window = 1` it stops as [`solve`]
+/// documents (an accepted step lowering F by at most `rel_tol`); with `window = w > 1`
+/// when the last `w` iterations together lowered F by at most `w · rel_tol` (relative),
+/// which neither one small step of the accelerated path nor a run of rejected steps
+/// (which leave x where it is) can fake.
 fn solve_from(
     op: &dyn LinearModel,
     tau: &[f32],
     s: &PoissonTvSettings,
-    x0: Option<&[f32]>,
+    window: usize,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Vec<f32>, Vec<f32>, SolveReport), FitError> {
     if tau.len() != op.n_measurements() {
@@ -300,10 +319,8 @@ fn solve_from(
         });
     }
     let c = (sig / tot).max(1e-12) as f32;
-    let (mut x, mut psi_x) = match x0 {
-        Some(x0) if x0.len() == n => (x0.to_vec(), op.forward(x0)),
-        _ => (vec![c; n], p1.iter().map(|&v| v * c).collect()),
-    };
+    let mut x = vec![c; n];
+    let mut psi_x: Vec<f32> = p1.iter().map(|&v| v * c).collect();
     let mut x_prev = x.clone();
     let f_of = |psi: &[f32], f: &[f32]| deviance(psi, tau, b, op) + lam * total_variation(f, dims);
     let mut fx = f_of(&psi_x, &x);
@@ -376,11 +393,20 @@ fn solve_from(
         }
         objective.push(fx);
         progress(k as u64 + 1, s.max_iters as u64);
-        let f_before = objective[objective.len() - 2];
-        let rel_drop = (f_before - fx) / f_before.abs().max(1e-300);
-        if accepted && k > 0 && rel_drop <= s.rel_tol {
-            converged = true;
-            break;
+        if window <= 1 {
+            let f_before = objective[objective.len() - 2];
+            let rel_drop = (f_before - fx) / f_before.abs().max(1e-300);
+            if accepted && k > 0 && rel_drop <= s.rel_tol {
+                converged = true;
+                break;
+            }
+        } else if objective.len() > window {
+            let f_before = objective[objective.len() - 1 - window];
+            let rel_drop = (f_before - fx) / f_before.abs().max(1e-300);
+            if rel_drop <= window as f64 * s.rel_tol {
+                converged = true;
+                break;
+            }
         }
         // y = x_k + (t_k/t_{k+1})(z_k − x_k) + ((t_k − 1)/t_{k+1})(x_k − x_{k−1}), kept ≥ 0
         // so that Ψy + b > 0.
@@ -442,6 +468,13 @@ impl Default for LambdaSearch {
     }
 }
 
+/// The λ search's half solves stop when their last `CV_STOP_WINDOW` iterations together
+/// lowered the objective by at most `CV_STOP_WINDOW · rel_tol / CV_TOL_FACTOR`
+/// (relative; see `solve_from` and the notes of [`solve_cv_lambda`]).
+const CV_STOP_WINDOW: usize = 10;
+/// See [`CV_STOP_WINDOW`].
+const CV_TOL_FACTOR: f64 = 100.0;
+
 /// Binomial(n, ½) thinning of photon counts with a counter-based stream (SplitMix64 of
 /// (seed, index)), so the split is the same at any thread count: `a + b = tau` with a,
 /// b independent Poisson(μ/2) when tau is Poisson(μ). `None` if a modelled sample is not
@@ -488,15 +521,16 @@ fn thin(tau: &[f32], seed: u64, op: &dyn LinearModel) -> Option<(Vec<f32>, Vec<f
 /// Eq. S23 with λ chosen by **Poisson thinning cross-validation**: the counts are split
 /// by Binomial(τ, ½) thinning into two independent Poisson halves of mean μ/2 (a
 /// property of the Poisson law, Eq. S18, not an approximation); Poisson-TV is fitted on
-/// each half for λ = `hi`·λ_ref, then down by half decades (each solve warm-started from
-/// the previous, smoother one), and each fit is scored by the Poisson deviance of the
+/// each half for λ = `hi`·λ_ref, then down by half decades, each solve from the usual
+/// constant start and converged to `rel_tol`/100 over a window of 10 iterations (see
+/// the module notes for why), and each fit is scored by the Poisson deviance of the
 /// *other* half under its means Ψf + b/2 — an unbiased estimate, up to a constant, of
 /// the predictive Kullback–Leibler risk of that fit; the two folds' scores are summed.
 /// The walk stops two half decades past the best score (or at `lo`·λ_ref), and λ is
-/// refined to the vertex of the parabola through the best score and its neighbours. The full counts are then fitted at the best
-/// λ from the usual start, exactly as [`solve`] with that λ (the same λ: both terms of
-/// the objective scale with the counts, and so does f). `seed` keys the split. Needs
-/// integer counts.
+/// refined to the vertex of the parabola through the best score and its neighbours
+/// (within half a step). The full counts are then fitted at that λ from the usual
+/// start, exactly as [`solve`] with that λ (the same λ: both terms of the objective
+/// scale with the counts, and so does f). `seed` keys the split. Needs integer counts.
 pub fn solve_cv_lambda(
     op: &dyn LinearModel,
     tau: &[f32],
@@ -534,42 +568,45 @@ pub fn solve_cv_lambda(
     let done = std::sync::atomic::AtomicU64::new(0);
     let run = |st: &PoissonTvSettings,
                data: &[f32],
-               x0: Option<&[f32]>|
+               window: usize|
      -> Result<(Vec<f32>, Vec<f32>, SolveReport), FitError> {
         let base = done.load(std::sync::atomic::Ordering::Relaxed);
         let cb = |k: u64, _: u64| progress((base + k).min(total), total);
-        let out = solve_from(op, data, st, x0, &cb)?;
+        let out = solve_from(op, data, st, window, &cb)?;
         done.fetch_add(
             out.2.iterations as u64,
             std::sync::atomic::Ordering::Relaxed,
         );
         Ok(out)
     };
-    let mut trials: Vec<LambdaTrial> = Vec::new();
-    let mut best: Option<(f64, usize)> = None; // (score, trial)
-    let mut prev: [Option<Vec<f32>>; 2] = [None, None];
-    let mut since_best = 0;
-    for j in 0..=steps {
-        let lambda = (search.hi * 10f64.powf(-(j as f64) / 2.0)).max(search.lo) * lam_ref;
+    // One trial: each half fitted at λ from the usual constant start (never warm-started)
+    // to `rel_tol / CV_TOL_FACTOR` over a window of `CV_STOP_WINDOW` iterations, and
+    // scored on the other half.
+    let trial = |lambda: f64| -> Result<LambdaTrial, FitError> {
         let st = PoissonTvSettings {
             lambda,
             bias: half_bias,
+            rel_tol: s.rel_tol / CV_TOL_FACTOR,
             ..*s
         };
-        // Two folds: fit each half, score it on the other.
         let mut score = 0.0;
-        for (fold, (fit, test)) in [(&halves.0, &halves.1), (&halves.1, &halves.0)]
-            .into_iter()
-            .enumerate()
-        {
-            let (x, psi, _) = run(&st, fit, prev[fold].as_deref())?;
+        for (fit, test) in [(&halves.0, &halves.1), (&halves.1, &halves.0)] {
+            let (_, psi, _) = run(&st, fit, CV_STOP_WINDOW)?;
             score += deviance(&psi, test, half_bias, op);
-            prev[fold] = Some(x);
         }
-        trials.push(LambdaTrial {
+        Ok(LambdaTrial {
             lambda,
             heldout_deviance: score,
-        });
+        })
+    };
+    let mut trials: Vec<LambdaTrial> = Vec::new();
+    let mut best: Option<(f64, usize)> = None; // (score, trial)
+    let mut since_best = 0;
+    for j in 0..=steps {
+        let lambda = (search.hi * 10f64.powf(-(j as f64) / 2.0)).max(search.lo) * lam_ref;
+        let t = trial(lambda)?;
+        let score = t.heldout_deviance;
+        trials.push(t);
         match best {
             Some((b, _)) if score >= b => {
                 // Ties (within 1e-4) are the plateau of the over-smoothed, nearly
@@ -610,7 +647,7 @@ pub fn solve_cv_lambda(
         }
     }
     let st = PoissonTvSettings { lambda, ..*s };
-    let (x, _, mut rep) = run(&st, tau, None)?;
+    let (x, _, mut rep) = run(&st, tau, 1)?;
     rep.lambda_search = trials;
     Ok((x, rep))
 }

@@ -39,8 +39,10 @@ fn cross_validated_lambda_lands_near_the_oracle_lambda() {
     // to s·f (relative L2); the automatic rule never sees f. Ψ without the 1/r⁴ falloff
     // here: with it, 150 MFISTA iterations are far from converged at high counts
     // (docs/reconstruction.md), and an oracle of unconverged solves says little about λ.
-    // Measured: 8 photons λ 3.8e-2 λ_ref vs the oracle's 1e-2 (error 0.124 vs 0.122),
-    // 200 photons 5.7e-3 vs 3.2e-3 (0.040 vs 0.034).
+    // Measured (splits 9 and 10): 8 photons λ 3.9e-2 and 2.6e-2 λ_ref vs the oracle's
+    // 1e-2 (error 0.127 and 0.120 vs 0.122), 200 photons 3.4e-3 and 3.0e-3 vs 3.2e-3
+    // (0.037 and 0.036 vs 0.034). Splits 11 and 12 (not run here): 3.4e-2, 2.8e-2 and
+    // 6.7e-3, 6.6e-3.
     let cap = capture();
     let op = Operator::new(&cap, DIMS, BOX, Falloff::None, None, [0, BINS]).unwrap();
     let idx = |ix: usize, iy: usize, iz: usize| (ix * DIMS[1] + iy) * DIMS[2] + iz;
@@ -102,46 +104,52 @@ fn cross_validated_lambda_lands_near_the_oracle_lambda() {
                 oracle = (lambda, e);
             }
         }
-        let (f, rep) = solve_cv_lambda(
-            &op,
-            &tau,
-            &settings,
-            &LambdaSearch::default(),
-            9,
-            &|_, _| {},
-        )
-        .unwrap();
-        for t in &rep.lambda_search {
+        // Two thinning splits (seeds), each asserted: a pass must not hinge on one split.
+        for split in [9u64, 10] {
+            let (f, rep) = solve_cv_lambda(
+                &op,
+                &tau,
+                &settings,
+                &LambdaSearch::default(),
+                split,
+                &|_, _| {},
+            )
+            .unwrap();
+            for t in &rep.lambda_search {
+                eprintln!(
+                    "  trial λ {:.2e} λ_ref: held-out deviance {:.2}",
+                    t.lambda / lam_ref,
+                    t.heldout_deviance
+                );
+            }
+            let e_cv = err(&f);
+            let ratio = rep.lambda / oracle.0;
             eprintln!(
-                "  trial λ {:.2e} λ_ref: held-out deviance {:.2}",
-                t.lambda / lam_ref,
-                t.heldout_deviance
+                "{photons} photons, split {split}: cross-validated λ {:.2e} λ_ref (error \
+                 {e_cv:.3}), oracle {:.2e} (error {:.3}), ratio {ratio:.2}",
+                rep.lambda / lam_ref,
+                oracle.0 / lam_ref,
+                oracle.1
             );
+            assert!(
+                (1.0 / 5.0..=5.0).contains(&ratio),
+                "{photons} photons, split {split}: λ {} vs oracle {}",
+                rep.lambda,
+                oracle.0
+            );
+            assert!(
+                e_cv <= 1.3 * oracle.1,
+                "{photons} photons, split {split}: error {e_cv} vs the oracle's {}",
+                oracle.1
+            );
+            chosen.push(rep.lambda);
         }
-        let e_cv = err(&f);
-        let ratio = rep.lambda / oracle.0;
-        eprintln!(
-            "{photons} photons: cross-validated λ {:.2e} λ_ref (error {e_cv:.3}), oracle {:.2e} \
-             (error {:.3}), ratio {ratio:.2}",
-            rep.lambda / lam_ref,
-            oracle.0 / lam_ref,
-            oracle.1
-        );
-        assert!(
-            (1.0 / 5.0..=5.0).contains(&ratio),
-            "{photons} photons: λ {} vs oracle {}",
-            rep.lambda,
-            oracle.0
-        );
-        assert!(
-            e_cv <= 1.3 * oracle.1,
-            "{photons} photons: error {e_cv} vs the oracle's {}",
-            oracle.1
-        );
-        chosen.push(rep.lambda);
     }
-    // More photons, less smoothing needed: the rule must see it.
-    assert!(chosen[1] < chosen[0], "λ {chosen:?}");
+    // More photons, less smoothing needed: the rule must see it (for either split).
+    assert!(
+        chosen[2].max(chosen[3]) < chosen[0].min(chosen[1]),
+        "λ {chosen:?}"
+    );
 }
 
 #[test]
