@@ -2258,11 +2258,11 @@ fn errors_are_printed_once_exit_1_and_help_shows_defaults() {
     assert!(rec["sampling"].is_string(), "{}", rec["sampling"]);
 }
 
-/// Issue 15 item 12: diagnose and calibration give the same bits at 1, 2 and 3 threads,
-/// run after run (as render's determinism is tested). (Poisson-TV's own sums are not
-/// covered yet: see docs/diagnosis.md.)
+/// Issue 15 item 12: diagnose, calibration and reconstruction (Poisson-TV with the
+/// cross-validated and a fixed λ, backprojection, FBP) give the same bits at 1, 2 and 3
+/// threads, run after run (as render's determinism is tested).
 #[test]
-fn diagnose_and_calibrate_are_the_same_bits_at_any_thread_count() {
+fn diagnose_reconstruct_and_calibrate_are_the_same_bits_at_any_thread_count() {
     let dir = tempfile::tempdir().unwrap();
     let scenes = root().join("scenes");
     let m = dir.path().join("m.h5");
@@ -2284,6 +2284,42 @@ fn diagnose_and_calibrate_are_the_same_bits_at_any_thread_count() {
             .output()
             .unwrap();
         assert!(st.status.success(), "{}", stderr_of(&st));
+        let mut volumes = Vec::new();
+        let cases: [(&str, &str, &[&str]); 4] = [
+            (
+                "auto",
+                "poisson-tv",
+                &["--lambda", "auto", "--iterations", "8"],
+            ),
+            (
+                "fixed",
+                "poisson-tv",
+                &["--lambda", "0.02", "--iterations", "8"],
+            ),
+            ("bp", "bp", &[]),
+            ("fbp", "fbp", &[]),
+        ];
+        for (name, method, extra) in cases {
+            let vol = dir.path().join(format!("v_{name}_{threads}_{i}.h5"));
+            let st = nlos()
+                .env("RAYON_NUM_THREADS", threads)
+                .args(["--quiet", "reconstruct"])
+                .arg(dir.path().join("m.counts.h5"))
+                .args(["--method", method, "--resolution", "8,8,16"])
+                .args(extra)
+                .arg("-o")
+                .arg(&vol)
+                .output()
+                .unwrap();
+            assert!(st.status.success(), "{}", stderr_of(&st));
+            let v = nlos_io::hdf5::read_volume(&vol).unwrap();
+            volumes.push(
+                v.data
+                    .iter()
+                    .flat_map(|x| x.to_le_bytes())
+                    .collect::<Vec<u8>>(),
+            );
+        }
         let cal = dir.path().join(format!("cal_{threads}_{i}.json"));
         let st = nlos()
             .env("RAYON_NUM_THREADS", threads)
@@ -2294,18 +2330,26 @@ fn diagnose_and_calibrate_are_the_same_bits_at_any_thread_count() {
             .output()
             .unwrap();
         assert!(st.status.success(), "{}", stderr_of(&st));
-        vec![
+        let mut out = vec![
             std::fs::read(rep.join("diagnosis.json")).unwrap(),
             std::fs::read(&cal).unwrap(),
-        ]
+        ];
+        out.extend(volumes);
+        out
     };
     let one = run("1", 0);
     for (t, i) in [("2", 0), ("3", 0), ("2", 1), ("2", 2), ("3", 1)] {
         let got = run(t, i);
-        for (what, (a, b)) in ["diagnosis.json", "calibration.json"]
-            .iter()
-            .zip(one.iter().zip(&got))
-        {
+        let names = [
+            "diagnosis.json",
+            "calibration.json",
+            "Poisson-TV volume (automatic λ)",
+            "Poisson-TV volume (λ 0.02)",
+            "bp volume",
+            "fbp volume",
+        ];
+        assert_eq!(got.len(), names.len());
+        for (what, (a, b)) in names.iter().zip(one.iter().zip(&got)) {
             assert!(a == b, "{what} differs at {t} threads (run {i})");
         }
     }
