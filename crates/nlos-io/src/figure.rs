@@ -1069,12 +1069,16 @@ fn colour_of(u: f64) -> RGBColor {
     RGBColor(c[0], c[1], c[2])
 }
 
+/// Fills the plotting area of `chart` with `raster`'s colours, pixel by pixel, drawn on
+/// `area` (the chart's pixel range is in absolute coordinates; `area`'s are relative to
+/// its base pixel).
 fn fill_raster(
-    root: &Area<'_>,
+    area: &Area<'_>,
     chart: &Chart<'_, '_>,
     raster: &Raster,
     opts: &PngOptions,
 ) -> Result<(), FigureError> {
+    let (ox, oy) = area.get_base_pixel();
     let (xr, yr) = chart.plotting_area().get_pixel_range();
     let (aw, ah) = (
         (xr.end - xr.start).max(1) as u32,
@@ -1089,8 +1093,8 @@ fn fill_raster(
     let u = normalise(&vals, opts);
     for py in 0..ah {
         for px in 0..aw {
-            root.draw_pixel(
-                (xr.start + px as i32, yr.start + py as i32),
+            area.draw_pixel(
+                (xr.start - ox + px as i32, yr.start - oy + py as i32),
                 &colour_of(u[(py * aw + px) as usize]),
             )
             .map_err(err)?;
@@ -1107,30 +1111,7 @@ fn heat_panel(
     margins: (u32, u32),
 ) -> Result<(), FigureError> {
     let mut chart = axes_chart(area, axes, margins)?;
-    // The root area of the figure: the chart's pixel range is in its coordinates.
-    let root = area.clone();
-    let (ox, oy) = root.get_base_pixel();
-    let (xr, yr) = chart.plotting_area().get_pixel_range();
-    let (aw, ah) = (
-        (xr.end - xr.start).max(1) as u32,
-        (yr.end - yr.start).max(1) as u32,
-    );
-    let mut vals = Vec::with_capacity((aw * ah) as usize);
-    for py in 0..ah {
-        for px in 0..aw {
-            vals.push(raster.sample(px, py, aw, ah));
-        }
-    }
-    let u = normalise(&vals, opts);
-    for py in 0..ah {
-        for px in 0..aw {
-            root.draw_pixel(
-                (xr.start - ox + px as i32, yr.start - oy + py as i32),
-                &colour_of(u[(py * aw + px) as usize]),
-            )
-            .map_err(err)?;
-        }
-    }
+    fill_raster(area, &chart, raster, opts)?;
     chart_mesh(&mut chart, axes, true, true)
 }
 

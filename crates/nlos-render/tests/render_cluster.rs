@@ -23,29 +23,6 @@ fn hier(cluster_sa: f64, cluster_fp: f64) -> Method {
     }
 }
 
-/// A square of side `a` at `c` facing `n`, as k × k cells of two triangles each.
-fn tessellated_square(c: DVec3, n: DVec3, a: f64, k: usize) -> Vec<[Vec3; 3]> {
-    let n = n.normalize();
-    let u = if n.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
-    let u = (u - n * u.dot(n)).normalize();
-    let v = n.cross(u);
-    let p = |i: usize, j: usize| {
-        let (x, y) = (
-            a * (i as f64 / k as f64 - 0.5),
-            a * (j as f64 / k as f64 - 0.5),
-        );
-        (c + u * x + v * y).as_vec3()
-    };
-    let mut t = Vec::new();
-    for i in 0..k {
-        for j in 0..k {
-            t.push([p(i, j), p(i + 1, j), p(i + 1, j + 1)]);
-            t.push([p(i, j), p(i + 1, j + 1), p(i, j + 1)]);
-        }
-    }
-    t
-}
-
 #[test]
 fn flat_patch_matches_the_closed_form_with_few_rays() {
     // Eq. S13/S15 confocal, Γ = 1: ρ/π A z⁴ / r⁸ at path 2r (r² = x² + z²), for a 2 cm

@@ -129,27 +129,6 @@ fn the_onset_bin_of_a_facing_patch_matches_an_independent_integration() {
     eprintln!("worst bin over all cases: {:.3} %", 100.0 * worst_all);
 }
 
-/// A square of side `a` centred at `c` with normal `n`, as k × k cells of two triangles.
-fn tessellated_square(c: DVec3, n: DVec3, a: f64, k: usize) -> Vec<[glam::Vec3; 3]> {
-    let u = DVec3::X;
-    let v = n.cross(u);
-    let p = |i: usize, j: usize| {
-        let (x, y) = (
-            a * (i as f64 / k as f64 - 0.5),
-            a * (j as f64 / k as f64 - 0.5),
-        );
-        (c + u * x + v * y).as_vec3()
-    };
-    let mut t = Vec::new();
-    for i in 0..k {
-        for j in 0..k {
-            t.push([p(i, j), p(i + 1, j), p(i + 1, j + 1)]);
-            t.push([p(i, j), p(i + 1, j + 1), p(i, j + 1)]);
-        }
-    }
-    t
-}
-
 #[test]
 fn clusters_facing_the_scan_point_deposit_at_their_mean_path() {
     // The same facing square as 40 × 40 cells: the hierarchical integrator accepts

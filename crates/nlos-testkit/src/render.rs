@@ -52,6 +52,30 @@ pub fn square(c: DVec3, n: DVec3, a: f64) -> Vec<[Vec3; 3]> {
     vec![[p0, p1, p2], [p0, p2, p3]]
 }
 
+/// A square of side `a` centred at `c` with unit normal `n`, as k × k cells of two
+/// triangles each.
+pub fn tessellated_square(c: DVec3, n: DVec3, a: f64, k: usize) -> Vec<[Vec3; 3]> {
+    let n = n.normalize();
+    let u = if n.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
+    let u = (u - n * u.dot(n)).normalize();
+    let v = n.cross(u);
+    let p = |i: usize, j: usize| {
+        let (x, y) = (
+            a * (i as f64 / k as f64 - 0.5),
+            a * (j as f64 / k as f64 - 0.5),
+        );
+        (c + u * x + v * y).as_vec3()
+    };
+    let mut t = Vec::new();
+    for i in 0..k {
+        for j in 0..k {
+            t.push([p(i, j), p(i + 1, j), p(i + 1, j + 1)]);
+            t.push([p(i, j), p(i + 1, j + 1), p(i, j + 1)]);
+        }
+    }
+    t
+}
+
 pub fn points(ps: &[DVec3]) -> ScanPoints {
     ScanPoints::new(ps.to_vec(), vec![DVec3::Z; ps.len()], None).expect("scan points")
 }
