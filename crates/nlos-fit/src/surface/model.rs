@@ -335,6 +335,17 @@ impl Default for Tolerance {
 /// The renderer's subdivision depth cap.
 pub const MAX_DEPTH: u32 = 9;
 
+/// The renderer's curvature split (`nlos_render`'s `CURVATURE_FRACTION` and
+/// `CURVATURE_FOOTPRINT_FRACTION`, kit/subdivision.rs): a piece is also split while its
+/// path-length curvature (centroid minus vertex mean) exceeds this fraction of its vertex
+/// range and that fraction of the footprint tolerance, and each piece's deposit is moved
+/// by ¾ of the curvature (the mean of
+/// the quadratic through vertices and centroid). `tests/surface_model.rs` checks the two
+/// agree.
+pub const CURVATURE_FRACTION: f64 = 0.25;
+/// See [`CURVATURE_FRACTION`].
+pub const CURVATURE_FOOTPRINT_FRACTION: f64 = 0.04;
+
 /// The triangle's unit normal turned toward l and its area, or `None` when it cannot
 /// contribute: l and s on opposite sides of its plane, or the whole triangle behind the
 /// wall at l or at s (the renderer's `facing_normal`).
@@ -437,9 +448,12 @@ pub fn for_each_piece<S: Scalar>(
             pl[0].val().min(pl[1].val()).min(pl[2].val()),
             pl[0].val().max(pl[1].val()).max(pl[2].val()),
         );
+        let curv = path(c, pair) - (pl[0] + pl[1] + pl[2]) * (1.0 / 3.0);
         let too_big = (area.val() / (cv - pair.l).length_squared() > tol.max_solid_angle_sr)
             || (area.val() / (cv - pair.s).length_squared() > tol.max_solid_angle_sr)
-            || (hi - lo > max_fp_m);
+            || (hi - lo > max_fp_m)
+            || (curv.val().abs() > CURVATURE_FRACTION * (hi - lo)
+                && curv.val().abs() > CURVATURE_FOOTPRINT_FRACTION * max_fp_m);
         if too_big && depth < MAX_DEPTH {
             let half = S::cst(0.5);
             let m = [
@@ -460,7 +474,8 @@ pub fn for_each_piece<S: Scalar>(
         if w.val().is_nan() || w.val() <= 0.0 {
             continue;
         }
-        f(w, pl.map(&to_bin));
+        let shift = curv * 0.75;
+        f(w, pl.map(|x| to_bin(x + shift)));
     }
 }
 

@@ -19,14 +19,16 @@ use glam::DVec3;
 pub const MAX_DEPTH: u32 = 9;
 
 /// A piece is also split while its path-length curvature (centroid minus vertex mean)
-/// exceeds this fraction of its vertex range and [`CURVATURE_MIN_BINS`] bins: near a
+/// exceeds this fraction of its vertex range and [`CURVATURE_FOOTPRINT_FRACTION`] of the
+/// footprint tolerance (0.02 bins at the deterministic default of 0.5): near a
 /// stationary point of the path the range is small while the path dips inside the
 /// piece, so its time density is not the linear interpolant's (#20 item 3; the onset bin
 /// of a facing patch was 1.9 % low against an independent integration,
 /// `tests/render_onset.rs`). Elsewhere the range dominates and nothing changes.
 pub const CURVATURE_FRACTION: f64 = 0.25;
-/// See [`CURVATURE_FRACTION`].
-pub const CURVATURE_MIN_BINS: f64 = 0.02;
+/// See [`CURVATURE_FRACTION`]; relative to the footprint tolerance so that the time
+/// accuracy asked for sets it (and an unlimited footprint leaves triangles whole).
+pub const CURVATURE_FOOTPRINT_FRACTION: f64 = 0.04;
 
 /// The subdivision state of one transient: its pair, thresholds, histogram and counters.
 pub(crate) struct Subdivision<'p, 'a> {
@@ -125,7 +127,7 @@ impl Subdivision<'_, '_> {
             || (area / (c - pair.s).length_squared() > self.max_sa)
             || (hi - lo > self.max_fp_m)
             || (curv.abs() > CURVATURE_FRACTION * (hi - lo)
-                && curv.abs() > CURVATURE_MIN_BINS * self.prep.time.bin_width_m);
+                && curv.abs() > CURVATURE_FOOTPRINT_FRACTION * self.max_fp_m);
         if too_big && depth < MAX_DEPTH {
             let m = [
                 (v[0] + v[1]) * 0.5,
