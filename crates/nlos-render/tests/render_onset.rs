@@ -61,6 +61,18 @@ fn reference_bins(d: f64, a: f64, time: &TimeAxis) -> Vec<f64> {
         .collect()
 }
 
+/// 400 bins of 4 ps with the round trip 2d at fraction `frac` of bin 100.
+fn onset_axis(d: f64, frac: f64) -> TimeAxis {
+    let bw = 4.0 * nlos_core::M_PER_PS;
+    TimeAxis::new(
+        400,
+        bw,
+        2.0 * d - (100.0 + frac) * bw,
+        PathTiming::ExcludeDeviceLegs,
+    )
+    .expect("axis")
+}
+
 #[test]
 fn the_onset_bin_of_a_facing_patch_matches_an_independent_integration() {
     let a = 0.1;
@@ -71,14 +83,7 @@ fn the_onset_bin_of_a_facing_patch_matches_an_independent_integration() {
     let mut worst_all = 0.0f64;
     // Depths placing the onset at several fractions of a 4 ps bin.
     for (d, frac) in [(0.5, 0.3), (0.43, 0.05), (0.61, 0.8)] {
-        let bw = 4.0 * nlos_core::M_PER_PS;
-        let time = TimeAxis::new(
-            400,
-            bw,
-            2.0 * d - (100.0 + frac) * bw,
-            PathTiming::ExcludeDeviceLegs,
-        )
-        .expect("axis");
+        let time = onset_axis(d, frac);
         let reference = reference_bins(d, a, &time);
         let peak = reference.iter().cloned().fold(0.0, f64::max);
         for (name, method) in [
@@ -136,14 +141,7 @@ fn clusters_facing_the_scan_point_deposit_at_their_mean_path() {
     // curvature (mean path(c) + ½ tr(H C)). What is not clustered is subdivided at the
     // deterministic defaults (0.5-bin footprint), so the error left is the clusters'.
     let (a, d, frac) = (0.1, 0.5, 0.3);
-    let bw = 4.0 * nlos_core::M_PER_PS;
-    let time = TimeAxis::new(
-        400,
-        bw,
-        2.0 * d - (100.0 + frac) * bw,
-        PathTiming::ExcludeDeviceLegs,
-    )
-    .expect("axis");
+    let time = onset_axis(d, frac);
     let reference = reference_bins(d, a, &time);
     let method = Method::Hierarchical {
         cluster_solid_angle_sr: nlos_render::scene::DEFAULT_CLUSTER_SOLID_ANGLE_SR,
