@@ -289,6 +289,8 @@ def fit(
     iterations: Optional[int] = None,
     lam: Union[float, str] = "auto",
     fixed_jitter: bool = False,
+    material: str = "lambertian",
+    beam_radius_m: Optional[float] = None,
     progress: Progress = None,
 ) -> Fit:
     """Fits the hidden surface and the instrument with the full forward model, as
@@ -302,6 +304,11 @@ def fit(
         iterations: quasi-Newton iterations per round (default 40).
         lam: the regulariser's weight, a number or ``"auto"`` (the discrepancy principle).
         fixed_jitter: keep the timing response at its start.
+        material: ``"lambertian"``, ``"retroreflective"`` (a corner-cube sheet: the
+            scene's ``corner_cube`` material) or ``"auto"`` (both fitted, the higher
+            likelihood kept; the report's ``material_trials`` lists both).
+        beam_radius_m: the retroreflector's beam radius on the wall (default: 1 cm, or 5 %
+            more than the largest laser-to-sensor-point distance).
         progress: ``callable(done, total)``.
 
     Returns:
@@ -327,6 +334,7 @@ def fit(
     d = _native.fit(
         cap._native(), bins=pair(bins, "bins"), resolution=pair(resolution, "resolution"),
         levels=levels, iterations=iterations, fit_lambda=fl, fixed_jitter=fixed_jitter,
+        material=material, beam_radius_m=beam_radius_m,
         progress=progress)
     return Fit._from_native(d)
 

@@ -376,7 +376,7 @@ fn reconstruct<'py>(
 /// `fit(...)`: `nlos fit` — the hidden surface and the instrument fitted with the full
 /// forward model (nlos_fit::surface), returned as the scene's files and the report.
 #[pyfunction]
-#[pyo3(signature = (capture, *, bins=None, resolution=None, levels=None, iterations=None, fit_lambda=None, fixed_jitter=false, progress=None))]
+#[pyo3(signature = (capture, *, bins=None, resolution=None, levels=None, iterations=None, fit_lambda=None, fixed_jitter=false, material="lambertian", beam_radius_m=None, progress=None))]
 #[allow(clippy::too_many_arguments)]
 fn fit<'py>(
     py: Python<'py>,
@@ -387,10 +387,13 @@ fn fit<'py>(
     iterations: Option<usize>,
     fit_lambda: Option<f64>,
     fixed_jitter: bool,
+    material: &str,
+    beam_radius_m: Option<f64>,
     progress: Option<Py<PyAny>>,
 ) -> PyResult<Dict<'py>> {
     use nlos_fit::surface::{
-        fit_capture, report_json, scene_files, CaptureFitOptions, FitSettings, LambdaChoice,
+        default_beam_radius, fit_capture_choosing, report_json, scene_files, CaptureFitOptions,
+        FitSettings, LambdaChoice, SurfaceMaterial,
     };
     let cap = capture::from_py(capture)?;
     let mut settings = FitSettings::default();
@@ -437,18 +440,47 @@ fn fit<'py>(
         settings,
         ..CaptureFitOptions::default()
     };
-    let material = opts.settings.material;
+    if let Some(r) = beam_radius_m {
+        if !(r.is_finite() && r > 0.0) {
+            return Err(invalid(format!(
+                "beam_radius_m: expected a radius in metres > 0, got {r}"
+            ))
+            .into());
+        }
+    }
+    let retro = SurfaceMaterial::Retroreflector {
+        beam_radius_m: beam_radius_m.unwrap_or_else(|| default_beam_radius(&cap)),
+    };
+    let materials = match material {
+        "lambertian" => vec![SurfaceMaterial::Lambertian],
+        "retroreflective" => vec![retro],
+        "auto" => vec![SurfaceMaterial::Lambertian, retro],
+        other => {
+            return Err(invalid(format!(
+                "material: expected 'lambertian', 'retroreflective' or 'auto', got {other:?}"
+            ))
+            .into())
+        }
+    };
     let bar = Progress::new(progress);
     let t0 = std::time::Instant::now();
     let fitted = py
-        .detach(|| fit_capture(&cap, &opts, &|d, t| bar.report(d, t), &mut |_| {}))
+        .detach(|| {
+            fit_capture_choosing(
+                &cap,
+                &opts,
+                &materials,
+                &|d, t| bar.report(d, t),
+                &mut |_| {},
+            )
+        })
         .map_err(|source| BindError::Fit {
             method: "surface fit",
             source,
         })?;
     bar.finish()?;
     let seconds = t0.elapsed().as_secs_f64();
-    let files = scene_files(&cap, &fitted, material).map_err(|source| BindError::Fit {
+    let files = scene_files(&cap, &fitted).map_err(|source| BindError::Fit {
         method: "surface fit",
         source,
     })?;

@@ -21,26 +21,37 @@ fn run(args: &[&str], dir: &Path) {
 }
 
 /// A 0.3 m plane tilted 15° about y at 0.45 m, two halves of albedo 0.9 and 0.3, seen by
-/// `scan`; jitter, background and Poisson counts.
-fn scene(scan: &str) -> String {
+/// `scan`; jitter, background and Poisson counts. `material` is `lambertian` or
+/// `corner_cube` (a retroreflecting sheet with a 1 cm beam, 2·10³ times brighter at this
+/// distance: the laser's power is lowered by that to keep ~10³ photons per point).
+fn scene_of(scan: &str, material: &str) -> String {
+    let (mat, ppp) = match material {
+        "lambertian" => (r#""type": "lambertian""#, 2.5e8),
+        "corner_cube" => (r#""type": "corner_cube", "beam_radius_m": 0.01"#, 1.2e5),
+        m => panic!("material {m}"),
+    };
     format!(
         r#"{{
   "wall": {{"center": [0, 0, 0], "normal": [0, 0, 1], "u_axis": [1, 0, 0], "size_m": [1.2, 1.2], "albedo": 1}},
   "capture": {{"mode": "confocal", "laser_origin": [0.8, 0, 0.6], "sensor_origin": [0.8, 0, 0.6],
               "scan": {scan}}},
   "time": {{"bins": 160, "bin_width": {{"ps": 16}}, "start": {{"ps": 2400}}}},
-  "gamma": {{"photons_per_pulse": 2.5e8, "detector_area_m2": 1e-2, "spot_area_m2": 1e-2}},
+  "gamma": {{"photons_per_pulse": {ppp:e}, "detector_area_m2": 1e-2, "spot_area_m2": 1e-2}},
   "hidden": [
     {{"shape": {{"type": "rectangle", "size_m": [0.15, 0.3], "subdivisions": 2}},
       "rotation": {{"axis": [0, 1, 0], "angle_deg": 15}}, "translation": [-0.0724, 0, 0.4694],
-      "material": {{"type": "lambertian", "albedo": 0.9}}}},
+      "material": {{{mat}, "albedo": 0.9}}}},
     {{"shape": {{"type": "rectangle", "size_m": [0.15, 0.3], "subdivisions": 2}},
       "rotation": {{"axis": [0, 1, 0], "angle_deg": 15}}, "translation": [0.0724, 0, 0.4306],
-      "material": {{"type": "lambertian", "albedo": 0.3}}}}
+      "material": {{{mat}, "albedo": 0.3}}}}
   ],
   "sensor": {{"jitter": {{"sigma_ps": 40}}, "bias": 0.05, "poisson": true, "seed": 11}}
 }}"#
     )
+}
+
+fn scene(scan: &str) -> String {
+    scene_of(scan, "lambertian")
 }
 
 fn read_json(p: &Path) -> serde_json::Value {
@@ -61,29 +72,30 @@ fn deviance(y: &[f32], mu: &[f32], window: [usize; 2], bins: usize) -> f64 {
     d
 }
 
-fn fit_case(scan: &str, name: &str) {
+/// Renders `scan` with `material`, fits it with `extra` flags, checks the fit and its
+/// re-render, and returns fit.json.
+fn fit_case(scan: &str, material: &str, extra: &[&str], name: &str) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    std::fs::write(d.join("scene.json"), scene(scan)).unwrap();
+    std::fs::write(d.join("scene.json"), scene_of(scan, material)).unwrap();
     run(&["--quiet", "render", "scene.json", "-o", "cap.h5"], d);
-    run(
-        &[
-            "--quiet",
-            "fit",
-            "cap.counts.h5",
-            "-o",
-            "fit",
-            "--resolution",
-            "8,8",
-            "--levels",
-            "2",
-            "--iterations",
-            "15",
-            "--lambda",
-            "1",
-        ],
-        d,
-    );
+    let mut args = vec![
+        "--quiet",
+        "fit",
+        "cap.counts.h5",
+        "-o",
+        "fit",
+        "--resolution",
+        "8,8",
+        "--levels",
+        "2",
+        "--iterations",
+        "15",
+        "--lambda",
+        "1",
+    ];
+    args.extend_from_slice(extra);
+    run(&args, d);
     for f in [
         "scene.json",
         "surface.obj",
@@ -154,22 +166,57 @@ fn fit_case(scan: &str, name: &str) {
         (dev - fit_dev).abs() <= 0.02 * fit_dev,
         "{name}: the re-rendered scene's deviance {dev} is not the fit's {fit_dev}"
     );
+    rep
 }
 
+/// With `--material auto`, the material fitted is `want`: a retroreflector replaces the
+/// Lambertian default only when Vuong's z says it is significantly closer to the counts.
+fn assert_chosen(rep: &serde_json::Value, want: &str, name: &str) {
+    eprintln!("{name}: material trials {}", rep["material_trials"]);
+    assert_eq!(rep["surface"]["material"], want, "{name}");
+    let trials = rep["material_trials"].as_array().unwrap();
+    assert_eq!(trials.len(), 2, "{name}: {trials:?}");
+    assert_eq!(trials[0]["material"], "lambertian");
+    assert!(trials[0]["vuong_z_against_first"].is_null());
+    let z = trials[1]["vuong_z_against_first"].as_f64().unwrap();
+    if want == "lambertian" {
+        assert!(z <= 1.96, "{name}: z {z}");
+    } else {
+        // Far beyond chance: the corner cube's 1/r² is not a Lambertian surface's 1/r⁴.
+        assert!(z > 5.0, "{name}: z {z}");
+    }
+}
+
+const GRID: &str = r#"{"type": "grid", "n": [12, 12], "size_m": [0.5, 0.5]}"#;
+
 #[test]
-fn fit_of_a_grid_capture_rerenders_to_its_own_expectation() {
-    fit_case(
-        r#"{"type": "grid", "n": [12, 12], "size_m": [0.5, 0.5]}"#,
-        "grid",
-    );
+fn fit_of_a_grid_capture_rerenders_to_its_own_expectation_and_auto_keeps_lambertian() {
+    let rep = fit_case(GRID, "lambertian", &["--material", "auto"], "grid");
+    assert_chosen(&rep, "lambertian", "grid");
 }
 
 #[test]
 fn fit_of_a_concentric_circle_capture_rerenders_to_its_own_expectation() {
     fit_case(
         r#"{"type": "circles", "rings": 4, "points_per_ring": 24, "radius_m": 0.3}"#,
+        "lambertian",
+        &[],
         "circles",
     );
+}
+
+#[test]
+fn a_corner_cube_capture_is_fitted_as_a_retroreflector_by_likelihood() {
+    // The scene written is a corner_cube sheet that `nlos render` renders to the fit's
+    // own expectation (fit_case's re-render check).
+    let rep = fit_case(
+        GRID,
+        "corner_cube",
+        &["--material", "auto"],
+        "grid corner cube",
+    );
+    assert_chosen(&rep, "retroreflective", "grid corner cube");
+    assert!(rep["surface"]["beam_radius_m"].as_f64().unwrap() > 0.0);
 }
 
 /// A folder holding `cap.counts.h5`: the plane on a 4 × 4 grid.

@@ -58,13 +58,40 @@ fn capture(mode: CaptureMode, time: TimeAxis) -> Capture {
     .unwrap()
 }
 
-fn render(cap: &Capture, hf: &HeightField, sensor: SensorModel, method: Method) -> Capture {
+/// The renderer's material for the fit's: a Lambertian surface, or the corner-cube sheet
+/// (`Material::CornerCube`) for the fit's retroreflector.
+fn render_material(m: SurfaceMaterial, albedo: f64) -> Material {
+    match m {
+        SurfaceMaterial::Lambertian => Material::Lambertian { albedo },
+        SurfaceMaterial::Retroreflector { beam_radius_m } => Material::CornerCube {
+            albedo,
+            beam_radius_m,
+        },
+    }
+}
+
+/// The materials both tests run on: a beam of 0.25 m reaches only some of the
+/// single-laser capture's sensor points (0.05–0.45 m from the laser spot).
+const MATERIALS: [SurfaceMaterial; 2] = [
+    SurfaceMaterial::Lambertian,
+    SurfaceMaterial::Retroreflector {
+        beam_radius_m: 0.25,
+    },
+];
+
+fn render(
+    cap: &Capture,
+    hf: &HeightField,
+    material: SurfaceMaterial,
+    sensor: SensorModel,
+    method: Method,
+) -> Capture {
     let (v, f, a) = hf.world_mesh();
     let mut geometry = Geometry::default();
     for (t, &alb) in f.iter().zip(&a) {
         geometry.push_mesh(
             vec![t.map(|i| v[i].as_vec3())],
-            Material::Lambertian { albedo: alb },
+            render_material(material, alb),
             Role::Hidden,
         );
     }
@@ -118,10 +145,11 @@ fn forward_model_is_the_renderers_deterministic_integrator_without_visibility() 
     };
     // Unsubdivided triangles, the renderer's default tolerances, and fine ones.
     let tols = [(1e9, 1e9), (1e-3, 8.0), (2e-4, 0.5)];
-    for (mode, (sa, fp)) in [CaptureMode::Confocal, CaptureMode::SingleLaser]
-        .into_iter()
-        .flat_map(|m| tols.map(|t| (m, t)))
-    {
+    for (material, (mode, (sa, fp))) in MATERIALS.into_iter().flat_map(|mat| {
+        [CaptureMode::Confocal, CaptureMode::SingleLaser]
+            .into_iter()
+            .flat_map(move |m| tols.map(move |t| (mat, (m, t))))
+    }) {
         let time = TimeAxis::from_ps(600, 16.0, 2500.0, PathTiming::ExcludeDeviceLegs);
         let cap = capture(mode, time);
         let frame = WallFrame::from_capture(&cap).unwrap();
@@ -131,7 +159,7 @@ fn forward_model_is_the_renderers_deterministic_integrator_without_visibility() 
             max_solid_angle_sr: sa,
             max_footprint_bins: fp,
         };
-        let want = render(&cap, &hf, sensor.clone(), method);
+        let want = render(&cap, &hf, material, sensor.clone(), method);
         let mut prob =
             Problem::from_capture(&cap, [0, 600], vec![1.0; cap.n_transients()]).unwrap();
         prob.tolerance = Tolerance {
@@ -144,7 +172,7 @@ fn forward_model_is_the_renderers_deterministic_integrator_without_visibility() 
             bias: 0.02,
             kernel: jit.kernel(16.0),
         };
-        let got = expected_counts(&prob, &hf32, SurfaceMaterial::Lambertian, &inst);
+        let got = expected_counts(&prob, &hf32, material, &inst);
         let (mut num, mut den, mut worst) = (0.0, 0.0, 0.0f64);
         for (g, w) in got.iter().zip(&want.data) {
             let w = *w as f64;
@@ -155,18 +183,39 @@ fn forward_model_is_the_renderers_deterministic_integrator_without_visibility() 
         let rel = (num / den).sqrt();
         assert!(want.total() > 1.0, "{mode:?}: nothing rendered");
         eprintln!(
-            "{mode:?} {sa} sr {fp} bins: rel L2 {rel:e}, worst {worst:e}, total {}",
+            "{material:?} {mode:?} {sa} sr {fp} bins: rel L2 {rel:e}, worst {worst:e}, total {}",
             want.total()
         );
         assert!(
             rel < 1e-6 && worst < 1e-5,
-            "{mode:?} {sa} {fp}: rel L2 {rel:e}, worst {worst:e}"
+            "{material:?} {mode:?} {sa} {fp}: rel L2 {rel:e}, worst {worst:e}"
         );
+        if mode == CaptureMode::SingleLaser && material != SurfaceMaterial::Lambertian {
+            // The beam's edge: sensor points beyond 0.25 m of the laser spot get nothing.
+            let l = cap.lasers.points[0];
+            let (mut lit, mut dark) = (0, 0);
+            for (k, s) in cap.sensors.points.iter().enumerate() {
+                let t: f64 = want.transient(k).iter().map(|&v| f64::from(v) - 0.02).sum();
+                if (*s - l).length() > 0.25 {
+                    assert!(t.abs() < 1e-3, "sensor {k} outside the beam: {t}");
+                    dark += 1;
+                } else {
+                    lit += 1;
+                }
+            }
+            assert!(lit > 0 && dark > 0, "{lit} lit, {dark} dark");
+        }
     }
 }
 
 #[test]
 fn gradient_matches_finite_differences() {
+    for m in MATERIALS {
+        gradient_case(m);
+    }
+}
+
+fn gradient_case(m: SurfaceMaterial) {
     let time = TimeAxis::from_ps(400, 16.0, 2800.0, PathTiming::ExcludeDeviceLegs);
     let mut cap = capture(CaptureMode::Confocal, time);
     let frame = WallFrame::from_capture(&cap).unwrap();
@@ -186,10 +235,9 @@ fn gradient_matches_finite_differences() {
         .enumerate()
         .for_each(|(i, z)| *z += 0.004 * ((i % 3) as f64 - 1.0));
     let prob0 = Problem::from_capture(&cap, [0, 400], vec![1.0; 16]).unwrap();
-    let mu = expected_counts(&prob0, &other, SurfaceMaterial::Lambertian, &inst);
+    let mu = expected_counts(&prob0, &other, m, &inst);
     cap.data = mu.iter().map(|&m| m.round() as f32).collect();
     let prob = Problem::from_capture(&cap, [30, 380], vec![1.0; 16]).unwrap();
-    let m = SurfaceMaterial::Lambertian;
     let e = evaluate(&prob, &hf, m, &inst, true);
     let gz = e.grad_depth.unwrap();
     let ga = e.grad_albedo.unwrap();

@@ -21,6 +21,20 @@ pub enum Material {
     /// Diffuse plus a lobe about the incident direction (retroreflection):
     /// f = kd/π + ks·(n+2)/(2π)·max(0, ω_i·ω_o)^n, ω_i pointing back toward the light.
     Retroreflective { kd: f64, ks: f64, exponent: f64 },
+    /// A corner-cube sheet (a physical retroreflector): every photon reaching the
+    /// surface returns along its own ray, displaced by at most the cubes' aperture, so the
+    /// light from laser spot l comes back as a beam onto a disk of radius `beam_radius_m`
+    /// about l on the wall — a beam, not a lobe of fixed angle. A fraction `albedo` of
+    /// the incident power is returned, spread evenly over the disk: the irradiance at a
+    /// sensor point s within the disk is ρ·E_p/(π R²) with E_p = cos_p,l·cos_l/|l−p|²,
+    /// so a confocal scan falls as 1/r² where a diffuse one falls as 1/r⁴; outside the
+    /// disk s receives nothing. In Eq. S13's form this is
+    /// f = ρ·|s−p|²/(π R²·cos_p,s·cos_s) for |s−l| ≤ R, which the single-bounce
+    /// integrand of every integrator evaluates with the geometry it has; the
+    /// direction-only [`Material::eval`] (interreflections, the Monte Carlo integrator's
+    /// later bounces) returns 0 for it: a beam aimed back at its source never reaches a
+    /// second hidden surface by cosine sampling.
+    CornerCube { albedo: f64, beam_radius_m: f64 },
 }
 
 impl Material {
@@ -40,6 +54,7 @@ impl Material {
                 let c = to_light.dot(to_viewer).max(0.0);
                 kd / PI + ks * (exponent + 2.0) / (2.0 * PI) * c.powf(exponent)
             }
+            Material::CornerCube { .. } => 0.0,
         }
     }
 
@@ -57,6 +72,13 @@ impl Material {
                 ks: ks * f,
                 exponent,
             },
+            Material::CornerCube {
+                albedo,
+                beam_radius_m,
+            } => Material::CornerCube {
+                albedo: albedo * f,
+                beam_radius_m,
+            },
         }
     }
 
@@ -67,11 +89,12 @@ impl Material {
         }
     }
 
-    /// The albedo of the diffuse part: ρ of a Lambertian surface, kd of the lobed ones
-    /// (f = albedo/π is [`Self::diffuse_only`]'s BRDF).
+    /// The albedo of the diffuse part: ρ of a Lambertian surface, kd of the lobed ones,
+    /// the returned fraction ρ of a corner-cube sheet (f = albedo/π is
+    /// [`Self::diffuse_only`]'s BRDF: the same power, reflected diffusely).
     pub fn diffuse_albedo(&self) -> f64 {
         match *self {
-            Material::Lambertian { albedo } => albedo,
+            Material::Lambertian { albedo } | Material::CornerCube { albedo, .. } => albedo,
             Material::Phong { kd, .. } | Material::Retroreflective { kd, .. } => kd,
         }
     }

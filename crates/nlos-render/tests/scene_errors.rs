@@ -91,6 +91,34 @@ fn field_of_another_kind_is_rejected() {
     );
 
     let mut v = base();
+    set(
+        &mut v,
+        "/hidden/0/material",
+        json!({"type": "corner_cube", "albedo": 0.5, "exponent": 20}),
+    );
+    assert_has(
+        &err(&v),
+        &["hidden[0].material.exponent: does not apply to a corner_cube material (it takes: type, albedo, beam_radius_m)"],
+    );
+    let mut v = base();
+    set(
+        &mut v,
+        "/hidden/0/material",
+        json!({"type": "corner_cube", "albedo": 0.5}),
+    );
+    assert_has(
+        &err(&v),
+        &["hidden[0].material.beam_radius_m: is required by a corner_cube material"],
+    );
+    let mut v = base();
+    set(
+        &mut v,
+        "/hidden/0/material",
+        json!({"type": "corner_cube", "beam_radius_m": 0}),
+    );
+    assert_has(&err(&v), &["hidden[0].material.beam_radius_m"]);
+
+    let mut v = base();
     set(&mut v, "/capture/scan/seed", json!(3));
     assert_has(
         &err(&v),

@@ -233,6 +233,20 @@ fn wall_triangles_and_materials_are_added() {
         ]
     );
     assert_eq!(&g.triangles[2..], &job.wall.triangles());
+    // A corner-cube sheet (albedo defaults to 1, as a Lambertian's does).
+    let mut v = base();
+    set(
+        &mut v,
+        "/hidden/0/material",
+        json!({"type": "corner_cube", "beam_radius_m": 0.01}),
+    );
+    assert_eq!(
+        parse(&v).unwrap().geometry.materials[0],
+        Material::CornerCube {
+            albedo: 1.0,
+            beam_radius_m: 0.01
+        }
+    );
     // Default material: Lambertian, albedo 1.
     let job = parse(&base()).unwrap();
     assert_eq!(

@@ -8,8 +8,8 @@ use crate::progress::Progress;
 use anyhow::{Context, Result};
 use nlos_core::{Capture, TimeAxis};
 use nlos_fit::surface::{
-    expected_counts, fit_capture, scene_files, CaptureFit, CaptureFitOptions, FitSettings,
-    HeightField, Instrument, LambdaChoice, SurfaceMaterial,
+    default_beam_radius, expected_counts, fit_capture_choosing, scene_files, CaptureFit,
+    CaptureFitOptions, FitSettings, HeightField, Instrument, LambdaChoice, SurfaceMaterial,
 };
 use nlos_io::figure::{Axis, ColourBar, ColourKey, HeatMap, RgbFigure, Unit};
 use std::path::PathBuf;
@@ -49,6 +49,23 @@ pub struct Args {
     /// Keep the timing response at its start (the calibration's, else a Gaussian).
     #[arg(long)]
     fixed_jitter: bool,
+    /// The surface's reflectance: `lambertian` (the default), `retroreflective` (a
+    /// corner-cube sheet returning a beam onto a disk about the laser spot: 1/r² in a
+    /// confocal scan; the scene's `corner_cube` material), or `auto` (fit both, keep the
+    /// higher likelihood; fit.json lists both).
+    #[arg(long, value_enum, default_value = "lambertian")]
+    material: MaterialArg,
+    /// The retroreflector's beam radius on the wall in metres (default: 1 cm, or 5 % more
+    /// than the capture's largest laser-to-sensor-point distance).
+    #[arg(long)]
+    beam_radius: Option<f64>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum MaterialArg {
+    Lambertian,
+    Retroreflective,
+    Auto,
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
@@ -74,6 +91,16 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             anyhow::bail!("--iterations: expected at least 1");
         }
         settings.iterations = i;
+    }
+    if let Some(r) = args.beam_radius {
+        if !(r.is_finite() && r > 0.0) {
+            anyhow::bail!("--beam-radius: expected a radius in metres > 0, got {r}");
+        }
+        if args.material == MaterialArg::Lambertian {
+            anyhow::bail!(
+                "--beam-radius applies to a retroreflective fit: add --material retroreflective or auto"
+            );
+        }
     }
     settings.lambda = match args.lambda.unwrap_or(Lambda::Auto) {
         Lambda::Auto => LambdaChoice::Discrepancy,
@@ -149,7 +176,17 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let mut last_print = Instant::now();
     let t0 = Instant::now();
     let cpu0 = nlos_core::clock::process_cpu_seconds();
-    let fit = fit_capture(&cap, &opts, &cb, &mut |l| {
+    let retro = SurfaceMaterial::Retroreflector {
+        beam_radius_m: args
+            .beam_radius
+            .unwrap_or_else(|| default_beam_radius(&cap)),
+    };
+    let materials = match args.material {
+        MaterialArg::Lambertian => vec![SurfaceMaterial::Lambertian],
+        MaterialArg::Retroreflective => vec![retro],
+        MaterialArg::Auto => vec![SurfaceMaterial::Lambertian, retro],
+    };
+    let fit = fit_capture_choosing(&cap, &opts, &materials, &cb, &mut |l| {
         log_text.push_str(&format!(
             "{},{},{},{:.9e},{:.6e},{:.6e}\n",
             l.level, l.round, l.iteration, l.objective, l.step, l.lambda
@@ -169,8 +206,8 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         .zip(cpu0)
         .map(|(a, b)| a - b);
 
-    let material = opts.settings.material;
-    let files = scene_files(&cap, &fit, material)?;
+    let material = fit.material;
+    let files = scene_files(&cap, &fit)?;
     crate::output::write_text_atomic(&st.path("scene.json"), &files.scene)?;
     for (name, text) in &files.files {
         crate::output::write_text_atomic(&st.path(name), text)?;
@@ -185,6 +222,23 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     let written = st.commit()?;
     if !quiet {
         let r = &fit.result;
+        for t in &fit.material_trials {
+            eprintln!(
+                "material {}: deviance {:.1} (ratio {:.4}), chi2/dof {:.4}{}{}",
+                nlos_fit::surface::material_name(t.material),
+                t.deviance,
+                t.deviance_ratio,
+                t.chi2_per_dof,
+                t.vuong_z
+                    .map(|z| format!(", Vuong z {z:+.2} against the first"))
+                    .unwrap_or_default(),
+                if t.material == fit.material {
+                    "  <- chosen"
+                } else {
+                    ""
+                }
+            );
+        }
         eprintln!(
             "fit: {} x {} cells, bins {}..{}: chi2/dof {:.4} (dof {:.0}), deviance ratio {:.4}, λ {:.1e}, {} iterations, {:.1} s",
             r.field.nx, r.field.ny, window[0], window[1], r.chi2_per_dof, r.dof, r.deviance_ratio, r.lambda,

@@ -37,6 +37,138 @@ pub struct CaptureFit {
     pub start_instrument: Instrument,
     /// Deviance over its expectation of the start, on the window (before the fit).
     pub start_deviance_ratio: f64,
+    /// The reflectance fitted.
+    pub material: SurfaceMaterial,
+    /// Every material tried by [`fit_capture_choosing`] (empty for one material).
+    pub material_trials: Vec<MaterialTrial>,
+}
+
+/// One material's fit in [`fit_capture_choosing`]: its goodness on the window.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MaterialTrial {
+    pub material: SurfaceMaterial,
+    pub deviance: f64,
+    pub deviance_ratio: f64,
+    pub chi2_per_dof: f64,
+    pub lambda: f64,
+    /// Vuong's z of this fit against the first (default) material's: > 1.96 when it is
+    /// significantly closer to the counts (None for the first).
+    pub vuong_z: Option<f64>,
+}
+
+/// The name `nlos fit --material` and fit.json use: `lambertian` or `retroreflective`.
+pub fn material_name(m: SurfaceMaterial) -> &'static str {
+    match m {
+        SurfaceMaterial::Lambertian => "lambertian",
+        SurfaceMaterial::Retroreflector { .. } => "retroreflective",
+    }
+}
+
+/// The beam radius a retroreflector fit of `cap` uses when none is given: 1 cm, or 5 %
+/// more than the largest laser-spot-to-sensor-point distance of its transients when that
+/// is larger, so every transient lies within the beam (in a confocal scan the radius
+/// only scales the return, which the fitted scale K absorbs).
+pub fn default_beam_radius(cap: &Capture) -> f64 {
+    let far = (0..cap.n_transients())
+        .map(|k| {
+            let (l, s) = cap.pair(k);
+            (cap.sensors.points[s] - cap.lasers.points[l]).length()
+        })
+        .fold(0.0, f64::max);
+    (1.05 * far).max(0.01)
+}
+
+/// [`fit_capture`] once per material of `materials`, the first being the default. Another
+/// material replaces the default only when its likelihood is higher by more than chance
+/// allows: Vuong's test for non-nested models with the same number of parameters,
+/// z = Σᵢ dᵢ / √(Σᵢ (dᵢ − d̄)²) over the window's bins, dᵢ the difference of the two
+/// fits' Poisson log-likelihoods of bin i; the best material with z > 1.96 (95 %, one
+/// model significantly closer to the data) is kept, else the default. Every trial is
+/// recorded in [`CaptureFit::material_trials`]. Progress runs over all the fits.
+pub fn fit_capture_choosing(
+    cap: &Capture,
+    opts: &CaptureFitOptions,
+    materials: &[SurfaceMaterial],
+    progress: &(dyn Fn(u64, u64) + Sync),
+    log: &mut dyn FnMut(&IterLog),
+) -> Result<CaptureFit, FitError> {
+    let n = materials.len() as u64;
+    let mut fits = Vec::new();
+    for (i, &m) in materials.iter().enumerate() {
+        let mut o = opts.clone();
+        o.settings.material = m;
+        let i = i as u64;
+        fits.push(fit_capture(
+            cap,
+            &o,
+            &|d, t| progress(i * t + d, n * t),
+            log,
+        )?);
+    }
+    if fits.len() < 2 {
+        return fits.pop().ok_or_else(|| FitError::Param {
+            name: "material",
+            why: "no material to fit".into(),
+        });
+    }
+    let mus: Vec<Vec<f64>> = fits.iter().map(fitted_counts).collect();
+    let p = &fits[0].problem;
+    let mut trials = Vec::new();
+    let mut best = (0usize, 0.0f64);
+    for (i, f) in fits.iter().enumerate() {
+        let r = &f.result;
+        let z = (i > 0).then(|| vuong_z(p, &mus[i], &mus[0]));
+        if let Some(z) = z {
+            if z > 1.96 && r.deviance < fits[best.0].result.deviance {
+                best = (i, z);
+            }
+        }
+        trials.push(MaterialTrial {
+            material: f.material,
+            deviance: r.deviance,
+            deviance_ratio: r.deviance_ratio,
+            chi2_per_dof: r.chi2_per_dof,
+            lambda: r.lambda,
+            vuong_z: z,
+        });
+    }
+    let mut chosen = fits.swap_remove(best.0);
+    chosen.material_trials = trials;
+    Ok(chosen)
+}
+
+/// The expected counts of a fit (the full axis per transient, as [`expected_counts`]).
+pub fn fitted_counts(fit: &CaptureFit) -> Vec<f64> {
+    let r = &fit.result;
+    let inst = Instrument::new(
+        r.instrument.scale,
+        r.instrument.t0_m,
+        r.instrument.bias,
+        r.instrument.jitter.as_ref(),
+        fit.problem.bin_m,
+    );
+    expected_counts(&fit.problem, &r.field, fit.material, &inst)
+}
+
+/// Vuong's z of model `a` against model `b` over `p`'s window: positive when `a` is
+/// closer to the counts (Σ dᵢ / √Σ(dᵢ − d̄)², dᵢ = yᵢ ln(μa/μb) − (μa − μb)).
+pub fn vuong_z(p: &Problem, a: &[f64], b: &[f64]) -> f64 {
+    let mut d = Vec::with_capacity(p.pairs.len() * (p.window[1] - p.window[0]));
+    for k in 0..p.pairs.len() {
+        for bin in p.window[0]..p.window[1] {
+            let i = k * p.bins + bin;
+            let (ma, mb) = (a[i].max(1e-12), b[i].max(1e-12));
+            d.push(p.counts[i] * (ma / mb).ln() - (ma - mb));
+        }
+    }
+    let sum: f64 = d.iter().sum();
+    let mean = sum / d.len().max(1) as f64;
+    let var: f64 = d.iter().map(|x| (x - mean).powi(2)).sum();
+    if var > 0.0 {
+        sum / var.sqrt()
+    } else {
+        0.0
+    }
 }
 
 /// Poisson deviance of `p`'s counts against `mu` (the full axis per transient, as
@@ -172,6 +304,8 @@ pub fn fit_capture(
         problem,
         start_instrument: inst,
         start_deviance_ratio: dev0 / edev0.max(1e-300),
+        material: opts.settings.material,
+        material_trials: Vec::new(),
     })
 }
 
@@ -180,6 +314,25 @@ pub fn fit_capture(
 /// cells and the instrument with its 1σ (null where not known, `on_bound` listed).
 pub fn report_json(fit: &CaptureFit) -> serde_json::Value {
     let r = &fit.result;
+    let beam = match fit.material {
+        SurfaceMaterial::Retroreflector { beam_radius_m } => Some(beam_radius_m),
+        SurfaceMaterial::Lambertian => None,
+    };
+    let trials: Vec<serde_json::Value> = fit
+        .material_trials
+        .iter()
+        .map(|t| {
+            serde_json::json!({
+                "material": material_name(t.material),
+                "deviance": t.deviance,
+                "deviance_ratio": t.deviance_ratio,
+                "chi2_per_dof": t.chi2_per_dof,
+                "lambda": t.lambda,
+                "vuong_z_against_first": t.vuong_z,
+                "chosen": t.material == fit.material,
+            })
+        })
+        .collect();
     let i = &r.instrument;
     let ps = nlos_core::M_PER_PS;
     serde_json::json!({
@@ -199,8 +352,10 @@ pub fn report_json(fit: &CaptureFit) -> serde_json::Value {
             "cells": [r.field.nx, r.field.ny],
             "cell_m": [r.field.dx, r.field.dy],
             "origin_m": [r.field.x0, r.field.y0],
-            "material": "lambertian",
+            "material": material_name(fit.material),
+            "beam_radius_m": beam,
         },
+        "material_trials": trials,
         "instrument": {
             "scale": i.scale,
             "sigma_scale": i.sigma_scale,
@@ -233,19 +388,16 @@ pub struct SceneFiles {
 /// plus t0, so the scene's axis starts t0 earlier). The render method is the
 /// deterministic integrator with the fit's tolerances, so `nlos render` of the scene is
 /// the fit's own model (with visibility, which the fit leaves out).
-pub fn scene_files(
-    cap: &Capture,
-    fit: &CaptureFit,
-    material: SurfaceMaterial,
-) -> Result<SceneFiles, FitError> {
+pub fn scene_files(cap: &Capture, fit: &CaptureFit) -> Result<SceneFiles, FitError> {
     let r = &fit.result;
     let tol = fit.problem.tolerance;
-    if !matches!(material, SurfaceMaterial::Lambertian) {
-        return Err(FitError::Param {
-            name: "material",
-            why: "only a Lambertian fit can be written as a scene yet".into(),
-        });
-    }
+    // The renderer's material for the fit's (albedo 1: face_albedo carries each cell's).
+    let material = match fit.material {
+        SurfaceMaterial::Lambertian => serde_json::json!({"type": "lambertian", "albedo": 1.0}),
+        SurfaceMaterial::Retroreflector { beam_radius_m } => serde_json::json!({
+            "type": "corner_cube", "albedo": 1.0, "beam_radius_m": beam_radius_m,
+        }),
+    };
     let hf = &r.field;
     let (verts, faces, albedo) = hf.world_mesh();
     let amax = albedo.iter().cloned().fold(0.0, f64::max);
@@ -368,7 +520,7 @@ pub fn scene_files(
         "hidden": [{
             "name": "fitted surface",
             "mesh": "surface.obj",
-            "material": {"type": "lambertian", "albedo": 1.0},
+            "material": material,
             "face_albedo": face_albedo,
         }],
         "sensor": {"jitter": jitter, "bias": inst.bias, "poisson": false},

@@ -9,7 +9,8 @@ pub mod model;
 pub mod solve;
 
 pub use capture::{
-    fit_capture, report_json, scene_files, CaptureFit, CaptureFitOptions, SceneFiles,
+    default_beam_radius, fit_capture, fit_capture_choosing, fitted_counts, material_name,
+    report_json, scene_files, vuong_z, CaptureFit, CaptureFitOptions, MaterialTrial, SceneFiles,
 };
 pub use model::{evaluate, expected_counts, HeightField, Instrument, Problem, SurfaceMaterial};
 pub use solve::{

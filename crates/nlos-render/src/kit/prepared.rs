@@ -158,8 +158,25 @@ impl<'a> Prepared<'a> {
         if cos_pl <= 0.0 || cos_ps <= 0.0 || cos_l <= 0.0 || cos_s <= 0.0 {
             return 0.0;
         }
-        let f = material.eval(n, wl, ws);
         let pick = |on: bool, v: f64| if on { v } else { 1.0 };
+        if let Material::CornerCube {
+            albedo,
+            beam_radius_m,
+        } = *material
+        {
+            // The beam of a corner-cube sheet (world.rs): ρ·E_p/(π R²) on the disk of
+            // radius R about l, E_p = cos_p,l cos_l / |l−p|². f·g of Eq. S13 with
+            // f = ρ|s−p|²/(π R² cos_p,s cos_s): the sensor-side cosines and falloff
+            // cancel, so their switches do not apply.
+            if (pair.s - pair.l).length_squared() > beam_radius_m * beam_radius_m {
+                return 0.0;
+            }
+            return albedo / (PI * beam_radius_m * beam_radius_m)
+                * pick(t.object_cos_laser, cos_pl)
+                * pick(t.wall_cos_laser, cos_l)
+                * pick(t.falloff_laser, 1.0 / rl2);
+        }
+        let f = material.eval(n, wl, ws);
         // g = cos_p,l cos_l cos_s cos_p,s / (|l−p|² |p−s|²)
         f * pick(t.object_cos_laser, cos_pl)
             * pick(t.wall_cos_laser, cos_l)

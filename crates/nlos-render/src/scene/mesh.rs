@@ -228,12 +228,14 @@ fn material(m: Option<&MaterialSpec>, path: &str, ctx: &Ctx) -> Result<Material,
         MaterialKind::Lambertian => ("lambertian", &["albedo"]),
         MaterialKind::Phong => ("phong", &["kd", "ks", "exponent"]),
         MaterialKind::Retroreflective => ("retroreflective", &["kd", "ks", "exponent"]),
+        MaterialKind::CornerCube => ("corner_cube", &["albedo", "beam_radius_m"]),
     };
     for (f, v) in [
         ("albedo", m.albedo),
         ("kd", m.kd),
         ("ks", m.ks),
         ("exponent", m.exponent),
+        ("beam_radius_m", m.beam_radius_m),
     ] {
         if v.is_some() && !allowed.contains(&f) {
             return Err(ctx.field(
@@ -256,6 +258,13 @@ fn material(m: Option<&MaterialSpec>, path: &str, ctx: &Ctx) -> Result<Material,
     Ok(match m.kind {
         MaterialKind::Lambertian => Material::Lambertian {
             albedo: ctx.in01(&format!("{path}.albedo"), m.albedo.unwrap_or(1.0))?,
+        },
+        MaterialKind::CornerCube => Material::CornerCube {
+            albedo: ctx.in01(&format!("{path}.albedo"), m.albedo.unwrap_or(1.0))?,
+            beam_radius_m: ctx.positive(
+                &format!("{path}.beam_radius_m"),
+                req("beam_radius_m", m.beam_radius_m)?,
+            )?,
         },
         MaterialKind::Phong | MaterialKind::Retroreflective => {
             let kd = ctx.in01(&format!("{path}.kd"), req("kd", m.kd)?)?;

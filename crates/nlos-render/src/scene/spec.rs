@@ -352,10 +352,14 @@ pub enum MaterialKind {
     Lambertian,
     Phong,
     Retroreflective,
+    CornerCube,
 }
 
 /// `{"type": "lambertian", "albedo": 0.8}`, `{"type": "phong", "kd": 0.5, "ks": 0.4,
-/// "exponent": 20}`, `{"type": "retroreflective", "kd": 0.2, "ks": 0.7, "exponent": 50}`.
+/// "exponent": 20}`, `{"type": "retroreflective", "kd": 0.2, "ks": 0.7, "exponent": 50}`
+/// (a lobe about the incident direction), `{"type": "corner_cube", "albedo": 0.6,
+/// "beam_radius_m": 0.01}` (a retroreflecting sheet returning a beam onto a disk about
+/// the laser spot: 1/r² in a confocal scan).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MaterialSpec {
@@ -369,6 +373,8 @@ pub struct MaterialSpec {
     pub ks: Option<f64>,
     #[serde(default)]
     pub exponent: Option<f64>,
+    #[serde(default)]
+    pub beam_radius_m: Option<f64>,
 }
 
 /// `"sensor": {"jitter": {"sigma_ps": 60}, "bias": 0.005, "poisson": true, "seed": 1}`
