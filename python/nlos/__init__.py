@@ -291,6 +291,7 @@ def fit(
     fixed_jitter: bool = False,
     material: str = "lambertian",
     beam_radius_m: Optional[float] = None,
+    uniform_gain: bool = False,
     progress: Progress = None,
 ) -> Fit:
     """Fits the hidden surface and the instrument with the full forward model, as
@@ -309,6 +310,8 @@ def fit(
             likelihood kept; the report's ``material_trials`` lists both).
         beam_radius_m: the retroreflector's beam radius on the wall (default: 1 cm, or 5 %
             more than the largest laser-to-sensor-point distance).
+        uniform_gain: Γ(s) = 1 at every scan point instead of Eq. S14's
+            cos θ/|d − s|² toward the capture's sensor origin (``nlos fit --uniform-gain``).
         progress: ``callable(done, total)``.
 
     Returns:
@@ -334,7 +337,7 @@ def fit(
     d = _native.fit(
         cap._native(), bins=pair(bins, "bins"), resolution=pair(resolution, "resolution"),
         levels=levels, iterations=iterations, fit_lambda=fl, fixed_jitter=fixed_jitter,
-        material=material, beam_radius_m=beam_radius_m,
+        material=material, beam_radius_m=beam_radius_m, uniform_gain=uniform_gain,
         progress=progress)
     return Fit._from_native(d)
 

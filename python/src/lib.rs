@@ -376,7 +376,7 @@ fn reconstruct<'py>(
 /// `fit(...)`: `nlos fit` — the hidden surface and the instrument fitted with the full
 /// forward model (nlos_fit::surface), returned as the scene's files and the report.
 #[pyfunction]
-#[pyo3(signature = (capture, *, bins=None, resolution=None, levels=None, iterations=None, fit_lambda=None, fixed_jitter=false, material="lambertian", beam_radius_m=None, progress=None))]
+#[pyo3(signature = (capture, *, bins=None, resolution=None, levels=None, iterations=None, fit_lambda=None, fixed_jitter=false, material="lambertian", beam_radius_m=None, uniform_gain=false, progress=None))]
 #[allow(clippy::too_many_arguments)]
 fn fit<'py>(
     py: Python<'py>,
@@ -389,6 +389,7 @@ fn fit<'py>(
     fixed_jitter: bool,
     material: &str,
     beam_radius_m: Option<f64>,
+    uniform_gain: bool,
     progress: Option<Py<PyAny>>,
 ) -> PyResult<Dict<'py>> {
     use nlos_fit::surface::{
@@ -437,6 +438,7 @@ fn fit<'py>(
     }
     let opts = CaptureFitOptions {
         window: bins,
+        uniform_gain,
         settings,
         ..CaptureFitOptions::default()
     };

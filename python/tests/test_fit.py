@@ -54,7 +54,7 @@ def test_fit_matches_the_cli(demo_counts, tmp_path, cli):
         "--iterations", "10", "--lambda", "1")
     want = json.loads((tmp_path / "out" / "fit.json").read_text())
     got = nlos.fit(tmp_path / "c.h5", **SMALL).report
-    for k in ["chi2_per_dof", "deviance", "deviance_ratio", "iterations", "window"]:
+    for k in ["chi2_per_dof", "deviance", "deviance_ratio", "iterations", "window", "surface"]:
         assert got[k] == want[k], k
     assert got["instrument"] == want["instrument"]
 
@@ -66,3 +66,7 @@ def test_fit_refuses_bad_parameters(demo_counts):
         nlos.fit(demo_counts, resolution=(0, 4))
     with pytest.raises(ValueError, match="lam"):
         nlos.fit(demo_counts, lam="sometimes")
+    with pytest.raises(ValueError, match="material: expected 'lambertian', 'retroreflective' or 'auto'"):
+        nlos.fit(demo_counts, material="velvet")
+    with pytest.raises(ValueError, match="beam_radius_m"):
+        nlos.fit(demo_counts, material="retroreflective", beam_radius_m=-1.0)

@@ -170,7 +170,8 @@ fn fit_case(scan: &str, material: &str, extra: &[&str], name: &str) -> serde_jso
 }
 
 /// With `--material auto`, the material fitted is `want`: a retroreflector replaces the
-/// Lambertian default only when Vuong's z says it is significantly closer to the counts.
+/// Lambertian default only when Vuong's z says it is significantly closer to the counts;
+/// here the data decide clearly either way (|z| > 5).
 fn assert_chosen(rep: &serde_json::Value, want: &str, name: &str) {
     eprintln!("{name}: material trials {}", rep["material_trials"]);
     assert_eq!(rep["surface"]["material"], want, "{name}");
@@ -179,10 +180,11 @@ fn assert_chosen(rep: &serde_json::Value, want: &str, name: &str) {
     assert_eq!(trials[0]["material"], "lambertian");
     assert!(trials[0]["vuong_z_against_first"].is_null());
     let z = trials[1]["vuong_z_against_first"].as_f64().unwrap();
+    // Far beyond chance either way: a corner cube's 1/r² (and its missing sensor-side
+    // cosines) is not a Lambertian surface's 1/r⁴.
     if want == "lambertian" {
-        assert!(z <= 1.96, "{name}: z {z}");
+        assert!(z < -5.0, "{name}: z {z}");
     } else {
-        // Far beyond chance: the corner cube's 1/r² is not a Lambertian surface's 1/r⁴.
         assert!(z > 5.0, "{name}: z {z}");
     }
 }
@@ -278,4 +280,98 @@ fn fit_refuses_to_write_over_its_capture() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("refusing to replace an input"), "{err}");
     assert_eq!(std::fs::read(d.join("out/fit.json")).unwrap(), before);
+}
+
+/// A height field of 8 × 8 cells over the scanned square [−0.25, 0.25]² (the cells `nlos
+/// fit --resolution 8,8` lays over a 0.5 m grid scan), each split along the diagonal from
+/// its (i, j) node to its (i+1, j+1) node as the fit's are: a tilt, a bump and 2 × 2-cell
+/// blocks of albedo 0.9 and 0.35. The fit's model class contains it exactly (less
+/// visibility, which a field that does not fold over never needs).
+fn in_class_surface() -> (String, Vec<f64>) {
+    let (n, lo, h) = (8usize, -0.25, 0.0625);
+    let z = |x: f64, y: f64| {
+        0.45 + 0.12 * x - 0.05 * y
+            + 0.03 * (-((x - 0.05).powi(2) + (y + 0.04).powi(2)) / 0.01).exp()
+    };
+    let mut obj = String::new();
+    for i in 0..=n {
+        for j in 0..=n {
+            let (x, y) = (lo + i as f64 * h, lo + j as f64 * h);
+            obj.push_str(&format!("v {x:.9} {y:.9} {:.9}\n", z(x, y)));
+        }
+    }
+    let node = |i: usize, j: usize| i * (n + 1) + j + 1;
+    let mut albedo = Vec::new();
+    for i in 0..n {
+        for j in 0..n {
+            let (a, b, c, d) = (
+                node(i, j),
+                node(i + 1, j),
+                node(i + 1, j + 1),
+                node(i, j + 1),
+            );
+            obj.push_str(&format!("f {a} {b} {c}\nf {a} {c} {d}\n"));
+            let rho = if (i / 2 + j / 2) % 2 == 0 { 0.9 } else { 0.35 };
+            albedo.extend([rho, rho]);
+        }
+    }
+    (obj, albedo)
+}
+
+#[test]
+fn a_surface_in_the_fits_class_is_explained_to_its_poisson_noise() {
+    // #16's goal: χ²/dof within 5·√(2/dof) of 1 whenever the model class contains the
+    // truth. The capture is rendered by `nlos render` (visibility on) from the mesh, with
+    // Γ(s) of Eq. S14 from the geometry, jitter, background and Poisson counts; the fit
+    // starts from LCT and models Γ(s) of S14 from the capture's sensor origin (its
+    // default). Before Γ(s) was in the fit's model this case stopped at χ²/dof 1.21.
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (obj, albedo) = in_class_surface();
+    std::fs::write(d.join("truth.obj"), obj).unwrap();
+    let mut scene: serde_json::Value = serde_json::from_str(&scene(GRID)).unwrap();
+    scene["hidden"] = serde_json::json!([{
+        "mesh": "truth.obj",
+        "material": {"type": "lambertian", "albedo": 1.0},
+        "face_albedo": albedo,
+    }]);
+    scene["gamma"]["photons_per_pulse"] = serde_json::json!(1.5e8);
+    std::fs::write(d.join("scene.json"), scene.to_string()).unwrap();
+    run(&["--quiet", "render", "scene.json", "-o", "cap.h5"], d);
+    run(
+        &[
+            "--quiet",
+            "fit",
+            "cap.counts.h5",
+            "-o",
+            "fit",
+            "--resolution",
+            "8,8",
+            "--levels",
+            "2",
+            "--iterations",
+            "15",
+            "--lambda",
+            "1",
+        ],
+        d,
+    );
+    let rep = read_json(&d.join("fit/fit.json"));
+    let chi2 = rep["chi2_per_dof"].as_f64().unwrap();
+    let ratio = rep["deviance_ratio"].as_f64().unwrap();
+    let before = rep["start_deviance_ratio"].as_f64().unwrap();
+    let dof = rep["dof"].as_f64().unwrap();
+    let band = 5.0 * (2.0 / dof).sqrt();
+    eprintln!(
+        "in class: deviance ratio {before:.3} -> {ratio:.4}, chi2/dof {chi2:.4} (dof {dof:.0}, band ±{band:.4})"
+    );
+    assert!(
+        before > 1.0 + band,
+        "the start is already explained: {before}"
+    );
+    assert!((chi2 - 1.0).abs() <= band, "chi2/dof {chi2} (band {band})");
+    assert!(
+        (ratio - 1.0).abs() <= band,
+        "deviance ratio {ratio} (band {band})"
+    );
 }

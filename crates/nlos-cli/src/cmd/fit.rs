@@ -49,6 +49,15 @@ pub struct Args {
     /// Keep the timing response at its start (the calibration's, else a Gaussian).
     #[arg(long)]
     fixed_jitter: bool,
+    /// Γ(s) = 1 at every scan point instead of Eq. S14's cos θ/|d − s|² toward the
+    /// capture's sensor origin d (used when d sees every scan point; a calibration's Γ
+    /// map replaces both). For captures already normalised per scan point.
+    #[arg(long)]
+    uniform_gain: bool,
+    /// Keep time zero at the capture's time axis (a calibrated t0 already applied) instead
+    /// of fitting it with the surface.
+    #[arg(long)]
+    fixed_time_zero: bool,
     /// The surface's reflectance: `lambertian` (the default), `retroreflective` (a
     /// corner-cube sheet returning a beam onto a disk about the laser spot: 1/r² in a
     /// confocal scan; the scene's `corner_cube` material), or `auto` (fit both, keep the
@@ -107,6 +116,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         Lambda::Fixed(l) => LambdaChoice::Fixed(l),
     };
     settings.fit_jitter = !args.fixed_jitter;
+    settings.fit_t0 = !args.fixed_time_zero;
     let mut inputs = crate::output::Inputs::new();
     inputs
         .add("capture", &args.capture)
@@ -145,6 +155,7 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
     };
     let mut opts = CaptureFitOptions {
         window: Some(window),
+        uniform_gain: args.uniform_gain,
         settings,
         ..CaptureFitOptions::default()
     };

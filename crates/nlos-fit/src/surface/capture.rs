@@ -14,8 +14,11 @@ use nlos_core::{Capture, CaptureMode, JitterModel, PathTiming, M_PER_PS};
 pub struct CaptureFitOptions {
     /// Bins whose counts enter the likelihood, half-open (None: the whole axis).
     pub window: Option<[usize; 2]>,
-    /// Relative gain Γ(s) per transient (Eq. S14; None: all ones).
+    /// Relative gain Γ(s) per transient (Eq. S14; None: [`geometric_gain`] when the
+    /// capture's sensor origin sees every sensor point, else all ones).
     pub gamma: Option<Vec<f64>>,
+    /// Γ = 1 everywhere when `gamma` is None, instead of [`geometric_gain`].
+    pub uniform_gain: bool,
     /// Starting timing response (None: a Gaussian of σ = max(40 ps, 1.5 bins)).
     pub jitter: Option<JitterModel>,
     /// Starting background per bin (None: estimated from the counts).
@@ -30,6 +33,8 @@ pub struct CaptureFit {
     pub start: HeightField,
     /// Which reconstruction gave the start ("lct" on confocal square grids, else "bp").
     pub start_method: &'static str,
+    /// Where Γ(s) came from: "given" (the options'), "geometry" (Eq. S14) or "uniform".
+    pub gain: &'static str,
     pub window: [usize; 2],
     /// The problem on the capture's bins (for residuals and exports).
     pub problem: Problem,
@@ -207,6 +212,31 @@ pub fn background_estimate(cap: &Capture, window: [usize; 2]) -> f64 {
         .max(1e-6)
 }
 
+/// The relative gain of Eq. S14 per transient, Γ(s) ∝ cos θ_s,d / |d − s|² (the
+/// detector at the capture's sensor origin d collecting the light of wall point s; the
+/// laser side does not vary with s), scaled to mean 1. None when d does not see every
+/// sensor point from in front of the wall (e.g. a capture that does not record d).
+pub fn geometric_gain(cap: &Capture) -> Option<Vec<f64>> {
+    let d = cap.sensor_origin;
+    let per_sensor: Vec<f64> = cap
+        .sensors
+        .points
+        .iter()
+        .zip(&cap.sensors.normals)
+        .map(|(&s, &n)| {
+            let sd = d - s;
+            let r2 = sd.length_squared();
+            let cos = sd.dot(n) / r2.sqrt();
+            (r2 > 1e-12 && cos > 1e-6).then(|| cos / r2)
+        })
+        .collect::<Option<_>>()?;
+    let g: Vec<f64> = (0..cap.n_transients())
+        .map(|k| per_sensor[cap.pair(k).1])
+        .collect();
+    let mean = g.iter().sum::<f64>() / g.len().max(1) as f64;
+    (mean > 0.0 && mean.is_finite()).then(|| g.iter().map(|v| v / mean).collect())
+}
+
 /// Fits the hidden surface and the instrument to `cap` (any pattern, confocal or not).
 ///
 /// The start is read off a reconstruction over the window (LCT on confocal square grids,
@@ -220,10 +250,14 @@ pub fn fit_capture(
 ) -> Result<CaptureFit, FitError> {
     crate::check_capture(cap)?;
     let window = opts.window.unwrap_or([0, cap.time.bins]);
-    let gamma = opts
-        .gamma
-        .clone()
-        .unwrap_or_else(|| vec![1.0; cap.n_transients()]);
+    let (gamma, gain) = match (&opts.gamma, opts.uniform_gain) {
+        (Some(g), _) => (g.clone(), "given"),
+        (None, false) => match geometric_gain(cap) {
+            Some(g) => (g, "geometry"),
+            None => (vec![1.0; cap.n_transients()], "uniform"),
+        },
+        (None, true) => (vec![1.0; cap.n_transients()], "uniform"),
+    };
     let problem = Problem::from_capture(cap, window, gamma)?;
     let frame = WallFrame::from_capture(cap)?;
     let [nx, ny] = opts.settings.resolution;
@@ -300,6 +334,7 @@ pub fn fit_capture(
         result,
         start,
         start_method,
+        gain,
         window,
         problem,
         start_instrument: inst,
@@ -347,6 +382,7 @@ pub fn report_json(fit: &CaptureFit) -> serde_json::Value {
         "lambda": r.lambda,
         "iterations": r.iterations,
         "start": fit.start_method,
+        "gain": fit.gain,
         "surface": {
             "representation": "height field over the wall frame, two triangles per cell",
             "cells": [r.field.nx, r.field.ny],

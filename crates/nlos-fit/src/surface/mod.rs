@@ -9,8 +9,9 @@ pub mod model;
 pub mod solve;
 
 pub use capture::{
-    default_beam_radius, fit_capture, fit_capture_choosing, fitted_counts, material_name,
-    report_json, scene_files, vuong_z, CaptureFit, CaptureFitOptions, MaterialTrial, SceneFiles,
+    default_beam_radius, fit_capture, fit_capture_choosing, fitted_counts, geometric_gain,
+    material_name, report_json, scene_files, vuong_z, CaptureFit, CaptureFitOptions, MaterialTrial,
+    SceneFiles,
 };
 pub use model::{evaluate, expected_counts, HeightField, Instrument, Problem, SurfaceMaterial};
 pub use solve::{
