@@ -770,6 +770,7 @@ pub fn fit_surface(
         hf.n_nodes() + hf.n_cells() + 2 + usize::from(s.fit_t0) + if s.fit_jitter { 4 } else { 0 };
     let (chi2, dof, dev, edev) = goodness(p, &hf, s.material, &inst, nparam);
     let sd = |i: usize| cov.as_ref().and_then(|c| c.get(i).map(|r| r[i].sqrt()));
+    let bound = on_bound(&inst, jit.as_ref(), s, p.bin_m);
     let fitted = FittedInstrument {
         scale: inst.scale,
         t0_m: inst.t0_m,
@@ -777,13 +778,13 @@ pub fn fit_surface(
         jitter: jit,
         sigma_scale: sd(0).map(|v| v * inst.scale),
         sigma_t0_m: None,
-        sigma_bias: if s.fit_bias {
+        sigma_bias: if s.fit_bias && !bound.iter().any(|b| b == "bias_per_bin") {
             sd(1).map(|v| v * inst.bias)
         } else {
             None
         },
         sigma_jitter: None,
-        on_bound: Vec::new(),
+        on_bound: bound,
     };
     Ok(FitResult {
         field: hf,
@@ -797,6 +798,40 @@ pub fn fit_surface(
         iterations: total_iter,
         log: history,
     })
+}
+
+/// The fitted instrument parameters that ended on a bound of their range (within 1 % of
+/// it, 0.01 in ln): the background at its floor, the timing response's σ, tail weight γ, κ0 or κ1 at
+/// [`jitter_bounds`] (γ at 10⁻⁶ is "no tail").
+fn on_bound(
+    inst: &Instrument,
+    jit: Option<&JitterModel>,
+    s: &FitSettings,
+    bin_m: f64,
+) -> Vec<String> {
+    let mut out = Vec::new();
+    let near = |v: f64, b: f64| (v - b).abs() <= 1e-2;
+    if s.fit_bias && near(inst.bias.max(1e-300).ln(), 1e-12f64.ln()) {
+        out.push("bias_per_bin".to_string());
+    }
+    if let (true, Some(j)) = (s.fit_jitter, jit) {
+        let v = [j.sigma_ps, j.gamma, j.kappa0_ps, j.kappa1].map(|x| x.max(1e-300).ln());
+        for ((name, v), (lo, hi)) in [
+            "jitter.sigma_ps",
+            "jitter.gamma",
+            "jitter.kappa0_ps",
+            "jitter.kappa1",
+        ]
+        .into_iter()
+        .zip(v)
+        .zip(jitter_bounds(bin_m))
+        {
+            if near(v, lo) || near(v, hi) {
+                out.push(name.to_string());
+            }
+        }
+    }
+    out
 }
 
 /// The instrument for bins of `to_bin_m` from one for bins of `from_bin_m`: the
