@@ -2,10 +2,13 @@
 //! result (the CLI's `calibration.json`).
 
 use crate::error::{invalid, CalibError};
+use crate::galvo::{fit_galvo_wall, BeamRay, GalvoGeometry, GalvoReport, GalvoSpec};
 use crate::gamma::{gamma_from_direct, z_max, ZMaxForm};
 use crate::jitter::{fit_jitter, JitterFitOptions, TailModel};
 use crate::peak::{fit_peak, PeakFit, PeakOptions};
-use crate::wall::{fit_wall, GalvoModel, RayObservation, TimeZeroCorrelation, WallFitOptions};
+use crate::wall::{
+    fit_wall, fit_wall_on, GalvoModel, RayObservation, TimeZeroCorrelation, WallFitOptions,
+};
 use glam::DVec3;
 use nlos_core::{Capture, JitterModel, PathTiming, TimeAxis, M_PER_PS};
 use rayon::prelude::*;
@@ -123,6 +126,9 @@ pub struct CalibrationQuality {
     pub robust_ratio: Option<f64>,
     /// The residuals' independent and correlated parts (wall not flat, galvo model).
     pub residual_model: Option<crate::wall::ResidualModel>,
+    /// With galvo voltages: every galvo model fitted (path residual RMS, χ²/dof, BIC)
+    /// and the chosen one, also as a galvo-parameter file (`model`).
+    pub galvo: Option<GalvoReport>,
     pub warnings: Vec<String>,
 }
 
@@ -244,14 +250,38 @@ fn calibrate_capture_rays(
     let hists: Vec<&[f32]> = (0..direct.n_transients())
         .map(|k| direct.transient(k))
         .collect();
-    calibrate_rays(
-        rays,
+    calibrate_with(
+        Rays::Directions(rays),
         &hists,
         &direct.time,
         laser_origin,
         detector_origin,
         opts,
     )
+}
+
+/// Where the calibration's rays come from.
+#[derive(Clone, Copy)]
+enum Rays<'a> {
+    /// Directions from the laser origin.
+    Directions(&'a [DVec3]),
+    /// Per-spot beams (origin and direction), e.g. from a lab's own galvo model.
+    Beams(&'a [BeamRay]),
+    /// Galvo voltages through a galvo model, given or fitted.
+    Galvo {
+        volts: &'a [[f64; 2]],
+        spec: &'a GalvoSpec,
+    },
+}
+
+impl Rays<'_> {
+    fn len(&self) -> usize {
+        match self {
+            Rays::Directions(r) => r.len(),
+            Rays::Beams(b) => b.len(),
+            Rays::Galvo { volts, .. } => volts.len(),
+        }
+    }
 }
 
 /// [`calibrate`] with the beam directions from galvo voltages: scan point k (transient k
@@ -277,8 +307,92 @@ pub fn calibrate_voltages(
             ),
         ));
     }
-    let rays = galvo.directions(volts)?;
-    calibrate_capture_rays(direct, &rays, laser_origin, detector_origin, opts)
+    calibrate_galvo(
+        direct,
+        volts,
+        &GalvoSpec::given(*galvo, GalvoGeometry::default()),
+        laser_origin,
+        detector_origin,
+        opts,
+    )
+}
+
+/// [`calibrate_voltages`] with a full galvo model ([`GalvoSpec`]: mirror order,
+/// separation and offsets given or fitted). With free parameters every candidate model
+/// is fitted jointly with the wall and the one with the lowest BIC is used;
+/// `quality.galvo` reports them all.
+pub fn calibrate_galvo(
+    direct: &Capture,
+    volts: &[[f64; 2]],
+    spec: &GalvoSpec,
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    opts: &CalibrateOptions,
+) -> Result<Calibration, CalibError> {
+    let n = direct.n_transients();
+    if volts.len() != n {
+        return Err(invalid(
+            "calibrate_galvo",
+            format!(
+                "{} voltage pairs for {n} direct-return transients: one pair per transient",
+                volts.len()
+            ),
+        ));
+    }
+    spec.linear().directions(volts)?;
+    let hists: Vec<&[f32]> = (0..n).map(|k| direct.transient(k)).collect();
+    calibrate_with(
+        Rays::Galvo { volts, spec },
+        &hists,
+        &direct.time,
+        laser_origin,
+        detector_origin,
+        opts,
+    )
+}
+
+/// [`calibrate`] with the beam of every spot given (origin and unit direction), e.g.
+/// from a lab's own galvo model: no galvo model is applied.
+pub fn calibrate_beams(
+    direct: &Capture,
+    beams: &[BeamRay],
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    opts: &CalibrateOptions,
+) -> Result<Calibration, CalibError> {
+    let n = direct.n_transients();
+    if beams.len() != n {
+        return Err(invalid(
+            "calibrate_beams",
+            format!(
+                "{} beam directions for {n} direct-return transients: one per transient",
+                beams.len()
+            ),
+        ));
+    }
+    if let Some(k) = beams.iter().position(|b| {
+        !(b.origin.is_finite()
+            && b.dir.is_finite()
+            && b.internal_path_m.is_finite()
+            && (b.dir.length() - 1.0).abs() < 1e-3)
+    }) {
+        return Err(invalid(
+            "calibrate_beams",
+            format!(
+                "spot {k}: origin {:?}, direction {:?}: expected finite values and a unit direction",
+                beams[k].origin, beams[k].dir
+            ),
+        ));
+    }
+    let hists: Vec<&[f32]> = (0..n).map(|k| direct.transient(k)).collect();
+    calibrate_with(
+        Rays::Beams(beams),
+        &hists,
+        &direct.time,
+        laser_origin,
+        detector_origin,
+        opts,
+    )
 }
 
 /// [`calibrate`] for explicit beam directions (e.g. from [`crate::GalvoModel`]) and one
@@ -291,13 +405,31 @@ pub fn calibrate_rays(
     detector_origin: DVec3,
     opts: &CalibrateOptions,
 ) -> Result<Calibration, CalibError> {
+    calibrate_with(
+        Rays::Directions(rays),
+        hists,
+        time,
+        laser_origin,
+        detector_origin,
+        opts,
+    )
+}
+
+fn calibrate_with(
+    rays: Rays<'_>,
+    hists: &[&[f32]],
+    time: &TimeAxis,
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    opts: &CalibrateOptions,
+) -> Result<Calibration, CalibError> {
     if time.timing != PathTiming::IncludeDeviceLegs {
         return Err(invalid(
             "calibrate",
             "the direct-return capture's time axis must include the device legs (PathTiming::IncludeDeviceLegs): the legs are what is measured",
         ));
     }
-    if rays.len() != hists.len() || rays.is_empty() {
+    if rays.len() != hists.len() || rays.len() == 0 {
         return Err(invalid(
             "calibrate",
             format!("{} rays but {} histograms", rays.len(), hists.len()),
@@ -374,10 +506,29 @@ pub fn calibrate_rays(
     for p in peaks {
         fits.push(p?);
     }
-    let obs: Vec<RayObservation> = rays
+    // The rays before any galvo fit (the galvo's are replaced by its fitted beams).
+    let given: Vec<BeamRay> = match rays {
+        Rays::Directions(r) => r
+            .iter()
+            .map(|&dir| BeamRay {
+                origin: laser_origin,
+                dir,
+                internal_path_m: 0.0,
+            })
+            .collect(),
+        Rays::Beams(b) => b.to_vec(),
+        Rays::Galvo { volts, spec } => crate::galvo::beams(
+            &spec.linear(),
+            &GalvoGeometry::default(),
+            volts,
+            laser_origin,
+        ),
+    };
+    let obs: Vec<RayObservation> = given
         .iter()
+        .map(|b| b.dir)
         .zip(&fits)
-        .map(|(&dir, f)| match f {
+        .map(|(dir, f)| match f {
             Some(p) => RayObservation {
                 dir,
                 path_m: time.t_start_m + p.bin_coord * time.bin_width_m,
@@ -390,13 +541,43 @@ pub fn calibrate_rays(
             },
         })
         .collect();
-    let wall = fit_wall(&obs, laser_origin, detector_origin, &opts.wall)?;
+    let (wall, beams, obs) = match rays {
+        Rays::Directions(_) => (
+            fit_wall(&obs, laser_origin, detector_origin, &opts.wall)?,
+            given,
+            obs,
+        ),
+        Rays::Beams(_) => {
+            let starts: Vec<_> = given.iter().map(BeamRay::start).collect();
+            (
+                fit_wall_on(
+                    &obs,
+                    &starts,
+                    laser_origin,
+                    detector_origin,
+                    &opts.wall,
+                    None,
+                )?,
+                given,
+                obs,
+            )
+        }
+        Rays::Galvo { volts, spec } => {
+            let f = fit_galvo_wall(&obs, volts, spec, laser_origin, detector_origin, &opts.wall)?;
+            quality.galvo = Some(f.report);
+            let obs = obs
+                .iter()
+                .zip(&f.beams)
+                .map(|(o, b)| RayObservation { dir: b.dir, ..*o })
+                .collect();
+            (f.wall, f.beams, obs)
+        }
+    };
     let counts: Vec<f64> = fits
         .iter()
         .map(|f| f.map_or(f64::NAN, |p| p.signal))
         .collect();
     let gamma = gamma_from_direct(&counts, opts.gamma_scale)?;
-    let a = detector_origin - laser_origin;
     let mut points = Vec::with_capacity(rays.len());
     for (k, o) in obs.iter().enumerate() {
         let hit = fits[k].is_some();
@@ -407,16 +588,18 @@ pub fn calibrate_rays(
         } else {
             PointStatus::Outlier
         };
-        let w = o.dir.normalize_or_zero();
-        let r = wall.plane.ray_range(laser_origin, w);
-        let model_path = r.map(|r| r + (a - w * r).length());
+        let b = &beams[k];
+        let w = b.dir.normalize_or_zero();
+        let r = wall.plane.ray_range(b.origin, w);
+        let model_path =
+            r.map(|r| b.internal_path_m + r + (detector_origin - b.origin - w * r).length());
         points.push(PointCalibration {
             status,
             direct_path_m: hit.then_some(o.path_m - wall.time_zero_m),
             direct_path_sigma_m: hit.then_some(o.sigma_m),
             measured_delay_ps: hit.then_some(o.path_m / M_PER_PS),
             model_delay_ps: model_path.map(|p| (p + wall.time_zero_m) / M_PER_PS),
-            wall_point: r.map(|r| laser_origin + w * r),
+            wall_point: r.map(|r| b.origin + w * r),
             direct_counts: hit.then_some(counts[k]),
             gamma: hit.then_some(gamma[k]),
         });
@@ -434,6 +617,7 @@ pub fn calibrate_rays(
         &mut quality,
         &wall,
         &obs,
+        &beams,
         &fits,
         laser_origin,
         detector_origin,
@@ -467,10 +651,12 @@ pub fn calibrate_rays(
 /// Fills the quality report and applies [`Plausibility`]: refuses (or warns about) a
 /// tilt beyond the bound or a majority of outliers, warns on χ²/dof and on a time zero
 /// that the data cannot separate from the pose.
+#[allow(clippy::too_many_arguments)]
 fn assess(
     q: &mut CalibrationQuality,
     wall: &crate::wall::WallFit,
     obs: &[RayObservation],
+    beams: &[BeamRay],
     fits: &[Option<PeakFit>],
     laser_origin: DVec3,
     detector_origin: DVec3,
@@ -497,12 +683,13 @@ fn assess(
         .count();
     q.outlier_fraction = outliers as f64 / hits.max(1) as f64;
     q.flatness_rms_m = wall.flatness_rms_m;
-    let a = detector_origin - laser_origin;
     let mut t2 = (0.0, 0usize);
     for (k, o) in obs.iter().enumerate() {
         let w = o.dir.normalize_or_zero();
-        if let (true, Some(r)) = (wall.inlier[k], wall.plane.ray_range(laser_origin, w)) {
-            let h = o.sigma_m / path_slope(a, w, r) * wall.plane.normal.dot(w).abs();
+        let q = beams[k].origin;
+        if let (true, Some(r)) = (wall.inlier[k], wall.plane.ray_range(q, w)) {
+            let h =
+                o.sigma_m / path_slope(detector_origin - q, w, r) * wall.plane.normal.dot(w).abs();
             t2 = (t2.0 + h * h, t2.1 + 1);
         }
     }

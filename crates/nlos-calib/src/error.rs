@@ -29,6 +29,15 @@ pub enum CalibError {
     /// A fit that converged to something no real set-up looks like.
     #[error("implausible calibration: {detail}")]
     Implausible { detail: String },
+    /// A galvo-parameter file that cannot be used: which file, which field, what was
+    /// expected and what was found.
+    #[error("galvo file {file}: `{field}`: expected {expected}, found {found}")]
+    GalvoFile {
+        file: String,
+        field: String,
+        expected: String,
+        found: String,
+    },
     /// Errors from nlos-core objects (time axis, sensor model).
     #[error(transparent)]
     Core(#[from] nlos_core::CoreError),

@@ -12,6 +12,8 @@
 //! * **Wall pose** ([`fit_wall`]): closed-form range on each galvo ray from its direct
 //!   path |l−o| + |d−l|, RANSAC plane, refinement of normal, offset (and optionally
 //!   time zero) against the path lengths, covariance from the Jacobian.
+//! * **Galvo model** ([`galvo`]): mirror order, separation and per-axis offsets, given
+//!   in a galvo-parameter file or fitted jointly with the wall and chosen by BIC.
 //! * **Γ map and z_max** ([`gamma_from_direct`], [`z_max`]): Eq. S14 from the
 //!   direct-return counts, Eq. S17 with the area Jacobian S16 leaves out.
 //! * **Wall mis-calibration** ([`miscal`]): the wall rotated about the scanner (the
@@ -57,6 +59,7 @@
 pub mod apply;
 mod calibration;
 mod error;
+pub mod galvo;
 pub mod gamma;
 pub mod jitter;
 pub mod miscal;
@@ -67,10 +70,14 @@ pub mod timezero;
 pub mod wall;
 
 pub use calibration::{
-    calibrate, calibrate_rays, calibrate_voltages, CalibrateOptions, Calibration,
-    CalibrationQuality, Plausibility, PointCalibration, PointStatus, TimeZeroSource, WallPose,
+    calibrate, calibrate_beams, calibrate_galvo, calibrate_rays, calibrate_voltages,
+    CalibrateOptions, Calibration, CalibrationQuality, Plausibility, PointCalibration, PointStatus,
+    TimeZeroSource, WallPose,
 };
 pub use error::CalibError;
+pub use galvo::{
+    fit_galvo_wall, BeamRay, GalvoGeometry, GalvoReport, GalvoSpec, MirrorOrder, Setting,
+};
 pub use gamma::{gamma_from_direct, hemisphere_signal_per_gamma, z_max, ZMaxForm};
 pub use jitter::{
     fit_jitter, AuthorsJitterFit, Estimate, JitterFit, JitterFitOptions, JitterStdErr, ModelFit,
@@ -79,6 +86,6 @@ pub use jitter::{
 pub use peak::{fit_peak, PeakFit, PeakOptions};
 pub use timezero::{time_zero_from_table, TimeZeroTable};
 pub use wall::{
-    fit_wall, galvo_direction, range_on_ray, GalvoModel, Plane, RayObservation, ResidualModel,
-    TimeZero, TimeZeroCorrelation, WallFit, WallFitOptions,
+    fit_wall, fit_wall_on, galvo_direction, range_on_ray, BeamStart, GalvoModel, Nuisance, Plane,
+    RayObservation, ResidualModel, TimeZero, TimeZeroCorrelation, WallFit, WallFitOptions,
 };

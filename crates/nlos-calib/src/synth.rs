@@ -176,20 +176,69 @@ pub fn direct_return_capture_on(
         let path = range + (detector_origin - l).length();
         debug_assert!((path - (range + (a - w * range).length())).abs() < 1e-9);
         truth.path_m[k] = path;
-        // Bin b represents a delay-0 peak at coordinate b + ½ (nlos-core's kernel), so
-        // split the impulse linearly between the two bins around x − ½.
-        let x = opts.time.bin_coord(path + opts.time_zero_m) - 0.5;
-        let (b0, f) = match binning {
-            Binning::Linear => (x.floor(), x - x.floor()),
-            Binning::OneBin => ((x + 0.5).floor(), 0.0),
-        };
-        let row = cap.transient_mut(k);
-        for (bin, wgt) in [(b0 as i64, 1.0 - f), (b0 as i64 + 1, f)] {
-            if bin >= 0 && (bin as usize) < row.len() {
-                row[bin as usize] += (opts.photons_per_point * wgt) as f32;
-            }
+        deposit(&mut cap, k, path, opts, binning);
+    }
+    Ok((sense(cap, opts)?, truth))
+}
+
+/// A capture (confocal, one transient per path) of direct returns whose paths the caller
+/// computed (e.g. through a galvo's mirrors, the beam leaving away from the laser
+/// origin): transient k holds `photons_per_point` at `paths_m[k]` + time zero (NaN: no
+/// return), then the jitter, bias and Poisson counts of [`direct_return_capture`].
+/// `outlier_fraction` and `missed_fraction` are not used; `dirs` only place the
+/// capture's nominal scan points (laser origin + ω).
+pub fn direct_return_capture_from_paths(
+    paths_m: &[f64],
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    dirs: &[DVec3],
+    opts: &SynthOptions,
+    binning: Binning,
+) -> Result<Capture, CalibError> {
+    if dirs.len() != paths_m.len() {
+        return Err(invalid(
+            "direct_return_capture_from_paths",
+            format!("{} paths for {} directions", paths_m.len(), dirs.len()),
+        ));
+    }
+    let nominal: Vec<DVec3> = dirs.iter().map(|w| laser_origin + w.normalize()).collect();
+    let normals = vec![DVec3::NEG_Z; dirs.len()];
+    let scan = ScanPoints::new(nominal, normals, None)?;
+    let mut cap = Capture::zeros(
+        CaptureMode::Confocal,
+        laser_origin,
+        detector_origin,
+        scan.clone(),
+        scan,
+        opts.time,
+    )?;
+    for (k, &path) in paths_m.iter().enumerate() {
+        if path.is_finite() {
+            deposit(&mut cap, k, path, opts, binning);
         }
     }
+    sense(cap, opts)
+}
+
+/// The exact arrival of `path` (plus time zero) into transient k, before the jitter.
+fn deposit(cap: &mut Capture, k: usize, path: f64, opts: &SynthOptions, binning: Binning) {
+    // Bin b represents a delay-0 peak at coordinate b + ½ (nlos-core's kernel), so
+    // split the impulse linearly between the two bins around x − ½.
+    let x = opts.time.bin_coord(path + opts.time_zero_m) - 0.5;
+    let (b0, f) = match binning {
+        Binning::Linear => (x.floor(), x - x.floor()),
+        Binning::OneBin => ((x + 0.5).floor(), 0.0),
+    };
+    let row = cap.transient_mut(k);
+    for (bin, wgt) in [(b0 as i64, 1.0 - f), (b0 as i64 + 1, f)] {
+        if bin >= 0 && (bin as usize) < row.len() {
+            row[bin as usize] += (opts.photons_per_point * wgt) as f32;
+        }
+    }
+}
+
+/// Jitter (Eq. S19–S21), bias and seeded Poisson counts (Eq. S18).
+fn sense(mut cap: Capture, opts: &SynthOptions) -> Result<Capture, CalibError> {
     let sensor = SensorModel {
         jitter: Some(opts.jitter),
         bias: opts.bias_per_bin,
@@ -198,5 +247,5 @@ pub fn direct_return_capture_on(
     };
     sensor.validate()?;
     sensor.apply_expected(&mut cap);
-    Ok((sensor.sample_counts(&cap), truth))
+    Ok(sensor.sample_counts(&cap))
 }

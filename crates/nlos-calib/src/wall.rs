@@ -253,14 +253,61 @@ pub struct WallFit {
     pub chi2_per_dof: f64,
 }
 
+/// Where one beam leaves the scanner: with a mirror separation the beam leaves the
+/// second mirror away from the laser origin and has travelled an extra path inside the
+/// scanner (docs/calibration.md §3, "Galvo model").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BeamStart {
+    pub origin: DVec3,
+    /// Path inside the scanner beyond the undeflected beam's, metres (counted in the
+    /// measured path, before the origin).
+    pub internal_path_m: f64,
+}
+
+/// Parameters fitted outside [`fit_wall_on`] that its rays depend on (the galvo model's
+/// free parameters g): ∂L̂_i/∂g per observation and the covariance of g. The pose
+/// covariance gains S C_g Sᵀ, S = ∂q̂/∂g = (JᵀJ)⁻¹Jᵀ(∂L̂/∂g)/σ, which makes it the
+/// marginal covariance of a joint fit of (pose, g).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Nuisance {
+    /// Per observation, ∂L̂_i/∂g_k (metres per unit of g_k).
+    pub dpath: Vec<Vec<f64>>,
+    /// Covariance of g, row-major ng × ng.
+    pub cov: Vec<f64>,
+}
+
 /// Fits the wall plane to direct-return path lengths: closed-form ranges, RANSAC on
 /// the wall points, weighted total least squares on the inliers, then Gauss–Newton
-/// on the normal, offset (and δ) against the path lengths themselves.
+/// on the normal, offset (and δ) against the path lengths themselves. Every ray starts
+/// at the laser origin.
 pub fn fit_wall(
     obs: &[RayObservation],
     laser_origin: DVec3,
     detector_origin: DVec3,
     opts: &WallFitOptions,
+) -> Result<WallFit, CalibError> {
+    let starts = vec![
+        BeamStart {
+            origin: laser_origin,
+            internal_path_m: 0.0,
+        };
+        obs.len()
+    ];
+    fit_wall_on(obs, &starts, laser_origin, detector_origin, opts, None)
+}
+
+/// [`fit_wall`] with a start per ray (origin and internal path, e.g. from a galvo model
+/// with a mirror separation or from per-spot beam directions), measured path
+/// L_i = s_i + |l_i − q_i| + |d − l_i| + δ, and optionally the covariance of parameters
+/// the rays depend on ([`Nuisance`]). `laser_origin` orients the plane (n·o + w > 0).
+pub fn fit_wall_on(
+    obs: &[RayObservation],
+    starts: &[BeamStart],
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    opts: &WallFitOptions,
+    nuisance: Option<&Nuisance>,
 ) -> Result<WallFit, CalibError> {
     if !(laser_origin.is_finite() && detector_origin.is_finite()) {
         return Err(invalid(
@@ -268,7 +315,35 @@ pub fn fit_wall(
             "laser and detector origins must be finite",
         ));
     }
-    let a = detector_origin - laser_origin;
+    if starts.len() != obs.len()
+        || starts
+            .iter()
+            .any(|s| !(s.origin.is_finite() && s.internal_path_m.is_finite()))
+    {
+        return Err(invalid(
+            "fit_wall",
+            format!(
+                "{} beam starts for {} observations: expected one finite start per observation",
+                starts.len(),
+                obs.len()
+            ),
+        ));
+    }
+    if let Some(nu) = nuisance {
+        let ng = nu.dpath.first().map_or(0, Vec::len);
+        if nu.dpath.len() != obs.len()
+            || nu.dpath.iter().any(|r| r.len() != ng)
+            || nu.cov.len() != ng * ng
+        {
+            return Err(invalid(
+                "fit_wall",
+                "nuisance derivatives must be one row of ng per observation and an ng × ng covariance",
+            ));
+        }
+    }
+    let q0 = |i: usize| starts[i].origin;
+    let s0 = |i: usize| starts[i].internal_path_m;
+    let ai = |i: usize| detector_origin - starts[i].origin;
     let (delta0, delta_sigma) = match opts.time_zero {
         TimeZero::Known { offset_m } => (offset_m, 0.0),
         TimeZero::Measured { offset_m, sigma_m } => (offset_m, sigma_m),
@@ -282,13 +357,13 @@ pub fn fit_wall(
     }
     // Wall points and their along-normal uncertainty scale.
     let mut pts: Vec<Option<(DVec3, f64)>> = Vec::with_capacity(obs.len());
-    for o in obs {
+    for (i, o) in obs.iter().enumerate() {
         let w = o.dir.normalize_or_zero();
         let ok =
             w != DVec3::ZERO && o.path_m.is_finite() && o.sigma_m.is_finite() && o.sigma_m > 0.0;
         pts.push(if ok {
-            range_on_ray(laser_origin, detector_origin, w, o.path_m - delta0)
-                .map(|r| (laser_origin + w * r, o.sigma_m / path_slope(a, w, r)))
+            range_on_ray(q0(i), detector_origin, w, o.path_m - delta0 - s0(i))
+                .map(|r| (q0(i) + w * r, o.sigma_m / path_slope(ai(i), w, r)))
         } else {
             None
         });
@@ -366,7 +441,7 @@ pub fn fit_wall(
     let mut resid = vec![f64::NAN; obs.len()];
     for _round in 0..4 {
         for _it in 0..30 {
-            let lin = linearise(obs, &inlier, &plane, delta, laser_origin, a, np)?;
+            let lin = linearise(obs, starts, &inlier, &plane, delta, detector_origin, np)?;
             let step: Vec<f64> = (0..np)
                 .map(|r_| (0..np).map(|c| lin.inv[r_ * np + c] * lin.jtr[c]).sum())
                 .collect();
@@ -387,8 +462,8 @@ pub fn fit_wall(
         let mut cnt = 0usize;
         for (i, o) in obs.iter().enumerate() {
             let w = o.dir.normalize_or_zero();
-            resid[i] = match (pts[i], plane.ray_range(laser_origin, w)) {
-                (Some(_), Some(r)) => o.path_m - (r + (a - w * r).length() + delta),
+            resid[i] = match (pts[i], plane.ray_range(q0(i), w)) {
+                (Some(_), Some(r)) => o.path_m - (s0(i) + r + (ai(i) - w * r).length() + delta),
                 _ => f64::NAN,
             };
             if inlier[i] && resid[i].is_finite() {
@@ -416,14 +491,14 @@ pub fn fit_wall(
     }
     orient(&mut plane, laser_origin);
     // Covariances at the optimum, in the tangent parameters of the oriented plane.
-    let lin = linearise(obs, &inlier, &plane, delta, laser_origin, a, np)?;
+    let lin = linearise(obs, starts, &inlier, &plane, delta, detector_origin, np)?;
     let infl = chi2_dof.max(1.0);
     // Model-based: (JᵀJ)⁻¹ inflated by χ²/dof when the residuals are wider than the σ's.
     let mut model_cov: Vec<f64> = lin.inv.iter().map(|v| v * infl).collect();
     // Robust: from the residuals' spatial structure, which also covers errors that are
     // correlated between neighbouring spots (a wall that is not flat, a galvo-model
     // error) and that χ²/dof inflation treats as independent.
-    let correlated = correlated_covariance(&lin, &plane, laser_origin, obs, np, opts.seed);
+    let correlated = correlated_covariance(&lin, &plane, starts, obs, np, opts.seed);
     let residual_model = correlated.as_ref().map(|c| c.1);
     let mut robust_cov = correlated.map(|c| c.0);
     if let TimeZero::Measured { sigma_m, .. } = opts.time_zero {
@@ -438,6 +513,40 @@ pub fn fit_wall(
         for r_ in 0..np {
             for c in 0..np {
                 let add = sens[r_] * sens[c] * sigma_m * sigma_m;
+                model_cov[r_ * np + c] += add;
+                if let Some(rc) = robust_cov.as_mut() {
+                    rc[r_ * np + c] += add;
+                }
+            }
+        }
+    }
+    if let Some(nu) = nuisance {
+        // q̂ moves by S = ∂q̂/∂g = (JᵀJ)⁻¹ Σ_i g_i (∂L̂_i/∂g)/σ_i; add S C_g Sᵀ.
+        let ng = nu.dpath.first().map_or(0, Vec::len);
+        let mut jtg = vec![0.0; np * ng];
+        for &(i, ref g, _) in &lin.rows {
+            for c in 0..np {
+                for k in 0..ng {
+                    jtg[c * ng + k] += g[c] * nu.dpath[i][k] / obs[i].sigma_m;
+                }
+            }
+        }
+        let sens: Vec<f64> = (0..np * ng)
+            .map(|rk| {
+                let (r_, k) = (rk / ng, rk % ng);
+                (0..np)
+                    .map(|c| lin.inv[r_ * np + c] * jtg[c * ng + k])
+                    .sum::<f64>()
+            })
+            .collect();
+        for r_ in 0..np {
+            for c in 0..np {
+                let mut add = 0.0;
+                for k in 0..ng {
+                    for l in 0..ng {
+                        add += sens[r_ * ng + k] * nu.cov[k * ng + l] * sens[c * ng + l];
+                    }
+                }
                 model_cov[r_ * np + c] += add;
                 if let Some(rc) = robust_cov.as_mut() {
                     rc[r_ * np + c] += add;
@@ -518,9 +627,9 @@ pub fn fit_wall(
         .enumerate()
         .map(|(i, o)| {
             let w = o.dir.normalize_or_zero();
-            match plane.ray_range(laser_origin, w) {
+            match plane.ray_range(q0(i), w) {
                 Some(r) if resid[i].is_finite() => {
-                    resid[i] / path_slope(a, w, r) * plane.normal.dot(w).abs()
+                    resid[i] / path_slope(ai(i), w, r) * plane.normal.dot(w).abs()
                 }
                 _ => f64::NAN,
             }
@@ -537,8 +646,8 @@ pub fn fit_wall(
     let mut cnt = 0.0f64;
     for (i, o) in obs.iter().enumerate() {
         if inlier[i] {
-            if let Some(r) = plane.ray_range(laser_origin, o.dir.normalize()) {
-                sum += laser_origin + o.dir.normalize() * r;
+            if let Some(r) = plane.ray_range(q0(i), o.dir.normalize()) {
+                sum += q0(i) + o.dir.normalize() * r;
                 cnt += 1.0;
             }
         }
@@ -570,7 +679,7 @@ pub fn fit_wall(
 }
 
 /// A deterministic tangent basis (e1, e2) of a unit normal.
-fn tangent_basis(n: DVec3) -> (DVec3, DVec3) {
+pub(crate) fn tangent_basis(n: DVec3) -> (DVec3, DVec3) {
     let e1 = n.any_orthonormal_vector();
     (e1, n.cross(e1))
 }
@@ -587,26 +696,31 @@ struct Linearised {
     jtd: Vec<f64>,
 }
 
-/// L̂ = r + |a − rω| + δ with r the range of the ray on the plane
-/// n = normalize(n0 + α e1 + β e2), offset q[2].
-fn path_model(plane: &Plane, q: &[f64; 4], dir: DVec3, o: DVec3, a: DVec3) -> Option<f64> {
+/// L̂ = s + r + |d − q − rω| + δ with r the range of the ray from its start q on the
+/// plane n = normalize(n0 + α e1 + β e2), offset q[2].
+fn path_model(plane: &Plane, q: &[f64; 4], dir: DVec3, start: &BeamStart, d: DVec3) -> Option<f64> {
     let (e1, e2) = tangent_basis(plane.normal);
     let pl = Plane {
         normal: (plane.normal + e1 * q[0] + e2 * q[1]).normalize(),
         offset: q[2],
     };
+    Some(start.internal_path_m + beam_path(&pl, start.origin, dir, d)? + q[3])
+}
+
+/// |l − q| + |d − l| for the ray q + rω meeting `plane` at l (no internal path, no δ).
+pub(crate) fn beam_path(plane: &Plane, q: DVec3, dir: DVec3, d: DVec3) -> Option<f64> {
     let w = dir.normalize();
-    let r = pl.ray_range(o, w)?;
-    Some(r + (a - w * r).length() + q[3])
+    let r = plane.ray_range(q, w)?;
+    Some(r + (d - q - w * r).length())
 }
 
 fn linearise(
     obs: &[RayObservation],
+    starts: &[BeamStart],
     inlier: &[bool],
     plane: &Plane,
     delta: f64,
-    o: DVec3,
-    a: DVec3,
+    d: DVec3,
     np: usize,
 ) -> Result<Linearised, CalibError> {
     let q0 = [0.0, 0.0, plane.offset, delta];
@@ -618,7 +732,7 @@ fn linearise(
         if !inlier[i] {
             continue;
         }
-        let Some(m0) = path_model(plane, &q0, ob.dir, o, a) else {
+        let Some(m0) = path_model(plane, &q0, ob.dir, &starts[i], d) else {
             continue;
         };
         let r = (ob.path_m - m0) / ob.sigma_m;
@@ -631,8 +745,8 @@ fn linearise(
             qp[j] += h;
             qm[j] -= h;
             match (
-                path_model(plane, &qp, ob.dir, o, a),
-                path_model(plane, &qm, ob.dir, o, a),
+                path_model(plane, &qp, ob.dir, &starts[i], d),
+                path_model(plane, &qm, ob.dir, &starts[i], d),
             ) {
                 (Some(u), Some(d)) => *gj = (u - d) / (2.0 * h) / ob.sigma_m,
                 _ => ok = false,
@@ -697,7 +811,7 @@ pub struct ResidualModel {
 fn correlated_covariance(
     lin: &Linearised,
     plane: &Plane,
-    o: DVec3,
+    starts: &[BeamStart],
     obs: &[RayObservation],
     np: usize,
     seed: u64,
@@ -712,6 +826,7 @@ fn correlated_covariance(
         .iter()
         .map(|&(i, _, _)| {
             let w = obs[i].dir.normalize();
+            let o = starts[i].origin;
             let p = plane.ray_range(o, w).map_or(o, |r| o + w * r);
             (p.dot(u_ax), p.dot(v_ax))
         })

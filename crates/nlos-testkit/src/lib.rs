@@ -6,6 +6,7 @@
 //!
 //! * [`data`]: where the real recordings live (`$NLOS_DATA` or `../shared/data`).
 //! * [`mutate`]: seeded byte mutations for the hostile-input tests.
+//! * [`galvo`]: a two-mirror galvo traced mirror by mirror (test data for the galvo fit).
 //! * `render` (feature `render`): the render tests' fixtures (a wall, Lambertian squares,
 //!   a `RenderJob` builder, meshes from `$NLOS_MESHES`, error metrics).
 //! * `scene` (feature `render`): building and breaking JSON scene files.
@@ -22,6 +23,7 @@
 #[cfg(feature = "render")]
 pub mod bunny;
 pub mod data;
+pub mod galvo;
 pub mod mutate;
 #[cfg(feature = "render")]
 pub mod render;
