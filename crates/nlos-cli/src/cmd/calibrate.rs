@@ -2,8 +2,10 @@
 //! from direct-return histograms (nlos-calib).
 
 use anyhow::{bail, Context, Result};
+use nlos_calib::galvo::{BeamRay, GalvoReport, GalvoSpec};
 use nlos_calib::{
-    calibrate, calibrate_voltages, time_zero_from_table, CalibrateOptions, GalvoModel, TimeZero,
+    calibrate, calibrate_beams, calibrate_galvo, time_zero_from_table, CalibrateOptions,
+    GalvoModel, TimeZero,
 };
 use nlos_core::{DVec3, PathTiming, M_PER_PS};
 use nlos_io::generic::{self, GenericTime, Layout};
@@ -18,6 +20,16 @@ enum LayoutArg {
     SpotsByBins,
     /// T × N: one column per spot.
     BinsBySpots,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum GalvoModelArg {
+    /// The model as the galvo file states it (absent fields: y mirror first, no
+    /// separation, no offsets).
+    Given,
+    /// Fit what the file leaves out (mirror order, separation, offsets): every
+    /// candidate model is fitted with the wall and the lowest BIC chosen.
+    Auto,
 }
 
 #[derive(clap::Args)]
@@ -44,7 +56,7 @@ pub struct Args {
     layout: LayoutArg,
     /// Spot positions on the wall (m), N × 3 or 3 × N, in capture order (.npy, .csv,
     /// .mat, HDF5): the rays are laser origin → spot.
-    #[arg(long, requires = "bin_width_ps", conflicts_with = "voltages")]
+    #[arg(long, requires = "bin_width_ps", conflicts_with_all = ["voltages", "beam_directions"])]
     spots: Option<PathBuf>,
     /// The variable of `--spots` to read when the file holds several.
     #[arg(long, requires = "spots")]
@@ -81,22 +93,39 @@ pub struct Args {
     /// (as onsite/jitter_galvo_voltages.mat). The rays then come from `--galvo`, not
     /// from the capture's scan points. Needs `--galvo`. Also .npy, HDF5, and N × 2 or
     /// 2 × N arrays with `--voltages-var`.
-    #[arg(long, requires = "galvo")]
+    #[arg(long, requires = "galvo", conflicts_with = "beam_directions")]
     voltages: Option<PathBuf>,
     /// The variable of `--voltages` to read when the file holds several.
     #[arg(long, requires = "voltages")]
     voltages_var: Option<String>,
-    /// The galvo model θ = ε + β·V: a .mat with `beta` (2×2, rad/V) and `epsilon` (2×1,
-    /// rad), as onsite/galvo_parameters.mat, or a JSON `{"beta": [[..],[..]],
-    /// "epsilon": [..]}`. The capture's laser and detector origins are then taken in
-    /// the galvo frame (z along the undeflected beam).
+    /// The galvo model: a galvo-parameter JSON (docs/calibration.md §3: `beta` 2×2
+    /// rad/V and `epsilon` rad of θ = ε + β·V; optional `order` x_first|y_first|fit,
+    /// `separation_m` and `offset_rad` [θx, θy], each a value or "fit"), or a .mat with
+    /// `beta` and `epsilon` as onsite/galvo_parameters.mat. The capture's laser and
+    /// detector origins are then taken in the galvo frame (z along the undeflected beam).
     #[arg(long, requires = "voltages")]
     galvo: Option<PathBuf>,
+    /// `given`: the galvo file's model; `auto`: fit the mirror order, separation and
+    /// offsets the file does not state, choosing among the candidates by BIC (each one's
+    /// path residual, χ²/dof and BIC are printed and written to `quality.galvo`).
+    #[arg(long, value_enum, default_value = "given", requires = "galvo")]
+    galvo_model: GalvoModelArg,
+    /// Per-spot beams instead of a galvo model: N rows of `ox,oy,oz,wx,wy,wz[,s_m]`
+    /// (where the beam leaves the scanner, m, its unit direction, and optionally the path
+    /// it travelled inside the scanner beyond the undeflected beam's, m) or of `wx,wy,wz`
+    /// (from the laser origin), in capture order (.csv with an optional header, .npy,
+    /// .mat, HDF5).
+    #[arg(long)]
+    beam_directions: Option<PathBuf>,
+    /// The variable of `--beam-directions` to read when the file holds several.
+    #[arg(long, requires = "beam_directions")]
+    beam_directions_var: Option<String>,
 }
 
-/// `beta` and `epsilon` from a .mat (MATLAB column-major) or a JSON file.
-fn load_galvo(path: &Path) -> Result<GalvoModel> {
-    let g = if path.extension().and_then(|e| e.to_str()) == Some("mat") {
+/// The galvo model from a .mat (`beta`, `epsilon`: MATLAB column-major; the built-in
+/// geometry, or all of it fitted with `auto`) or a galvo-parameter JSON.
+fn load_galvo(path: &Path, mode: GalvoModelArg, quiet: bool) -> Result<GalvoSpec> {
+    if path.extension().and_then(|e| e.to_str()) == Some("mat") {
         let m = nlos_io::mat::read_mat(path)?;
         let b = m.get_dims("beta", &[2, 2])?;
         let e = m.get("epsilon")?;
@@ -107,22 +136,124 @@ fn load_galvo(path: &Path) -> Result<GalvoModel> {
                 e.dims
             );
         }
-        GalvoModel {
+        let g = GalvoModel {
             beta: [[b.data[0], b.data[2]], [b.data[1], b.data[3]]],
             epsilon: [e.data[0], e.data[1]],
-        }
-    } else {
-        let text = crate::output::read_text_input(path, "galvo model")?;
-        serde_json::from_str(&text).with_context(|| {
-            format!(
-                "galvo model {}: expected a .mat or JSON {{\"beta\": [[b00, b01], [b10, b11]], \"epsilon\": [e0, e1]}}",
-                path.display()
-            )
-        })?
+        };
+        g.validate()
+            .with_context(|| format!("galvo model {}", path.display()))?;
+        return Ok(match mode {
+            GalvoModelArg::Given => GalvoSpec::given(g, Default::default()),
+            GalvoModelArg::Auto => GalvoSpec::fit_all(g),
+        });
+    }
+    let text = crate::output::read_text_input(path, "galvo model")?;
+    let name = path.display().to_string();
+    let spec = match mode {
+        GalvoModelArg::Given => GalvoSpec::from_json(&text, &name)?,
+        GalvoModelArg::Auto => GalvoSpec::from_json_fitting_absent(&text, &name)?,
     };
-    g.validate()
-        .with_context(|| format!("galvo model {}", path.display()))?;
-    Ok(g)
+    if mode == GalvoModelArg::Given && spec.has_free() && !quiet {
+        eprintln!(
+            "note: galvo file {name} asks for parameters to be fitted (\"fit\"): choosing by BIC"
+        );
+    }
+    Ok(spec)
+}
+
+/// Per-spot beams: N × 7 (origin, direction, internal path), N × 6 (origin,
+/// direction) or N × 3 (direction from `o`).
+fn load_beams(path: &Path, var: Option<&str>, o: DVec3) -> Result<Vec<BeamRay>> {
+    let file = path.display();
+    let m = generic::read_matrix(path, var)?;
+    let m = if matches!(m.cols, 3 | 6 | 7) {
+        m
+    } else if matches!(m.rows, 3 | 6 | 7) {
+        m.transposed()
+    } else {
+        bail!(
+            "beam directions {file}: expected N × 7 (ox,oy,oz,wx,wy,wz,s_m), N × 6 (ox,oy,oz,wx,wy,wz) or N × 3 (wx,wy,wz) values, got {} × {}",
+            m.rows,
+            m.cols
+        );
+    };
+    let mut out = Vec::with_capacity(m.rows);
+    for k in 0..m.rows {
+        let at = |c: usize| m.at(k, c);
+        let (origin, dir) = if m.cols >= 6 {
+            (
+                DVec3::new(at(0), at(1), at(2)),
+                DVec3::new(at(3), at(4), at(5)),
+            )
+        } else {
+            (o, DVec3::new(at(0), at(1), at(2)))
+        };
+        let internal = if m.cols == 7 { at(6) } else { 0.0 };
+        if !(origin.is_finite()
+            && dir.is_finite()
+            && internal.is_finite()
+            && (dir.length() - 1.0).abs() < 1e-3)
+        {
+            bail!(
+                "beam directions {file}: spot {k}: expected a finite origin, path and a unit direction (|w| within 1e-3 of 1), got origin {origin:?}, direction {dir:?} (|w| = {:.6}), path {internal}",
+                dir.length()
+            );
+        }
+        out.push(BeamRay {
+            origin,
+            dir: dir.normalize(),
+            internal_path_m: internal,
+        });
+    }
+    Ok(out)
+}
+
+/// The galvo models, one line each, the chosen one marked.
+fn print_galvo(rep: &GalvoReport) {
+    eprintln!(
+        "galvo model ({}; BIC over the {} spots every model keeps; * chosen):",
+        if rep.selection == "bic" {
+            "chosen by BIC"
+        } else {
+            "given"
+        },
+        rep.bic_points
+    );
+    eprintln!(
+        "  {:<28} {:>9} {:>9} {:>11}  separation        offsets x, y",
+        "model", "RMS (mm)", "χ²/dof", "BIC"
+    );
+    for m in &rep.models {
+        let sep = match m.separation_sigma_m {
+            Some(s) => format!("{:.2} ± {:.2} mm", 1e3 * m.separation_m, 1e3 * s),
+            None => format!("{:.2} mm", 1e3 * m.separation_m),
+        };
+        let off = match m.offset_sigma_rad {
+            Some(s) => format!(
+                "{:+.3} ± {:.3}, {:+.3} ± {:.3} mrad",
+                1e3 * m.offset_rad[0],
+                1e3 * s[0],
+                1e3 * m.offset_rad[1],
+                1e3 * s[1]
+            ),
+            None => format!(
+                "{:+.3}, {:+.3} mrad",
+                1e3 * m.offset_rad[0],
+                1e3 * m.offset_rad[1]
+            ),
+        };
+        match &m.note {
+            Some(n) => eprintln!("  {:<28} not fitted: {n}", m.name),
+            None => eprintln!(
+                "{} {:<28} {:>9.3} {:>9.2} {:>11.1}  {sep:<17} {off}",
+                if m.selected { "*" } else { " " },
+                m.name,
+                m.path_rms_mm,
+                m.chi2_per_dof,
+                m.bic.unwrap_or(f64::NAN)
+            ),
+        }
+    }
 }
 
 fn parse_vec3(s: &str) -> std::result::Result<DVec3, String> {
@@ -327,9 +458,25 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         .add_opt("voltages", args.voltages.as_deref())
         .add_opt("galvo model", args.galvo.as_deref())
         .add_opt("spots", args.spots.as_deref())
+        .add_opt("beam directions", args.beam_directions.as_deref())
         .check(&args.output)?;
     let tz = time_zero(&args, quiet)?;
-    let galvo = args.galvo.as_deref().map(load_galvo).transpose()?;
+    let galvo = args
+        .galvo
+        .as_deref()
+        .map(|p| load_galvo(p, args.galvo_model, quiet))
+        .transpose()?;
+    let beams = args
+        .beam_directions
+        .as_deref()
+        .map(|p| {
+            load_beams(
+                p,
+                args.beam_directions_var.as_deref(),
+                args.laser_origin.unwrap_or(DVec3::ZERO),
+            )
+        })
+        .transpose()?;
     let volts = args
         .voltages
         .as_deref()
@@ -342,15 +489,21 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
             let d = args.detector_origin.unwrap_or(o);
             let spots: Vec<DVec3> = match (&args.spots, &volts, &galvo) {
                 (Some(sp), _, _) => generic::read_spots(sp, args.spots_var.as_deref())?,
-                // The galvo's rays at unit distance stand in for the spots (not used).
+                // The beams at unit distance stand in for the spots (not used).
+                _ if beams.is_some() => beams
+                    .iter()
+                    .flatten()
+                    .map(|b| b.origin + b.dir)
+                    .collect(),
                 (None, Some(v), Some(g)) => g
+                    .linear()
                     .directions(v)
                     .with_context(|| format!("galvo model {:?}", args.galvo))?
                     .into_iter()
                     .map(|w| o + w)
                     .collect(),
                 _ => bail!(
-                    "{}: a generic histogram array needs its geometry: --spots FILE, or --voltages FILE --galvo FILE",
+                    "{}: a generic histogram array needs its geometry: --spots FILE, --voltages FILE --galvo FILE, or --beam-directions FILE",
                     args.direct.display()
                 ),
             };
@@ -359,7 +512,20 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                 LayoutArg::SpotsByBins => Layout::SpotsByBins,
                 LayoutArg::BinsBySpots => Layout::BinsBySpots,
             };
-            let hist = generic::histograms(&args.direct, args.var.as_deref(), layout, spots.len())?;
+            let geometry = args
+                .spots
+                .as_ref()
+                .or(args.beam_directions.as_ref())
+                .or(args.voltages.as_ref())
+                .map_or_else(String::new, |p| p.display().to_string());
+            let hist = generic::histograms(&args.direct, args.var.as_deref(), layout, spots.len())
+                .with_context(|| {
+                    format!(
+                        "{} has {} spots: one histogram per spot, in its order",
+                        geometry,
+                        spots.len()
+                    )
+                })?;
             generic::generic_capture(
                 &hist,
                 &spots,
@@ -388,8 +554,25 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         } else {
             cap.sensor_origin
         });
-    let cal = match (&volts, &galvo) {
-        (Some(volts), Some(galvo)) => calibrate_voltages(&cap, volts, galvo, o, d, &opts)
+    if let Some(b) = &beams {
+        if b.len() != cap.n_transients() {
+            bail!(
+                "beam directions {:?}: {} beams for {} direct-return transients: one per transient, in capture order",
+                args.beam_directions,
+                b.len(),
+                cap.n_transients()
+            );
+        }
+    }
+    let cal = match (&volts, &galvo, &beams) {
+        (_, _, Some(b)) => calibrate_beams(&cap, b, o, d, &opts).with_context(|| {
+            format!(
+                "calibrating from {} with beam directions {:?}",
+                args.direct.display(),
+                args.beam_directions
+            )
+        })?,
+        (Some(volts), Some(galvo), None) => calibrate_galvo(&cap, volts, galvo, o, d, &opts)
             .with_context(|| {
                 format!(
                     "calibrating from {} with voltages {:?} and galvo model {:?}",
@@ -407,6 +590,9 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
         eprintln!("warning: {w}");
     }
     if !quiet {
+        if let Some(rep) = &cal.quality.galvo {
+            print_galvo(rep);
+        }
         let w = &cal.wall;
         let q = &cal.quality;
         eprintln!(
