@@ -13,6 +13,7 @@ use crate::wall::{
 };
 use glam::DVec3;
 use nlos_core::numerics::invert_spd;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -555,18 +556,12 @@ pub fn fit_galvo_wall(
         ));
     }
     let candidates = spec.candidates();
-    let mut fits: Vec<Result<CandidateFit, CalibError>> = Vec::new();
-    for c in &candidates {
-        fits.push(fit_candidate(
-            c,
-            obs,
-            volts,
-            &linear,
-            laser_origin,
-            detector_origin,
-            opts,
-        ));
-    }
+    // Candidates are independent: fitted in parallel, collected in order (same bits at
+    // any thread count).
+    let fits: Vec<Result<CandidateFit, CalibError>> = candidates
+        .par_iter()
+        .map(|c| fit_candidate(c, obs, volts, &linear, laser_origin, detector_origin, opts))
+        .collect();
     // BIC over the spots every successful candidate keeps.
     let n = obs.len();
     let common: Vec<usize> = (0..n)

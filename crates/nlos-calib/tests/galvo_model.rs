@@ -378,3 +378,47 @@ fn bad_galvo_files_are_errors_that_name_the_field() {
         );
     }
 }
+
+/// The stated σ of the galvo parameters and of the (galvo-marginalised) pose match the
+/// scatter over seeds: `NLOS_GALVO_SEEDS=N` seeds (default 6) of the y-first capture,
+/// the order given and separation and offsets fitted.
+#[test]
+fn the_stated_sigmas_match_the_scatter_over_seeds() {
+    let seeds: u64 = nlos_testkit::study::env_or("NLOS_GALVO_SEEDS", 6);
+    let mut spec = GalvoSpec::fit_all(linear());
+    spec.order = nlos_calib::Setting::Given(MirrorOrder::YFirst);
+    let (mut zg, mut zn, mut zw) = (Vec::new(), Vec::new(), Vec::new());
+    for seed in 20..20 + seeds {
+        let (cap, volts) = capture(seed);
+        let cal = calibrate_galvo(&cap, &volts, &spec, O, D, &opts()).unwrap();
+        let rep = cal.quality.galvo.as_ref().unwrap();
+        let m = rep
+            .models
+            .iter()
+            .find(|m| m.name == "y_first+separation+offsets")
+            .unwrap();
+        assert!(m.selected, "seed {seed}: {:?}", rep.models);
+        let s = m.offset_sigma_rad.unwrap();
+        zg.extend([
+            (m.separation_m - SEPARATION_M) / m.separation_sigma_m.unwrap(),
+            (m.offset_rad[0] - OFFSETS_RAD[0]) / s[0],
+            (m.offset_rad[1] - OFFSETS_RAD[1]) / s[1],
+        ]);
+        let (dn, dw) = pose_error(&cal);
+        zn.push(dn / cal.wall.normal_sigma_deg);
+        zw.push(dw / cal.wall.offset_sigma_m);
+    }
+    let rms = |v: &[f64]| (v.iter().map(|z| z * z).sum::<f64>() / v.len() as f64).sqrt();
+    println!(
+        "{seeds} seeds: RMS z of (separation, offsets) {:.3} over {}; normal error / σ per axis RMS {:.3} (√2 expected); offset error / σ RMS {:.3}",
+        rms(&zg),
+        zg.len(),
+        rms(&zn),
+        rms(&zw)
+    );
+    // A σ half the true scatter gives RMS z ≈ 2; the bounds are the 99.9 % points of
+    // χ² for 18 (galvo) and 6 (offset) values at the default.
+    assert!(rms(&zg) < 1.6, "{zg:?}");
+    assert!(rms(&zn) < 1.6 * std::f64::consts::SQRT_2, "{zn:?}");
+    assert!(rms(&zw) < 2.0, "{zw:?}");
+}
