@@ -422,3 +422,30 @@ fn the_stated_sigmas_match_the_scatter_over_seeds() {
     assert!(rms(&zn) < 1.6 * std::f64::consts::SQRT_2, "{zn:?}");
     assert!(rms(&zw) < 2.0, "{zw:?}");
 }
+
+/// Time zero fitted together with the wall and the galvo model (δ is a parameter of the
+/// joint fit): the model is still chosen, δ and the pose land within their σ.
+#[test]
+fn time_zero_is_fitted_jointly_with_the_galvo_model() {
+    let (cap, volts) = capture(11);
+    let mut o = opts();
+    o.wall.time_zero = nlos_calib::TimeZero::Estimate;
+    let cal = calibrate_galvo(&cap, &volts, &GalvoSpec::fit_all(linear()), O, D, &o).unwrap();
+    let rep = cal.quality.galvo.as_ref().unwrap();
+    let m = rep.models.iter().find(|m| m.selected).unwrap();
+    let (dn, dw) = pose_error(&cal);
+    println!(
+        "time zero fitted: chosen {}, δ {:.3} ± {:.3} mm (truth 0); wall {dn:.4}° (σ {:.4}°/axis), {:.3} mm (σ {:.3} mm)",
+        m.name,
+        1e3 * cal.time_zero_m,
+        1e3 * cal.time_zero_sigma_m,
+        cal.wall.normal_sigma_deg,
+        1e3 * dw,
+        1e3 * cal.wall.offset_sigma_m
+    );
+    assert_eq!(m.order, MirrorOrder::YFirst);
+    assert!(m.free_parameters == 3, "{}", m.name);
+    assert!(cal.time_zero_m.abs() < 3.0 * cal.time_zero_sigma_m);
+    assert!(dn < 3.0 * std::f64::consts::SQRT_2 * cal.wall.normal_sigma_deg && dn < 0.1);
+    assert!(dw < 3.0 * cal.wall.offset_sigma_m && dw < 2e-3);
+}
