@@ -273,23 +273,11 @@ pub fn confocal_cube(
     }
     let (n, x0, pitch, order) = grid_order(&cap.sensors, frame, method)?;
     let geom = pair_geometry(cap, frame);
-    let time = cap.time;
     let mut data = vec![0.0f32; n * n * m];
     use rayon::prelude::*;
     data.par_chunks_mut(m).enumerate().for_each(|(cell, out)| {
         let k = order[cell];
-        let tr = cap.transient(k);
-        let off = geom[k].offset_m;
-        for (j, &v) in tr.iter().enumerate().take(bin_range[1]).skip(bin_range[0]) {
-            let path = time.bin_centre_m(j) - off;
-            if path < 0.0 {
-                continue;
-            }
-            let t = (path / bin_m) as usize;
-            if t < m {
-                out[t] += v;
-            }
-        }
+        rebin_from_zero(cap, k, geom[k].offset_m, bin_range, bin_m, out);
     });
     Ok(ConfocalCube {
         n,
@@ -299,4 +287,59 @@ pub fn confocal_cube(
         bin_m,
         data,
     })
+}
+
+/// Transient `k` re-binned as in [`confocal_cube`]: the bins in `bin_range`, the device
+/// legs `off` removed, summed into `out`'s bins of `bin_m` from path zero.
+fn rebin_from_zero(
+    cap: &Capture,
+    k: usize,
+    off: f64,
+    bin_range: [usize; 2],
+    bin_m: f64,
+    out: &mut [f32],
+) {
+    let time = cap.time;
+    for (j, &v) in cap
+        .transient(k)
+        .iter()
+        .enumerate()
+        .take(bin_range[1])
+        .skip(bin_range[0])
+    {
+        let path = time.bin_centre_m(j) - off;
+        if path < 0.0 {
+            continue;
+        }
+        let t = (path / bin_m) as usize;
+        if t < out.len() {
+            out[t] += v;
+        }
+    }
+}
+
+/// Every transient of a confocal capture re-binned as in [`confocal_cube`], in capture
+/// order (`m` bins each), whatever the scan pattern.
+pub fn confocal_rows(
+    cap: &Capture,
+    frame: &WallFrame,
+    bin_range: [usize; 2],
+    bin_m: f64,
+    m: usize,
+    method: &'static str,
+) -> Result<Vec<f32>, FitError> {
+    if cap.mode != CaptureMode::Confocal {
+        return Err(FitError::Unsupported {
+            method,
+            need: "a confocal capture",
+            got: format!("is {:?}", cap.mode),
+        });
+    }
+    let geom = pair_geometry(cap, frame);
+    let mut data = vec![0.0f32; cap.n_transients() * m];
+    use rayon::prelude::*;
+    data.par_chunks_mut(m).enumerate().for_each(|(k, out)| {
+        rebin_from_zero(cap, k, geom[k].offset_m, bin_range, bin_m, out);
+    });
+    Ok(data)
 }

@@ -49,6 +49,7 @@ mod error;
 mod fft3;
 pub mod fourier;
 pub mod frame;
+pub mod gridding;
 pub mod operator;
 pub mod phasor;
 pub mod poisson_tv;
@@ -59,6 +60,7 @@ pub mod window;
 pub use confocal_op::ConfocalOperator;
 pub use error::FitError;
 pub use frame::WallFrame;
+pub use gridding::{GriddedOperator, Gridding};
 pub use operator::{Falloff, LinearModel, Operator};
 pub use phasor::{PfAlgorithm, PhasorParams, VirtualWave};
 pub use poisson_tv::{LambdaSearch, LambdaTrial, PoissonTvSettings, SolveReport};
@@ -165,13 +167,17 @@ pub enum LambdaRule {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum BpAlgorithm {
-    /// The light-cone domain for confocal square grids, voxel by voxel otherwise.
+    /// The light-cone domain for confocal square grids, [`BpAlgorithm::Gridded`] for the
+    /// other confocal scans, voxel by voxel otherwise.
     #[default]
     Auto,
     /// Ψᵀτ voxel by voxel (any scan pattern and capture mode).
     Exact,
     /// [`fourier::light_cone_backprojection`] (confocal square grids only).
     LightCone,
+    /// A confocal scan off the grid resampled onto a lattice with its Voronoi weights,
+    /// then the light-cone domain ([`gridding`]; any confocal scan).
+    Gridded,
 }
 
 /// The Ψ behind [`Method::PoissonTv`].
@@ -179,13 +185,17 @@ pub enum BpAlgorithm {
 #[serde(rename_all = "snake_case")]
 pub enum PsiAlgorithm {
     /// [`ConfocalOperator`] for confocal square grids with the default falloff
-    /// ([`Falloff::InverseSquare`]) and no jitter folded in; [`Operator`] otherwise.
+    /// ([`Falloff::InverseSquare`]) and no jitter folded in, [`GriddedOperator`] for the
+    /// other confocal scans under the same conditions; [`Operator`] otherwise.
     #[default]
     Auto,
     /// [`Operator`] (any scan pattern, falloff and jitter).
     Exact,
     /// [`ConfocalOperator`] (confocal square grids, [`Falloff::InverseSquare`], no jitter).
     LightCone,
+    /// [`GriddedOperator`]: the light-cone Ψ on a lattice interpolated to the scan points
+    /// (any confocal scan, [`Falloff::InverseSquare`], no jitter).
+    Gridded,
 }
 
 impl Default for ReconParams {
@@ -340,22 +350,15 @@ pub fn auto_volume(
     })
 }
 
-/// A confocal square-grid method in the light-cone/f-k frame: the capture binned to half
-/// the voxel depth (`factor` bins), `transform` on the padded cube, and the native
-/// `n × n × m` volume pooled onto `resolution` voxels in `bbox` (maximum along depth for
-/// LCT and f-k, mean for backprojection).
-#[allow(clippy::too_many_arguments)]
-fn fourier_volume(
+/// The number of path bins of `bin_m` of a light-cone/f-k cube: the window's last path
+/// (or twice the box's depth), a multiple of 16.
+fn cube_bins(
     capture: &Capture,
     frame: &WallFrame,
-    method: &'static str,
     range: [usize; 2],
     bbox: VolumeBox,
-    factor: usize,
-    resolution: [usize; 3],
-    transform: &dyn Fn(&frame::ConfocalCube) -> Vec<f32>,
-) -> Result<Volume, FitError> {
-    let bin_m = capture.time.bin_width_m * factor as f64;
+    bin_m: f64,
+) -> usize {
     let t = capture.time;
     let geom = frame::pair_geometry(capture, frame);
     let off_min = geom
@@ -364,11 +367,13 @@ fn fourier_volume(
         .fold(f64::INFINITY, f64::min);
     let path_hi = t.t_start_m + range[1] as f64 * t.bin_width_m - off_min;
     let path_hi = path_hi.max(2.0 * bbox.max[2]);
-    let m = ((path_hi / bin_m).ceil() as usize)
+    ((path_hi / bin_m).ceil() as usize)
         .max(2)
-        .next_multiple_of(16);
-    let n = capture.sensors.grid.map(|g| g[0]).unwrap_or(0) as u128;
-    let bytes = 64 * n * n * m as u128;
+        .next_multiple_of(16)
+}
+
+fn check_cube_memory(n: usize, m: usize) -> Result<(), FitError> {
+    let bytes = 64 * (n as u128).pow(2) * m as u128;
     if bytes > MEMORY_LIMIT_BYTES {
         return Err(FitError::TooLarge {
             what: "the padded FFT cube",
@@ -376,8 +381,18 @@ fn fourier_volume(
             limit: MEMORY_LIMIT_BYTES,
         });
     }
-    let cube = frame::confocal_cube(capture, frame, range, bin_m, m, method)?;
-    let data = transform(&cube);
+    Ok(())
+}
+
+/// The native `n × n × m` volume of a cube method pooled onto `resolution` voxels in
+/// `bbox` (maximum along depth for LCT and f-k, mean otherwise).
+fn cube_to_box(
+    cube: &frame::ConfocalCube,
+    data: Vec<f32>,
+    method: &'static str,
+    resolution: [usize; 3],
+    bbox: VolumeBox,
+) -> Result<Volume, FitError> {
     let h = cube.pitch / 2.0;
     let native = Volume {
         dims: [cube.n, cube.n, cube.m],
@@ -386,7 +401,7 @@ fn fourier_volume(
             max: [
                 cube.x0 + (cube.n as f64 - 0.5) * cube.pitch,
                 cube.x0 + (cube.n as f64 - 0.5) * cube.pitch,
-                cube.m as f64 * bin_m / 2.0,
+                cube.m as f64 * cube.bin_m / 2.0,
             ],
         },
         data,
@@ -401,20 +416,97 @@ fn fourier_volume(
     }
 }
 
-/// Whether Poisson-TV runs on [`ConfocalOperator`] ([`PsiAlgorithm`]).
-fn use_light_cone_psi(cap: &Capture, params: &ReconParams) -> Result<bool, FitError> {
+/// A confocal square-grid method in the light-cone/f-k frame: the capture binned to half
+/// the voxel depth (`factor` bins), `transform` on the padded cube, and the native
+/// `n × n × m` volume pooled onto `resolution` voxels in `bbox` ([`cube_to_box`]).
+#[allow(clippy::too_many_arguments)]
+fn fourier_volume(
+    capture: &Capture,
+    frame: &WallFrame,
+    method: &'static str,
+    range: [usize; 2],
+    bbox: VolumeBox,
+    factor: usize,
+    resolution: [usize; 3],
+    transform: &dyn Fn(&frame::ConfocalCube) -> Vec<f32>,
+) -> Result<Volume, FitError> {
+    let bin_m = capture.time.bin_width_m * factor as f64;
+    let m = cube_bins(capture, frame, range, bbox, bin_m);
+    check_cube_memory(capture.sensors.grid.map(|g| g[0]).unwrap_or(0), m)?;
+    let cube = frame::confocal_cube(capture, frame, range, bin_m, m, method)?;
+    let data = transform(&cube);
+    cube_to_box(&cube, data, method, resolution, bbox)
+}
+
+/// The lattice of a confocal scan off the grid ([`gridding`]) and its transients
+/// re-binned as for [`fourier_volume`] (`m` bins of `factor` source bins, point-major).
+fn gridded_rows(
+    capture: &Capture,
+    frame: &WallFrame,
+    method: &'static str,
+    range: [usize; 2],
+    bbox: VolumeBox,
+    factor: usize,
+    resolution: [usize; 3],
+) -> Result<(Gridding, frame::ConfocalCube, Vec<f32>), FitError> {
+    let xy = gridding::confocal_points(capture, frame)?;
+    let voxel = (0..2)
+        .map(|a| (bbox.max[a] - bbox.min[a]) / resolution[a] as f64)
+        .fold(f64::INFINITY, f64::min);
+    let grid = Gridding::new(&xy, &bbox, voxel)?;
+    let bin_m = capture.time.bin_width_m * factor as f64;
+    let m = cube_bins(capture, frame, range, bbox, bin_m);
+    check_cube_memory(grid.n, m)?;
+    let rows = frame::confocal_rows(capture, frame, range, bin_m, m, method)?;
+    let cube = frame::ConfocalCube {
+        n: grid.n,
+        m,
+        x0: grid.x0,
+        pitch: grid.pitch,
+        bin_m,
+        data: Vec::new(),
+    };
+    Ok((grid, cube, rows))
+}
+
+/// Backprojection of a confocal scan off the grid: density-weighted resampling onto the
+/// lattice, then the light-cone domain ([`gridding`]).
+fn gridded_backprojection(
+    capture: &Capture,
+    frame: &WallFrame,
+    method: &'static str,
+    range: [usize; 2],
+    bbox: VolumeBox,
+    factor: usize,
+    resolution: [usize; 3],
+) -> Result<Volume, FitError> {
+    let (grid, mut cube, rows) =
+        gridded_rows(capture, frame, method, range, bbox, factor, resolution)?;
+    cube.data = grid.spread(&rows, cube.m, Some(&grid.cell_weight));
+    let data = fourier::light_cone_backprojection(&cube);
+    cube_to_box(&cube, data, method, resolution, bbox)
+}
+
+/// Which Ψ Poisson-TV runs on ([`PsiAlgorithm`], `Auto` resolved).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Psi {
+    Exact,
+    LightCone,
+    Gridded,
+}
+
+/// The Ψ of [`PsiAlgorithm`] for `cap`: `Auto` takes the light-cone Ψ on confocal square
+/// grids and the gridded one on other confocal scans, when the falloff is the default
+/// and no jitter is folded in.
+fn choose_psi(cap: &Capture, params: &ReconParams) -> Result<Psi, FitError> {
     let square_grid = matches!(cap.sensors.grid, Some([a, b]) if a == b && a >= 2);
-    let applies = cap.mode == CaptureMode::Confocal
-        && square_grid
+    let light_cone_model = cap.mode == CaptureMode::Confocal
         && params.falloff == Falloff::InverseSquare
         && params.jitter.is_none();
-    match params.psi {
-        PsiAlgorithm::Exact => Ok(false),
-        PsiAlgorithm::Auto => Ok(applies),
-        PsiAlgorithm::LightCone if applies => Ok(true),
-        PsiAlgorithm::LightCone => Err(FitError::Unsupported {
-            method: "poisson-tv with psi = light_cone",
-            need: "a confocal square grid, falloff inverse_square and no jitter",
+    let refuse = |method: &'static str, need: &'static str| {
+        Err(FitError::Unsupported {
+            method,
+            need,
             got: format!(
                 "is {:?} with grid {:?}, falloff {:?}, jitter {}",
                 cap.mode,
@@ -426,7 +518,23 @@ fn use_light_cone_psi(cap: &Capture, params: &ReconParams) -> Result<bool, FitEr
                     "none"
                 }
             ),
-        }),
+        })
+    };
+    match params.psi {
+        PsiAlgorithm::Exact => Ok(Psi::Exact),
+        PsiAlgorithm::Auto if light_cone_model && square_grid => Ok(Psi::LightCone),
+        PsiAlgorithm::Auto if light_cone_model => Ok(Psi::Gridded),
+        PsiAlgorithm::Auto => Ok(Psi::Exact),
+        PsiAlgorithm::LightCone if light_cone_model && square_grid => Ok(Psi::LightCone),
+        PsiAlgorithm::LightCone => refuse(
+            "poisson-tv with psi = light_cone",
+            "a confocal square grid, falloff inverse_square and no jitter",
+        ),
+        PsiAlgorithm::Gridded if light_cone_model => Ok(Psi::Gridded),
+        PsiAlgorithm::Gridded => refuse(
+            "poisson-tv with psi = gridded",
+            "a confocal capture, falloff inverse_square and no jitter",
+        ),
     }
 }
 
@@ -504,14 +612,30 @@ pub fn reconstruct_with_report(
     let out = match method {
         Method::Bp | Method::Fbp => {
             let light_cone = || on_cube(&fourier::light_cone_backprojection);
+            let gridded = || {
+                gridded_backprojection(
+                    capture,
+                    &frame,
+                    method.name(),
+                    range,
+                    bbox,
+                    factor,
+                    params.resolution,
+                )
+            };
             let fourier = match params.backprojection {
                 BpAlgorithm::Exact => None,
                 BpAlgorithm::LightCone => Some(light_cone()?),
-                // Any capture LCT could take goes the fast way; the rest (non-confocal,
-                // non-grid) is backprojected voxel by voxel.
+                BpAlgorithm::Gridded => Some(gridded()?),
+                // Any capture LCT could take goes the fast way, any other confocal one
+                // through the lattice; the rest (non-confocal) voxel by voxel.
                 BpAlgorithm::Auto => match light_cone() {
                     Ok(v) => Some(v),
-                    Err(FitError::Unsupported { .. }) => None,
+                    Err(FitError::Unsupported { .. }) => match gridded() {
+                        Ok(v) => Some(v),
+                        Err(FitError::Unsupported { .. }) => None,
+                        Err(e) => return Err(e),
+                    },
                     Err(e) => return Err(e),
                 },
             };
@@ -556,7 +680,18 @@ pub fn reconstruct_with_report(
             };
             (on_cube(transform)?, None)
         }
-        Method::PoissonTv if use_light_cone_psi(capture, params)? => {
+        Method::PoissonTv if choose_psi(capture, params)? == Psi::Gridded => {
+            let fast = poisson_tv_gridded(capture, &frame, range, bbox, factor, params, progress);
+            match fast {
+                Ok(out) => out,
+                // A volume too shallow for the light-cone Ψ's resampling.
+                Err(FitError::Unsupported { .. }) if params.psi == PsiAlgorithm::Auto => {
+                    poisson_tv_exact(capture, frame, range, bbox, factor, params, progress)?
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        Method::PoissonTv if choose_psi(capture, params)? == Psi::LightCone => {
             let fast =
                 poisson_tv_light_cone(capture, &frame, range, bbox, factor, params, progress);
             match fast {
@@ -658,35 +793,10 @@ fn poisson_tv_light_cone(
     params: &ReconParams,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Volume, Option<SolveReport>), FitError> {
-    let (off_min, off_max) = frame::pair_geometry(capture, frame)
-        .iter()
-        .fold((f64::INFINITY, 0.0f64), |a, g| {
-            (a.0.min(g.offset_m), a.1.max(g.offset_m))
-        });
-    let t = capture.time;
-    let bin_m = t.bin_width_m * factor as f64;
-    let lo = ((t.t_start_m + range[0] as f64 * t.bin_width_m - off_min) / bin_m).ceil();
-    let hi = ((t.t_start_m + range[1] as f64 * t.bin_width_m - off_max) / bin_m).floor();
     let result = std::sync::Mutex::new(None);
     let solve_cube = |cube: &frame::ConfocalCube| -> Vec<f32> {
         let run = || {
-            let lo = (lo.max(0.0) as usize).min(cube.m);
-            let hi = (hi.max(0.0) as usize).min(cube.m);
-            // The voxels: the box's depths (sample t covers [t, t+1)·bin/2).
-            let z0 = ((2.0 * bbox.min[2] / cube.bin_m).floor().max(0.0) as usize).min(cube.m - 1);
-            let z1 = ((2.0 * bbox.max[2] / cube.bin_m).ceil().max(0.0) as usize).min(cube.m);
-            // The resampling's accuracy is measured from depth sample m/4 on
-            // (tests/confocal_op.rs); shallower boxes take the exact Ψ unless asked.
-            if params.psi == PsiAlgorithm::Auto && 4 * z0 < cube.m {
-                return Err(FitError::Unsupported {
-                    method: "poisson-tv with the light-cone Ψ",
-                    need: "a volume starting at least a quarter of the time window deep",
-                    got: format!("starts at depth sample {z0} of {}", cube.m),
-                });
-            }
-            let op =
-                ConfocalOperator::new(cube.n, cube.m, [cube.x0, cube.pitch, cube.bin_m], [lo, hi])?
-                    .with_depth_range([z0, z1.max(z0 + 1)])?;
+            let op = light_cone_psi(capture, frame, range, bbox, cube, params)?;
             run_poisson_tv(&op, &cube.data, params, factor, progress)
         };
         let (f, rep) = match run() {
@@ -713,5 +823,74 @@ fn poisson_tv_light_cone(
             name: "psi",
             why: "the light-cone solve did not run".into(),
         })??;
+    Ok((vol, Some(rep)))
+}
+
+/// The light-cone Ψ on `cube`'s grid for Poisson-TV: the bins that every transient's
+/// window covers completely, the box's depths. `Unsupported` under
+/// [`PsiAlgorithm::Auto`] for a box shallower than a quarter of the window.
+fn light_cone_psi(
+    capture: &Capture,
+    frame: &WallFrame,
+    range: [usize; 2],
+    bbox: VolumeBox,
+    cube: &frame::ConfocalCube,
+    params: &ReconParams,
+) -> Result<ConfocalOperator, FitError> {
+    let (off_min, off_max) = frame::pair_geometry(capture, frame)
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |a, g| {
+            (a.0.min(g.offset_m), a.1.max(g.offset_m))
+        });
+    let t = capture.time;
+    let bin_m = cube.bin_m;
+    let lo = ((t.t_start_m + range[0] as f64 * t.bin_width_m - off_min) / bin_m).ceil();
+    let hi = ((t.t_start_m + range[1] as f64 * t.bin_width_m - off_max) / bin_m).floor();
+    let lo = (lo.max(0.0) as usize).min(cube.m);
+    let hi = (hi.max(0.0) as usize).min(cube.m);
+    // The voxels: the box's depths (sample t covers [t, t+1)·bin/2).
+    let z0 = ((2.0 * bbox.min[2] / cube.bin_m).floor().max(0.0) as usize).min(cube.m - 1);
+    let z1 = ((2.0 * bbox.max[2] / cube.bin_m).ceil().max(0.0) as usize).min(cube.m);
+    // The resampling's accuracy is measured from depth sample m/4 on
+    // (tests/confocal_op.rs); shallower boxes take the exact Ψ unless asked.
+    if params.psi == PsiAlgorithm::Auto && 4 * z0 < cube.m {
+        return Err(FitError::Unsupported {
+            method: "poisson-tv with the light-cone Ψ",
+            need: "a volume starting at least a quarter of the time window deep",
+            got: format!("starts at depth sample {z0} of {}", cube.m),
+        });
+    }
+    ConfocalOperator::new(cube.n, cube.m, [cube.x0, cube.pitch, cube.bin_m], [lo, hi])?
+        .with_depth_range([z0, z1.max(z0 + 1)])
+}
+
+/// [`Method::PoissonTv`] with the [`GriddedOperator`] (a confocal scan off the grid): the
+/// scan points' transients re-binned to `factor` source bins, the volume on the lattice's
+/// cube pooled onto `resolution` voxels in `bbox` by the mean.
+fn poisson_tv_gridded(
+    capture: &Capture,
+    frame: &WallFrame,
+    range: [usize; 2],
+    bbox: VolumeBox,
+    factor: usize,
+    params: &ReconParams,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(Volume, Option<SolveReport>), FitError> {
+    let method = Method::PoissonTv.name();
+    let (grid, cube, rows) = gridded_rows(
+        capture,
+        frame,
+        method,
+        range,
+        bbox,
+        factor,
+        params.resolution,
+    )?;
+    let op = GriddedOperator::new(
+        light_cone_psi(capture, frame, range, bbox, &cube, params)?,
+        grid,
+    )?;
+    let (f, rep) = run_poisson_tv(&op, &rows, params, factor, progress)?;
+    let vol = cube_to_box(&cube, f, method, params.resolution, bbox)?;
     Ok((vol, Some(rep)))
 }

@@ -2,7 +2,8 @@
 //! after run — Poisson-TV at a fixed λ (both Ψ: the exact operator and the confocal
 //! light-cone one) and with the cross-validated λ (the chosen λ, every trial's held-out
 //! deviance and the volume), and backprojection, FBP, LCT and f-k — on rayon pools of 1,
-//! 2 and 3 threads, each pool size run twice or more.
+//! 2 and 3 threads, each pool size run twice or more; and the gridded BP, FBP and
+//! Poisson-TV of a concentric scan (issue 20 item 4).
 
 #![allow(clippy::unwrap_used)]
 
@@ -10,8 +11,8 @@ use nlos_core::{
     sensor::SensorModel, Capture, CaptureMode, DVec3, PathTiming, ScanPoints, TimeAxis,
 };
 use nlos_fit::{
-    reconstruct_with_report, Falloff, LambdaRule, Method, Operator, PsiAlgorithm, ReconParams,
-    VolumeBox,
+    reconstruct_with_report, BpAlgorithm, Falloff, LambdaRule, Method, Operator, PsiAlgorithm,
+    ReconParams, VolumeBox,
 };
 
 const BOX: VolumeBox = VolumeBox {
@@ -24,7 +25,30 @@ const BINS: usize = 256;
 /// Poisson counts of a patch and a bar behind an 8 × 8 confocal scan, drawn from Ψ
 /// (with the 1/r² falloff) plus a background of 0.01 counts per bin.
 fn counts() -> Capture {
-    let wall = ScanPoints::grid_on_plane(DVec3::ZERO, DVec3::Z, DVec3::X, [0.5, 0.5], [8, 8]);
+    counts_on(ScanPoints::grid_on_plane(
+        DVec3::ZERO,
+        DVec3::Z,
+        DVec3::X,
+        [0.5, 0.5],
+        [8, 8],
+    ))
+}
+
+/// The same object behind 8 rings × 8 points out to 0.25 m (a scan off the grid).
+fn circle_counts() -> Capture {
+    let mut p = Vec::new();
+    for k in 1..=8 {
+        let r = 0.25 * k as f64 / 8.0;
+        for j in 0..8 {
+            let a = std::f64::consts::TAU * j as f64 / 8.0;
+            p.push(DVec3::new(r * a.cos(), r * a.sin(), 0.0));
+        }
+    }
+    let n = p.len();
+    counts_on(ScanPoints::new(p, vec![DVec3::Z; n], None).unwrap())
+}
+
+fn counts_on(wall: ScanPoints) -> Capture {
     let time = TimeAxis::from_ps(BINS, 16.0, 0.0, PathTiming::ExcludeDeviceLegs);
     let mut cap = Capture::zeros(
         CaptureMode::Confocal,
@@ -47,7 +71,7 @@ fn counts() -> Capture {
         truth[idx(ix, 2, 8)] = 1.5;
     }
     let clean = op.forward(&truth);
-    let per_point = clean.iter().map(|&v| v as f64).sum::<f64>() / 64.0;
+    let per_point = clean.iter().map(|&v| v as f64).sum::<f64>() / cap.n_transients() as f64;
     let s = 50.0 / per_point;
     for (e, &c) in cap.data.iter_mut().zip(&clean) {
         *e = (s * c as f64 + 0.01) as f32;
@@ -61,17 +85,21 @@ fn counts() -> Capture {
     sensor.sample_counts(&cap)
 }
 
-/// Every reconstruction's bits (volume, then the Poisson-TV report's λ, objective and
-/// λ trials), in a fixed order.
-fn all_bits(cap: &Capture) -> Vec<(String, Vec<u64>)> {
-    let base = ReconParams {
+fn base() -> ReconParams {
+    ReconParams {
         volume: Some(BOX),
         resolution: DIMS,
         iterations: 30,
         bias: 0.01,
         ..ReconParams::default()
-    };
-    let cases = [
+    }
+}
+
+/// Every reconstruction's bits (volume, then the Poisson-TV report's λ, objective and
+/// λ trials), in a fixed order.
+fn all_bits(cap: &Capture) -> Vec<(String, Vec<u64>)> {
+    let base = base();
+    let cases = vec![
         ("bp", Method::Bp, base.clone()),
         ("fbp", Method::Fbp, base.clone()),
         ("lct", Method::Lct, base.clone()),
@@ -104,6 +132,33 @@ fn all_bits(cap: &Capture) -> Vec<(String, Vec<u64>)> {
             },
         ),
     ];
+    bits_of(cap, cases)
+}
+
+/// The scan off the grid: BP and FBP resampled onto the lattice, Poisson-TV on the
+/// gridded Ψ (issue 20 item 4).
+fn gridded_bits(cap: &Capture) -> Vec<(String, Vec<u64>)> {
+    let base = ReconParams {
+        backprojection: BpAlgorithm::Gridded,
+        ..base()
+    };
+    let cases = vec![
+        ("bp, gridded", Method::Bp, base.clone()),
+        ("fbp, gridded", Method::Fbp, base.clone()),
+        (
+            "poisson-tv fixed λ, gridded Ψ",
+            Method::PoissonTv,
+            ReconParams {
+                tv_lambda: 0.5,
+                psi: PsiAlgorithm::Gridded,
+                ..base.clone()
+            },
+        ),
+    ];
+    bits_of(cap, cases)
+}
+
+fn bits_of(cap: &Capture, cases: Vec<(&str, Method, ReconParams)>) -> Vec<(String, Vec<u64>)> {
     cases
         .into_iter()
         .map(|(name, method, params)| {
@@ -142,6 +197,28 @@ fn reconstructions_are_the_same_bits_at_one_two_and_three_threads() {
         cv.len()
     );
     for (threads, run) in [(2, 0), (3, 0), (1, 1), (2, 1), (3, 1), (2, 2)] {
+        let got = on(threads);
+        for ((name, a), (_, b)) in one.iter().zip(&got) {
+            assert!(
+                a == b,
+                "{name}: different bits at {threads} threads (run {run}) than at 1"
+            );
+        }
+    }
+}
+
+#[test]
+fn gridded_reconstructions_of_a_scan_off_the_grid_are_the_same_bits_at_any_thread_count() {
+    let cap = circle_counts();
+    let on = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| gridded_bits(&cap))
+    };
+    let one = on(1);
+    for (threads, run) in [(2, 0), (3, 0), (1, 1), (2, 1)] {
         let got = on(threads);
         for ((name, a), (_, b)) in one.iter().zip(&got) {
             assert!(
