@@ -13,9 +13,9 @@
 
 use nlos_core::{clock::process_cpu_seconds, Capture};
 use nlos_fit::{
-    auto_volume, confocal_op::ConfocalOperator, correlation, gridding, reconstruct, BpAlgorithm,
-    Falloff, GriddedOperator, Gridding, LinearModel, Method, Operator, Projection, PsiAlgorithm,
-    ReconParams, Volume, WallFrame,
+    auto_volume, confocal_op::ConfocalOperator, correlation, gridding, reconstruct,
+    reconstruct_with_report, BpAlgorithm, Falloff, GriddedOperator, Gridding, LinearModel, Method,
+    Operator, Projection, PsiAlgorithm, ReconParams, Volume, WallFrame,
 };
 use std::path::Path;
 
@@ -70,9 +70,12 @@ fn main() {
     );
     let bins = grid.time.bins;
     let gframe = WallFrame::from_capture(&grid).unwrap();
-    let bbox = auto_volume(&grid, &gframe, [0, bins]).unwrap();
+    // One time window for both: what the data choose for the grid (BENCHMARKS.md).
+    let range = [360, 1725.min(bins)];
+    let bbox = auto_volume(&grid, &gframe, range).unwrap();
     let base = ReconParams {
         volume: Some(bbox),
+        bin_range: Some(range),
         ..ReconParams::default()
     };
     let with = |bp: BpAlgorithm| ReconParams {
@@ -149,7 +152,7 @@ fn main() {
         bbox,
         Falloff::InverseSquare,
         None,
-        [0, coarse.time.bins],
+        [range[0] / factor, range[1].div_ceil(factor)],
     )
     .unwrap();
     let x = vec![1.0f32; exact.n_voxels()];
@@ -172,19 +175,26 @@ fn main() {
         te / tg
     );
 
-    // A Poisson-TV solve on the gridded Ψ, and the same on the grid capture.
-    let ptv = ReconParams {
+    // Poisson-TV, 40 iterations whatever the objective does (rel_tol 0), light-cone Ψ on
+    // the grid and gridded Ψ on the other scan.
+    let ptv = |psi| ReconParams {
         volume: Some(bbox),
+        bin_range: Some(range),
         resolution: res,
         tv_lambda: 0.0,
         iterations: 40,
-        psi: PsiAlgorithm::Auto,
+        rel_tol: 0.0,
+        psi,
         ..ReconParams::default()
     };
-    let (pg, tpg) = timed(|| reconstruct(&grid, Method::PoissonTv, &ptv, &|_, _| {}).unwrap());
-    let (po, tpo) = timed(|| reconstruct(&other, Method::PoissonTv, &ptv, &|_, _| {}).unwrap());
+    let run = |cap: &Capture, psi| {
+        timed(|| reconstruct_with_report(cap, Method::PoissonTv, &ptv(psi), &|_, _| {}).unwrap())
+    };
+    let ((pg, rg), tpg) = run(&grid, PsiAlgorithm::LightCone);
+    let ((po, ro), tpo) = run(&other, PsiAlgorithm::Gridded);
+    let (ig, io) = (rg.unwrap().iterations, ro.unwrap().iterations);
     println!(
-        "poisson-tv 40 iterations at 32³: grid {tpg:.2} CPU-s, other (gridded) {tpo:.2} CPU-s; NCC {:.4}, front-MIP NCC {:.4}, peak depths {:.3} / {:.3} m",
+        "poisson-tv at 32³: grid (light-cone Ψ) {tpg:.2} CPU-s for {ig} iterations, other (gridded Ψ) {tpo:.2} CPU-s for {io}; NCC {:.4}, front-MIP NCC {:.4}, peak depths {:.3} / {:.3} m",
         correlation(&po.data, &pg.data),
         correlation(&po.mip(Projection::Front).data, &pg.mip(Projection::Front).data),
         peak_depth(&pg),
