@@ -6,8 +6,10 @@
 # 64 rings × 64 points out to 0.45 m (with the first binary), then reconstructs both with
 # bp, fbp and poisson-tv (32³, λ = 0, at most 40 iterations) with each binary in turn.
 # Both captures use one time window (--bins 360,1725: what the data choose for the grid,
-# whose corners see the longest paths), so both reconstruct the same box. Prints one
+# whose corners see the longest paths; 480,1725 for poisson-tv), so both reconstruct the
+# same box. Prints one
 # markdown row per method, thread count and binary: CPU s (wall s) of each repeat.
+# METHODS (default "bp fbp poisson-tv") chooses the methods.
 set -eu
 OUT=$1; REPEATS=$2; shift 2
 mkdir -p "$OUT"
@@ -27,9 +29,12 @@ done
 echo "| method | threads | binary | grid CPU s (wall) | concentric CPU s (wall) | load |"
 echo "|---|---|---|---|---|---|"
 for threads in 1 2; do
-  for method in bp fbp poisson-tv; do
+  for method in ${METHODS:-bp fbp poisson-tv}; do
     extra=""
-    [ "$method" = poisson-tv ] && extra="--resolution 32,32,32 --lambda 0 --iterations 40"
+    bins=360,1725
+    # Poisson-TV: a window from bin 480, so that the box starts a quarter of the window
+    # deep and `auto` takes the light-cone Ψ (grid) and the gridded Ψ (circles).
+    [ "$method" = poisson-tv ] && extra="--resolution 32,32,32 --lambda 0 --iterations 40" && bins=480,1725
     rm -f "$OUT"/row_*
     for r in $(seq "$REPEATS"); do
       b=0
@@ -37,7 +42,7 @@ for threads in 1 2; do
         b=$((b + 1))
         for kind in grid circ; do
           t=$( { RAYON_NUM_THREADS=$threads /usr/bin/time -f "%U %S %e" "$nlos" --quiet reconstruct \
-                "$OUT/cap_$kind.h5" --bins 360,1725 --method $method $extra \
+                "$OUT/cap_$kind.h5" --bins $bins --method $method $extra \
                 -o "$OUT/v_${kind}_${method}_$b.h5" >/dev/null; } 2>&1 | tail -1 )
           echo "$t" | awk '{printf " %.2f (%.2f);", $1 + $2, $3}' >> "$OUT/row_${b}_$kind"
         done

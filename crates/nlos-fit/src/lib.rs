@@ -8,6 +8,9 @@
 //!   folded in.
 //! - [`poisson_tv`]: Eq. S23, Poisson likelihood + λ·TV over f ≥ 0, by monotone FISTA.
 //! - Backprojection and filtered backprojection ([`backprojection`]).
+//! - Confocal scans off the grid (circles, spirals, point lists) resampled onto a
+//!   lattice with Voronoi weights, so that BP/FBP and Poisson-TV's Ψ take the
+//!   light-cone paths of grids ([`gridding`]).
 //! - LCT (O'Toole et al., Nature 2018) and f-k migration (Lindell et al., SIGGRAPH 2019)
 //!   for confocal square grids ([`fourier`]), with rustfft and rayon.
 //! - Phasor fields (Liu et al., Nature 2019) with the fast Rayleigh–Sommerfeld
