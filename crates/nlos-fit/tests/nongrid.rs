@@ -164,8 +164,8 @@ fn concentric_backprojection_agrees_with_the_grid_backprojection_of_the_same_obj
             "{}: NCC concentric (gridded) vs grid {ncc:.4}, front MIPs {mip:.4}; exact unweighted vs grid {ncc_unweighted:.4}",
             method.name()
         );
-        // Measured: bp 0.9985 / 0.9990, fbp 0.9944 / 0.9951; the unweighted exact sum
-        // 0.95 / 0.89 (the rings' density ∝ 1/r weights the centre).
+        // Measured (volumes / front MIPs): bp 0.9983 / 0.9992, fbp 0.9969 / 0.9993; the
+        // unweighted exact sum 0.90 / 0.84 (the rings' density ∝ 1/r weights the centre).
         let bound = if method == Method::Bp { 0.995 } else { 0.98 };
         assert!(ncc > bound, "{}: NCC {ncc} ≤ {bound}", method.name());
         assert!(
@@ -231,7 +231,7 @@ fn gridded_backprojection_matches_the_exact_voronoi_weighted_sum() {
     .unwrap();
     let ncc = correlation(&fast.data, &slow.data);
     // The grid's own light-cone vs exact backprojection is corr 0.985 (synthetic.rs);
-    // measured here 0.9968.
+    // measured here 0.9989.
     println!("gridded vs exact Voronoi-weighted backprojection: NCC {ncc:.4}");
     assert!(ncc > 0.985, "NCC {ncc}");
 }
@@ -345,7 +345,7 @@ fn gridded_psi_is_an_exact_adjoint_pair() {
 fn gridded_psi_agrees_with_the_exact_operator_at_the_scan_points() {
     // A blob (σ = 3 bins in depth, 1.4 lattice pitches laterally) at depth sample 80 of
     // 128: the light-cone Ψ alone is 3.6 % off there on a grid (tests/confocal_op.rs);
-    // the bilinear interpolation between nodes adds the rest. Measured 6.8 %.
+    // the bilinear interpolation between nodes adds the rest. Measured 7.6 %.
     let (m, lo) = (128, 32);
     let (_, op, exact) = gridded_pair(m, lo);
     let [n, _, _] = op.dims();
@@ -396,6 +396,7 @@ fn concentric_poisson_tv_agrees_with_the_grid_poisson_tv_of_the_same_object() {
     assert_same_bits(&auto.data, &gridded.data, "auto takes the gridded Ψ");
     let ncc = correlation(&gridded.data, &on_grid.data);
     let mip = correlation(&front(&gridded), &front(&on_grid));
+    // Measured 0.936 / 0.932 (both unconverged after 30 iterations).
     println!("poisson-tv: NCC concentric vs grid {ncc:.4}, front MIPs {mip:.4}");
     assert!(ncc > 0.9 && mip > 0.9, "NCC {ncc}, front MIP {mip}");
     for (centre, _) in [([-0.08, 0.05], 0.35), ([0.1, -0.08], 0.55)] {
