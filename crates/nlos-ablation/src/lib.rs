@@ -528,8 +528,9 @@ fn run_cell(
         Some(m) => believed_capture(cap, &src.plane, src.up, m)?,
     };
     // The 0° cell is a regular grid and the rotated ones are not: `auto` would
-    // backproject the one in the light-cone domain and the others voxel by voxel, and
-    // the metrics would measure the algorithms' difference. Every cell uses the same one.
+    // backproject the one in the light-cone domain and the others through the lattice
+    // (nlos_fit::gridding) or voxel by voxel, and the metrics would measure the
+    // algorithms' difference. Every cell uses the same one.
     let params = &ReconParams {
         backprojection: match params.backprojection {
             BpAlgorithm::Auto => BpAlgorithm::Exact,
