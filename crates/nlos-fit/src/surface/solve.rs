@@ -766,11 +766,6 @@ pub fn fit_surface(
         chosen = l;
     }
     let cov = instrument_step(p, &hf, &mut inst, &mut jit, s, 1);
-    let sigma_t0_m = if s.fit_t0 {
-        profile_sigma_t0(p, &hf, &inst, jit, s, chosen)
-    } else {
-        None
-    };
     let nparam =
         hf.n_nodes() + hf.n_cells() + 2 + usize::from(s.fit_t0) + if s.fit_jitter { 4 } else { 0 };
     let (chi2, dof, dev, edev) = goodness(p, &hf, s.material, &inst, nparam);
@@ -782,7 +777,7 @@ pub fn fit_surface(
         bias: inst.bias,
         jitter: jit,
         sigma_scale: sd(0).map(|v| v * inst.scale),
-        sigma_t0_m,
+        sigma_t0_m: None,
         sigma_bias: if s.fit_bias && !bound.iter().any(|b| b == "bias_per_bin") {
             sd(1).map(|v| v * inst.bias)
         } else {
@@ -803,75 +798,6 @@ pub fn fit_surface(
         iterations: total_iter,
         log: history,
     })
-}
-
-/// 1σ of time zero with the surface and the rest of the instrument free: the curvature of
-/// the profile of the objective (½·deviance + λ·regulariser, the fit's own) in t0. At
-/// t̂ − Δ, t̂ and t̂ + Δ, t0 is held and the surface, background and timing response are
-/// refitted from the fit (one geometry and one instrument step, warm started, the same
-/// at all three so their convergence cancels); σ = Δ/√(f₋ + f₊ − 2f₀). Δ starts at one
-/// bin and is widened ×3 until the profile rises by 2 or more (a flat valley: in a
-/// confocal scan a shift of time zero is nearly a shift of every depth). None when it
-/// does not within 3⁵ bins.
-fn profile_sigma_t0(
-    p: &Problem,
-    hf: &HeightField,
-    inst: &Instrument,
-    jit: Option<JitterModel>,
-    s: &FitSettings,
-    lambda: f64,
-) -> Option<f64> {
-    let sat = saturated_nll(p);
-    let abar = (hf.albedo.iter().sum::<f64>() / hf.albedo.len().max(1) as f64).max(1e-300);
-    let held = FitSettings {
-        fit_t0: false,
-        ..s.clone()
-    };
-    let objective = |h: &HeightField, i: &Instrument| {
-        let (mut gz, mut ga) = (vec![0.0; h.n_nodes()], vec![0.0; h.n_cells()]);
-        evaluate(p, h, s.material, i, false).nll - sat
-            + regulariser(h, lambda, 0.5 * p.bin_m, abar, &mut gz, &mut ga)
-    };
-    let at = |dt: f64| {
-        let mut h = hf.clone();
-        let mut i = Instrument {
-            t0_m: inst.t0_m + dt,
-            ..inst.clone()
-        };
-        let mut j = jit;
-        geometry_step(
-            p,
-            &mut h,
-            &mut i,
-            &held,
-            lambda,
-            sat,
-            s.iterations,
-            &mut |_, _, _| {},
-        );
-        instrument_step(p, &h, &mut i, &mut j, &held, 5);
-        objective(&h, &i)
-    };
-    let f0 = at(0.0);
-    // Widen Δ until the profile rises by at least 2 (2σ in NLL units) on average, so the
-    // refits' convergence (≪ 1) does not set the curvature.
-    let mut delta = p.bin_m;
-    for _ in 0..6 {
-        let (fm, fp) = (at(-delta), at(delta));
-        let rise = 0.5 * (fm + fp) - f0;
-        if std::env::var_os("NLOS_FIT_DEBUG").is_some() {
-            eprintln!("t0 profile: delta {delta:e} m: f- {fm} f0 {f0} f+ {fp}, rise {rise}");
-        }
-        if !rise.is_finite() {
-            return None;
-        }
-        if rise >= 2.0 {
-            // f(t̂ ± Δ) − f(t̂) = Δ²/(2σ²).
-            return Some(delta / (2.0 * rise).sqrt());
-        }
-        delta *= 3.0;
-    }
-    None
 }
 
 /// The fitted instrument parameters that ended on a bound of their range (within 1 % of
