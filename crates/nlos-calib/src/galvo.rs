@@ -8,8 +8,8 @@
 
 use crate::error::{invalid, CalibError};
 use crate::wall::{
-    beam_path, fit_wall_on, tangent_basis, BeamStart, Nuisance, Plane, RayObservation, TimeZero,
-    WallFit, WallFitOptions,
+    beam_path, fit_wall_with, tangent_basis, BeamStart, Covariances, Nuisance, Plane,
+    RayObservation, TimeZero, WallFit, WallFitOptions,
 };
 use glam::DVec3;
 use nlos_core::numerics::invert_spd;
@@ -505,6 +505,8 @@ struct CandidateFit {
     g_cov: Vec<f64>,
     wall: WallFit,
     beams: Vec<BeamRay>,
+    /// What the final wall fit carried from g (`None` when nothing is fitted).
+    nuisance: Option<Nuisance>,
     k: usize,
 }
 
@@ -556,11 +558,30 @@ pub fn fit_galvo_wall(
         ));
     }
     let candidates = spec.candidates();
+    // Only the chosen candidate's pose covariance is reported, so with several the
+    // robust one (the costly part) is left out of their fits and evaluated once, for
+    // the chosen one, at the end.
+    let covariances = if candidates.len() > 1 {
+        Covariances::ModelOnly
+    } else {
+        Covariances::ModelAndRobust
+    };
     // Candidates are independent: fitted in parallel, collected in order (same bits at
     // any thread count).
     let fits: Vec<Result<CandidateFit, CalibError>> = candidates
         .par_iter()
-        .map(|c| fit_candidate(c, obs, volts, &linear, laser_origin, detector_origin, opts))
+        .map(|c| {
+            fit_candidate(
+                c,
+                obs,
+                volts,
+                &linear,
+                laser_origin,
+                detector_origin,
+                opts,
+                covariances,
+            )
+        })
         .collect();
     // BIC over the spots every successful candidate keeps.
     let n = obs.len();
@@ -640,12 +661,25 @@ pub fn fit_galvo_wall(
         }));
     };
     rows[chosen].selected = true;
-    let Some(Ok(f)) = fits.into_iter().nth(chosen) else {
+    let Some(Ok(mut f)) = fits.into_iter().nth(chosen) else {
         return Err(CalibError::Degenerate {
             what: "fit_galvo_wall",
             detail: "the chosen galvo model has no fit".into(),
         });
     };
+    if covariances == Covariances::ModelOnly {
+        // The chosen candidate's final wall fit again, now with its robust covariance:
+        // the same inputs, so the same plane, inliers and residuals.
+        f.wall = fit_wall_with(
+            &with_dirs(obs, &f.beams),
+            &starts(&f.beams),
+            laser_origin,
+            detector_origin,
+            opts,
+            f.nuisance.as_ref(),
+            Covariances::ModelAndRobust,
+        )?;
+    }
     let geo = f.geometry;
     Ok(GalvoWallFit {
         wall: f.wall,
@@ -666,6 +700,10 @@ pub fn fit_galvo_wall(
     })
 }
 
+fn starts(beams: &[BeamRay]) -> Vec<BeamStart> {
+    beams.iter().map(BeamRay::start).collect()
+}
+
 fn with_dirs(obs: &[RayObservation], beams: &[BeamRay]) -> Vec<RayObservation> {
     obs.iter()
         .zip(beams)
@@ -675,7 +713,9 @@ fn with_dirs(obs: &[RayObservation], beams: &[BeamRay]) -> Vec<RayObservation> {
 
 /// One candidate: the wall with the start geometry (inliers, plane, δ), then the joint
 /// fit of (tilt α, β, offset w, [δ], g), the wall re-fitted with the fitted beams, and
-/// the joint fit repeated until the inliers settle (at most 3 rounds).
+/// the joint fit repeated until the inliers settle (at most 3 rounds). The intermediate
+/// wall fits evaluate only the model-based covariance; the final one `covariances`.
+#[allow(clippy::too_many_arguments)]
 fn fit_candidate(
     c: &Candidate,
     obs: &[RayObservation],
@@ -684,6 +724,7 @@ fn fit_candidate(
     o: DVec3,
     d: DVec3,
     opts: &WallFitOptions,
+    covariances: Covariances,
 ) -> Result<CandidateFit, CalibError> {
     let theta: Vec<[f64; 2]> = volts.iter().map(|&v| linear.angles(v)).collect();
     let beams_for = |g: &[f64]| -> Vec<BeamRay> {
@@ -692,9 +733,17 @@ fn fit_candidate(
     };
     let ng = c.n_free();
     let mut g = c.free_values();
-    let starts = |b: &[BeamRay]| -> Vec<BeamStart> { b.iter().map(BeamRay::start).collect() };
+    let fit = |b: &[BeamRay], nu: Option<&Nuisance>, cov: Covariances| {
+        fit_wall_with(&with_dirs(obs, b), &starts(b), o, d, opts, nu, cov)
+    };
     let b0 = beams_for(&g);
-    let mut wall = fit_wall_on(&with_dirs(obs, &b0), &starts(&b0), o, d, opts, None)?;
+    let first = if ng > 0 {
+        Covariances::ModelOnly
+    } else {
+        covariances
+    };
+    let mut wall = fit(&b0, None, first)?;
+    let mut nuisance = None;
     let est_t0 = opts.time_zero == TimeZero::Estimate;
     let mut g_cov = vec![0.0; ng * ng];
     if ng > 0 {
@@ -703,7 +752,7 @@ fn fit_candidate(
             g = joint.g;
             g_cov = joint.g_cov;
             let b = beams_for(&g);
-            let next = fit_wall_on(&with_dirs(obs, &b), &starts(&b), o, d, opts, None)?;
+            let next = fit(&b, None, Covariances::ModelOnly)?;
             let settled = next.inlier == wall.inlier;
             wall = next;
             if settled {
@@ -738,7 +787,8 @@ fn fit_candidate(
             dpath,
             cov: g_cov.clone(),
         };
-        wall = fit_wall_on(&with_dirs(obs, &b), &starts(&b), o, d, opts, Some(&nu))?;
+        wall = fit(&b, Some(&nu), covariances)?;
+        nuisance = Some(nu);
     }
     let np = if est_t0 { 4 } else { 3 };
     Ok(CandidateFit {
@@ -747,6 +797,7 @@ fn fit_candidate(
         g,
         g_cov,
         wall,
+        nuisance,
         k: np + ng,
     })
 }

@@ -58,6 +58,7 @@
 
 pub mod apply;
 mod calibration;
+mod correlated;
 mod error;
 pub mod galvo;
 pub mod gamma;

@@ -2,6 +2,7 @@
 //! from its direct path length, a RANSAC plane, and a refinement of the plane (and
 //! optionally of time zero) directly against the measured path lengths.
 
+use crate::correlated::Spot;
 use crate::error::{invalid, CalibError};
 use glam::DVec3;
 use nlos_core::numerics::{invert_spd, sym3_eigen};
@@ -309,6 +310,39 @@ pub fn fit_wall_on(
     opts: &WallFitOptions,
     nuisance: Option<&Nuisance>,
 ) -> Result<WallFit, CalibError> {
+    fit_wall_with(
+        obs,
+        starts,
+        laser_origin,
+        detector_origin,
+        opts,
+        nuisance,
+        Covariances::ModelAndRobust,
+    )
+}
+
+/// Which pose covariances a wall fit evaluates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Covariances {
+    /// The model-based one and the robust one from the residuals' spatial structure
+    /// (what [`fit_wall_on`] reports).
+    ModelAndRobust,
+    /// The model-based one only (`robust_covariance`, `robust_ratio` and
+    /// `residual_model` are `None`): for the intermediate fits of a galvo candidate,
+    /// whose covariance is never reported. Everything else is the same bits.
+    ModelOnly,
+}
+
+/// [`fit_wall_on`] with a choice of the covariances evaluated.
+pub(crate) fn fit_wall_with(
+    obs: &[RayObservation],
+    starts: &[BeamStart],
+    laser_origin: DVec3,
+    detector_origin: DVec3,
+    opts: &WallFitOptions,
+    nuisance: Option<&Nuisance>,
+    covariances: Covariances,
+) -> Result<WallFit, CalibError> {
     if !(laser_origin.is_finite() && detector_origin.is_finite()) {
         return Err(invalid(
             "fit_wall",
@@ -498,7 +532,12 @@ pub fn fit_wall_on(
     // Robust: from the residuals' spatial structure, which also covers errors that are
     // correlated between neighbouring spots (a wall that is not flat, a galvo-model
     // error) and that χ²/dof inflation treats as independent.
-    let correlated = correlated_covariance(&lin, &plane, starts, obs, np, opts.seed);
+    let correlated = match covariances {
+        Covariances::ModelAndRobust => {
+            correlated_covariance(&lin, &plane, starts, obs, np, opts.seed)
+        }
+        Covariances::ModelOnly => None,
+    };
     let residual_model = correlated.as_ref().map(|c| c.1);
     let mut robust_cov = correlated.map(|c| c.0);
     if let TimeZero::Measured { sigma_m, .. } = opts.time_zero {
@@ -808,6 +847,7 @@ pub struct ResidualModel {
 /// ẽ_iẽ_j against c₀M + s²MK̃_ℓM over all pairs i ≤ j (c₀ ≥ 1: the timing σ is a floor,
 /// s² ≥ 0), and ℓ is the best fit. Then Cov(q̂) = A⁻¹GᵀK̃G A⁻¹, A = GᵀG (the sandwich of
 /// generalised least squares with the fitted K̃). `None` with fewer than 2(k+2) points.
+/// The sums are evaluated in O(n²) without n × n matrices (`crate::correlated`).
 fn correlated_covariance(
     lin: &Linearised,
     plane: &Plane,
@@ -816,196 +856,23 @@ fn correlated_covariance(
     np: usize,
     seed: u64,
 ) -> Option<(Vec<f64>, ResidualModel)> {
-    let n = lin.rows.len();
-    if n < 2 * (np + 2) {
-        return None;
-    }
     let (u_ax, v_ax) = in_plane_axes(plane.normal);
-    let pos: Vec<(f64, f64)> = lin
+    let spots: Vec<Spot> = lin
         .rows
         .iter()
-        .map(|&(i, _, _)| {
+        .map(|&(i, g, e)| {
             let w = obs[i].dir.normalize();
             let o = starts[i].origin;
             let p = plane.ray_range(o, w).map_or(o, |r| o + w * r);
-            (p.dot(u_ax), p.dot(v_ax))
+            Spot {
+                g,
+                e,
+                pos: (p.dot(u_ax), p.dot(v_ax)),
+                sigma: obs[i].sigma_m,
+            }
         })
         .collect();
-    let sig: Vec<f64> = lin.rows.iter().map(|&(i, _, _)| obs[i].sigma_m).collect();
-    let e: Vec<f64> = lin.rows.iter().map(|r| r.2).collect();
-    let d2 = |i: usize, j: usize| (pos[i].0 - pos[j].0).powi(2) + (pos[i].1 - pos[j].1).powi(2);
-    // Median nearest-neighbour distance: the scan's spacing, the unit of the ℓ grid.
-    let mut nn: Vec<f64> = (0..n)
-        .map(|i| {
-            (0..n)
-                .filter(|&j| j != i)
-                .map(|j| d2(i, j))
-                .fold(f64::INFINITY, f64::min)
-                .sqrt()
-        })
-        .collect();
-    nn.sort_by(f64::total_cmp);
-    let spacing = nn[n / 2];
-    if !(spacing.is_finite() && spacing > 0.0) {
-        return None;
-    }
-    // M = I − G A⁻¹ Gᵀ.
-    let ai = &lin.inv;
-    let g = |r: usize, k: usize| lin.rows[r].1[k];
-    let mut m = vec![0.0; n * n];
-    for i in 0..n {
-        for j in 0..n {
-            let mut h = 0.0;
-            for x in 0..np {
-                for y in 0..np {
-                    h += g(i, x) * ai[x * np + y] * g(j, y);
-                }
-            }
-            m[i * n + j] = f64::from(u8::from(i == j)) - h;
-        }
-    }
-    let mkm = |k: &[f64]| -> Vec<f64> {
-        let mut t = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..n {
-                t[i * n + j] = (0..n).map(|x| m[i * n + x] * k[x * n + j]).sum();
-            }
-        }
-        let mut out = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..n {
-                out[i * n + j] = (0..n).map(|x| t[i * n + x] * m[x * n + j]).sum();
-            }
-        }
-        out
-    };
-    let kern = |ell: f64| -> Vec<f64> {
-        let mut k = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..n {
-                k[i * n + j] = (-d2(i, j) / (2.0 * ell * ell)).exp() / (sig[i] * sig[j]);
-            }
-        }
-        k
-    };
-    let mut best: Option<(f64, f64, f64, f64, Vec<f64>)> = None;
-    for f in [0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0] {
-        let ell = f * spacing;
-        let k = kern(ell);
-        let b1 = mkm(&k);
-        // Least squares of Y = ẽẽᵀ on (M, M K̃ M) over i ≤ j.
-        let (mut s00, mut s01, mut s11, mut y0, mut y1, mut yy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-        for i in 0..n {
-            for j in i..n {
-                let (a0, a1, y) = (m[i * n + j], b1[i * n + j], e[i] * e[j]);
-                s00 += a0 * a0;
-                s01 += a0 * a1;
-                s11 += a1 * a1;
-                y0 += a0 * y;
-                y1 += a1 * y;
-                yy += y * y;
-            }
-        }
-        let det = s00 * s11 - s01 * s01;
-        let (mut c0, mut s2) = if det.abs() > 1e-300 {
-            ((y0 * s11 - y1 * s01) / det, (y1 * s00 - y0 * s01) / det)
-        } else {
-            (y0 / s00, 0.0)
-        };
-        if s2 < 0.0 {
-            s2 = 0.0;
-            c0 = y0 / s00;
-        }
-        if c0 < 1.0 {
-            c0 = 1.0;
-            s2 = ((y1 - s01) / s11).max(0.0);
-        }
-        let ss =
-            yy - 2.0 * (c0 * y0 + s2 * y1) + c0 * c0 * s00 + 2.0 * c0 * s2 * s01 + s2 * s2 * s11;
-        if best.as_ref().is_none_or(|b| ss < b.0) {
-            best = Some((ss, c0, s2, ell, k));
-        }
-    }
-    let (_, c0, mut s2, ell, k) = best?;
-    // Is the correlation real? T = ẽᵀRẽ/ẽᵀẽ with R_ij = exp(−d²/(2ℓ²)) (i ≠ j), against
-    // its distribution for white residuals ẽ = Mz, z ~ N(0, I) (200 seeded draws): the
-    // correlated part is kept only when T is beyond the 95th percentile, so that white
-    // noise (timing, binning) is not mistaken for structure and over-covered.
-    let corr = |i: usize, j: usize| {
-        if i == j {
-            0.0
-        } else {
-            (-d2(i, j) / (2.0 * ell * ell)).exp()
-        }
-    };
-    let stat = |v: &[f64]| -> f64 {
-        let mut num = 0.0;
-        for i in 0..n {
-            for j in 0..n {
-                num += v[i] * corr(i, j) * v[j];
-            }
-        }
-        num / v.iter().map(|x| x * x).sum::<f64>().max(1e-300)
-    };
-    let observed = stat(&e);
-    let mut rng = nlos_core::rng::stream(seed, RANSAC_DOMAIN, 1);
-    let mut above = 0usize;
-    let draws = 200;
-    for _ in 0..draws {
-        let z: Vec<f64> = (0..n)
-            .map(|_| {
-                // Box–Muller.
-                let (u1, u2): (f64, f64) = (rng.random(), rng.random());
-                (-2.0 * (1.0 - u1).ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-            })
-            .collect();
-        let mz: Vec<f64> = (0..n)
-            .map(|i| (0..n).map(|j| m[i * n + j] * z[j]).sum())
-            .collect();
-        above += usize::from(stat(&mz) >= observed);
-    }
-    if (above as f64) / (draws as f64) > 0.05 {
-        s2 = 0.0;
-    }
-    let c0 = if s2 == 0.0 {
-        // White only: c₀ = ẽᵀẽ / tr(M) = χ²/dof (floored at 1).
-        (e.iter().map(|x| x * x).sum::<f64>() / (n - np) as f64).max(1.0)
-    } else {
-        c0
-    };
-    // Cov = A⁻¹ Gᵀ (c₀ I + s² K̃) G A⁻¹.
-    let mut meat = vec![0.0; np * np];
-    for i in 0..n {
-        for j in 0..n {
-            let kij = s2 * k[i * n + j] + if i == j { c0 } else { 0.0 };
-            if kij == 0.0 {
-                continue;
-            }
-            for x in 0..np {
-                for y in 0..np {
-                    meat[x * np + y] += g(i, x) * kij * g(j, y);
-                }
-            }
-        }
-    }
-    let mut out = vec![0.0; np * np];
-    for r_ in 0..np {
-        for c in 0..np {
-            let mut v = 0.0;
-            for x in 0..np {
-                for y in 0..np {
-                    v += ai[r_ * np + x] * meat[x * np + y] * ai[y * np + c];
-                }
-            }
-            out[r_ * np + c] = v;
-        }
-    }
-    let model = ResidualModel {
-        white_scale: c0,
-        correlated_rms_m: s2.sqrt(),
-        correlation_length_m: ell,
-    };
-    out.iter().all(|v| v.is_finite()).then_some((out, model))
+    crate::correlated::correlated_covariance(&spots, &lin.inv, np, seed)
 }
 
 /// u = world x projected on the plane (world y when x is within 10° of the normal),
