@@ -106,3 +106,74 @@ def test_diagnose_argument_errors(tmp_path):
         nlos.diagnose(m, nominal=m, bootstrap=3)
     with pytest.raises(ValueError, match="geometry needs a scene"):
         nlos.diagnose(m, nominal=m, geometry=True)
+
+
+# The scene of tests/e2e.rs's galvo test: a wall 1 m ahead of the scanner, tilted 5 degrees,
+# the laser at the galvo frame's origin (z along the undeflected beam).
+GALVO_SCENE = {
+    "wall": {"center": [0, 0, 1], "normal": [0.0871557427, 0, -0.9961946981], "size_m": [2, 2], "albedo": 0.8},
+    "capture": {"mode": "confocal", "laser_origin": [0, 0, 0], "sensor_origin": [0, 0, 0],
+                "scan": {"type": "grid", "n": [8, 8], "size_m": [0.6, 0.6]}},
+    "time": {"bins": 1024, "bin_width": {"ps": 4}, "start": {"m": 1.6}, "path_timing": "include_device_legs"},
+    "gamma": {"photons_per_pulse": 5e8, "pulses": 1, "detector_area_m2": 5e-4, "spot_area_m2": 1e-5},
+    "hidden": [{"name": "patch", "shape": {"type": "rectangle", "size_m": [0.2, 0.2]}, "translation": [0, 0, 0.5]}],
+    "sensor": {"jitter": {"sigma_ps": 60}, "bias": 0.02, "poisson": True, "seed": 11},
+    "render": {"direct": True},
+}
+# The Onsite galvo_parameters.mat.
+BETA = [[-0.0697190621, -5.80614414e-6], [3.78660531e-6, 0.0697576194]]
+EPSILON = [-2.41074824e-5, -6.02407761e-6]
+
+
+def aiming_voltages(points, origin):
+    """The voltages that aim the built-in galvo ray at each point (GalvoModel::voltages)."""
+    w = points - origin
+    w = w / np.linalg.norm(w, axis=1, keepdims=True)
+    theta = np.stack([np.arctan2(w[:, 0], w[:, 2]), np.arcsin(np.clip(w[:, 1], -1, 1))], axis=1)
+    return np.linalg.solve(np.array(BETA), (theta - np.array(EPSILON)).T).T
+
+
+def test_calibrate_takes_the_galvo_file_fields_and_model_choice_as_the_cli_does(tmp_path, cli):
+    direct = nlos.render(GALVO_SCENE).direct_counts
+    volts = aiming_voltages(direct.laser_points, direct.laser_origin)
+    direct.write(tmp_path / "d.h5")
+    np.savetxt(tmp_path / "v.csv", volts, delimiter=",", fmt="%.17e", header="vx,vy", comments="")
+    cases = [
+        # every field given, as a galvo file states them
+        ({"beta": BETA, "epsilon": EPSILON, "order": "x_first", "separation_m": 0.01,
+          "offset_rad": [0.002, -0.001]}, "given"),
+        # the absent fields fitted and the model chosen by BIC
+        ({"beta": BETA, "epsilon": EPSILON}, "auto"),
+        # a field asked to be fitted in the file itself
+        ({"beta": BETA, "epsilon": EPSILON, "order": "y_first", "separation_m": "fit"}, "given"),
+    ]
+    for k, (galvo, model) in enumerate(cases):
+        cal = nlos.calibrate(direct, voltages=volts, galvo=galvo, galvo_model=model)
+        (tmp_path / f"g{k}.json").write_text(json.dumps(galvo))
+        cli("calibrate", tmp_path / "d.h5", "--voltages", tmp_path / "v.csv", "--galvo",
+            tmp_path / f"g{k}.json", "--galvo-model", model, "-o", tmp_path / f"cal{k}.json")
+        assert json.loads((tmp_path / f"cal{k}.json").read_text()) == cal.to_dict(), (galvo, model)
+        rep = cal.to_dict()["quality"]["galvo"]
+        assert rep["selection"] == ("bic" if k > 0 else "given")
+        assert len(rep["models"]) == {0: 1, 1: 8, 2: 2}[k]
+        if k == 0:
+            assert rep["model"]["order"] == "x_first" and rep["model"]["separation_m"] == 0.01
+            assert rep["model"]["offset_rad"] == [0.002, -0.001]
+    # the chosen model given back reproduces the wall of the auto fit
+    auto = nlos.calibrate(direct, voltages=volts, galvo={"beta": BETA, "epsilon": EPSILON},
+                          galvo_model="auto")
+    back = nlos.calibrate(direct, voltages=volts, galvo=auto.to_dict()["quality"]["galvo"]["model"])
+    assert np.allclose(back.wall_normal, auto.wall_normal, atol=1e-9)
+
+
+def test_calibrate_galvo_errors_name_the_field(tilted):
+    volts = np.zeros((64, 2))
+    with pytest.raises(nlos.CalibrationError, match="order"):
+        nlos.calibrate(tilted.direct_counts, voltages=volts,
+                       galvo={"beta": BETA, "epsilon": EPSILON, "order": "z_first"})
+    with pytest.raises(nlos.CalibrationError, match="sepration_m"):
+        nlos.calibrate(tilted.direct_counts, voltages=volts,
+                       galvo={"beta": BETA, "epsilon": EPSILON, "sepration_m": 0.01})
+    with pytest.raises(ValueError, match="galvo_model"):
+        nlos.calibrate(tilted.direct_counts, voltages=volts,
+                       galvo={"beta": BETA, "epsilon": EPSILON}, galvo_model="best")
