@@ -72,6 +72,24 @@ fn deviance(y: &[f32], mu: &[f32], window: [usize; 2], bins: usize) -> f64 {
     d
 }
 
+/// `nlos fit` of `cap.counts.h5` into `fit/` at CI size: 8 × 8 cells, 2 levels, 15
+/// iterations per round, λ = 1.
+const FIT_CI: &[&str] = &[
+    "--quiet",
+    "fit",
+    "cap.counts.h5",
+    "-o",
+    "fit",
+    "--resolution",
+    "8,8",
+    "--levels",
+    "2",
+    "--iterations",
+    "15",
+    "--lambda",
+    "1",
+];
+
 /// Renders `scan` with `material`, fits it with `extra` flags, checks the fit and its
 /// re-render, and returns fit.json.
 fn fit_case(scan: &str, material: &str, extra: &[&str], name: &str) -> serde_json::Value {
@@ -79,21 +97,7 @@ fn fit_case(scan: &str, material: &str, extra: &[&str], name: &str) -> serde_jso
     let d = dir.path();
     std::fs::write(d.join("scene.json"), scene_of(scan, material)).unwrap();
     run(&["--quiet", "render", "scene.json", "-o", "cap.h5"], d);
-    let mut args = vec![
-        "--quiet",
-        "fit",
-        "cap.counts.h5",
-        "-o",
-        "fit",
-        "--resolution",
-        "8,8",
-        "--levels",
-        "2",
-        "--iterations",
-        "15",
-        "--lambda",
-        "1",
-    ];
+    let mut args = FIT_CI.to_vec();
     args.extend_from_slice(extra);
     run(&args, d);
     for f in [
@@ -338,24 +342,7 @@ fn a_surface_in_the_fits_class_is_explained_to_its_poisson_noise() {
     scene["gamma"]["photons_per_pulse"] = serde_json::json!(1.5e8);
     std::fs::write(d.join("scene.json"), scene.to_string()).unwrap();
     run(&["--quiet", "render", "scene.json", "-o", "cap.h5"], d);
-    run(
-        &[
-            "--quiet",
-            "fit",
-            "cap.counts.h5",
-            "-o",
-            "fit",
-            "--resolution",
-            "8,8",
-            "--levels",
-            "2",
-            "--iterations",
-            "15",
-            "--lambda",
-            "1",
-        ],
-        d,
-    );
+    run(FIT_CI, d);
     let rep = read_json(&d.join("fit/fit.json"));
     let chi2 = rep["chi2_per_dof"].as_f64().unwrap();
     let ratio = rep["deviance_ratio"].as_f64().unwrap();

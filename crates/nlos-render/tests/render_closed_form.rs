@@ -15,13 +15,6 @@ use std::f64::consts::PI;
 
 use nlos_testkit::render::*;
 
-/// Eq. S14 evaluated independently.
-fn gamma_at(s: DVec3) -> f64 {
-    let d = DVec3::new(0.3, 0.0, 1.0);
-    let sd = d - s;
-    1e12 * (0.7 / PI).powi(2) * (sd.normalize().dot(DVec3::Z)) * 1e-4 * 1e-4 / sd.length_squared()
-}
-
 /// Independent reference: Eq. S13 integrated over a (parallel or tilted) Lambertian square
 /// by a fine midpoint rule, no occlusion.
 fn reference(c: DVec3, n: DVec3, a: f64, l: DVec3, s: DVec3, m: usize) -> f64 {
@@ -47,7 +40,7 @@ fn reference(c: DVec3, n: DVec3, a: f64, l: DVec3, s: DVec3, m: usize) -> f64 {
             sum += RHO / PI * g * da;
         }
     }
-    gamma_at(s) * sum
+    gamma_geo_at(s) * sum
 }
 
 fn mean_bin(x: &[f32]) -> f64 {
@@ -72,7 +65,7 @@ fn confocal_patch_on_axis_matches_eq_s13_closed_form() {
     // Eq. S13/S15: Γ(s) ρ/π A / z⁴ at t = 2z/c.
     let (z, a) = (0.5f64, 0.01);
     let s = DVec3::ZERO;
-    let expect = gamma_at(s) * RHO / PI * a * a / z.powi(4);
+    let expect = gamma_geo_at(s) * RHO / PI * a * a / z.powi(4);
     for method in [det(), mc(20_000)] {
         let j = job(
             lambert(square(DVec3::new(0.0, 0.0, z), DVec3::Z, a)),
@@ -127,7 +120,7 @@ fn confocal_patch_at_lateral_offset_follows_z4_over_r8() {
     let c = DVec3::new(x, 0.0, z);
     let s = DVec3::ZERO;
     let r = c.length();
-    let expect = gamma_at(s) * RHO / PI * a * a * z.powi(4) / r.powi(8);
+    let expect = gamma_geo_at(s) * RHO / PI * a * a * z.powi(4) / r.powi(8);
     for method in [det(), mc(20_000)] {
         let j = job(
             lambert(square(c, DVec3::Z, a)),
@@ -168,7 +161,7 @@ fn non_confocal_patch_follows_the_product_form() {
     let l = DVec3::new(-0.25, 0.1, 0.0);
     let s = DVec3::new(0.2, 0.05, 0.0);
     let (dl, ds) = ((c - l).length(), (c - s).length());
-    let expect = gamma_at(s) * RHO / PI * a * a * z.powi(4) / (dl.powi(4) * ds.powi(4));
+    let expect = gamma_geo_at(s) * RHO / PI * a * a * z.powi(4) / (dl.powi(4) * ds.powi(4));
     for method in [det(), mc(20_000)] {
         let j = job(
             lambert(square(c, DVec3::Z, a)),
@@ -208,7 +201,7 @@ fn tilted_patch_scales_by_its_cosines() {
     let n = DVec3::new(alpha.sin(), 0.0, alpha.cos());
     let c = DVec3::new(0.0, 0.0, z);
     let s = DVec3::ZERO;
-    let expect = gamma_at(s) * RHO / PI * a * a * alpha.cos().powi(2) / z.powi(4);
+    let expect = gamma_geo_at(s) * RHO / PI * a * a * alpha.cos().powi(2) / z.powi(4);
     for method in [det(), mc(20_000)] {
         let j = job(
             lambert(square(c, n, a)),
@@ -353,7 +346,7 @@ fn term_toggles_replace_their_factor_by_one() {
     j.settings.terms.object_cos_laser = false;
     j.settings.terms.object_cos_sensor = false;
     let bare = render(&j, &quiet).expect("render").transient.total();
-    let expect = gamma_at(s) * RHO / PI * a * a;
+    let expect = gamma_geo_at(s) * RHO / PI * a * a;
     assert!(rel(bare, expect) < 1e-4, "all off: {bare} vs {expect}");
     // Γ variation off: Γ at the wall centre (here s = centre, so a shifted s shows it).
     let s2 = DVec3::new(0.4, 0.0, 0.0);
@@ -368,7 +361,7 @@ fn term_toggles_replace_their_factor_by_one() {
     let on = render(&j2, &quiet).expect("render").transient.total();
     j2.settings.terms.gamma_variation = false;
     let off = render(&j2, &quiet).expect("render").transient.total();
-    assert!(rel(off / on, gamma_at(DVec3::ZERO) / gamma_at(s2)) < 1e-5);
+    assert!(rel(off / on, gamma_geo_at(DVec3::ZERO) / gamma_geo_at(s2)) < 1e-5);
 }
 
 #[test]

@@ -45,13 +45,6 @@ fn square_integral(h: f64, z: f64) -> f64 {
     4.0 * quadrant
 }
 
-/// Γ(s) of the fixture's `Gamma::FromGeometry` (Eq. S14) for the fixture's origins.
-fn gamma_at(s: DVec3) -> f64 {
-    let d = DVec3::new(0.3, 0.0, 1.0);
-    let sd = d - s;
-    1e12 * (0.7 / PI).powi(2) * (sd.normalize().dot(DVec3::Z)) * 1e-4 * 1e-4 / sd.length_squared()
-}
-
 fn methods() -> [Method; 3] {
     [
         det(),
@@ -95,7 +88,7 @@ fn confocal_corner_cube_square_matches_its_closed_form_and_falls_as_one_over_r_s
             );
             let out = render(&j, &quiet).expect("render");
             let total = out.transient.total();
-            let expect = gamma_at(s) * RHO / (PI * R_BEAM * R_BEAM) * square_integral(h, z);
+            let expect = gamma_geo_at(s) * RHO / (PI * R_BEAM * R_BEAM) * square_integral(h, z);
             let se = out.total_std_error.as_ref().map(|e| e[0]);
             check(method, total, se, expect, &format!("z = {z}"));
             // The return starts at path 2z (bin coordinate 500.3 of axis_at).
@@ -176,7 +169,7 @@ fn a_sensor_point_inside_the_beam_gets_the_confocal_power_and_outside_it_nothing
             .map(|&v| f64::from(v))
             .sum();
         // The laser side only: E_p from l, so the square's integral about its foot point l.
-        let expect = gamma_at(inside) * RHO / (PI * R_BEAM * R_BEAM) * square_integral(h, z);
+        let expect = gamma_geo_at(inside) * RHO / (PI * R_BEAM * R_BEAM) * square_integral(h, z);
         let se = out.total_std_error.as_ref().map(|e| e[0]);
         check(method, t_in, se, expect, "inside the beam");
         assert_eq!(t_out, 0.0, "{method:?}: outside the beam");

@@ -16,6 +16,15 @@ pub fn gamma_geo() -> Gamma {
     }
 }
 
+/// Γ(s) of [`gamma_geo`] for [`job`]'s sensor origin and [`wall`]'s albedo (Eq. S14
+/// evaluated independently of the renderer).
+pub fn gamma_geo_at(s: DVec3) -> f64 {
+    let d = DVec3::new(0.3, 0.0, 1.0);
+    let sd = d - s;
+    1e12 * (0.7 / std::f64::consts::PI).powi(2) * (sd.normalize().dot(DVec3::Z)) * 1e-4 * 1e-4
+        / sd.length_squared()
+}
+
 pub fn det() -> Method {
     Method::Deterministic {
         max_solid_angle_sr: 1e-5,
