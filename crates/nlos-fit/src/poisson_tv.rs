@@ -11,19 +11,19 @@
 //!
 //! **The automatic λ** ([`solve_cv_lambda`], Poisson thinning cross-validation) compares
 //! held-out deviances of fits at neighbouring λ, which near the optimum differ by about
-//! 0.1 % (a few counts in thousands). Its half solves therefore (i) all start from the
-//! same constant guess as [`solve`] — warm-started from the previous λ, the first step's
-//! relative decrease was below `rel_tol`, so the solve "converged" after 2–3 iterations
-//! and the trials below the first such λ were copies of the previous fit: the flat
-//! cross-validation curve at 200 photons whose minimum moved from 1.8× to 5.7× the
-//! oracle's λ with the last bits of a sum; and (ii) stop on the objective's decrease over
-//! the last 10 iterations, to `rel_tol`/100 — one small accelerated step no longer
-//! counts as convergence, and a run of rejected steps (the over-smoothed plateau at
-//! large λ, where the start is already the solution) ends the solve after 10 iterations
-//! instead of `max_iters`. The final solve at the chosen λ is exactly [`solve`].
-//! Measured on `tests/lambda.rs` (docs/reconstruction.md): λ within 0.93–3.9× of the
-//! oracle's over four thinning seeds at 8 and 200 photons per point, against 3.8× and
-//! 1.8× (one seed, and 5.7× once the sums were made order-independent) before.
+//! 0.1 % (a few counts in thousands). Its half solves therefore (i) stop on the
+//! objective's decrease over the last 10 iterations, to `rel_tol`/100 — one small
+//! accelerated step no longer counts as convergence, and a run of rejected steps (the
+//! over-smoothed plateau at large λ, where the start is already the solution) ends the
+//! solve after 10 iterations instead of `max_iters`; and (ii) start from the same
+//! constant guess as [`solve`] by default. [`LambdaSearch::warm`] starts each from that
+//! fold's fit at the previous, larger λ instead; it passes `tests/lambda.rs` but on S-U
+//! at 32³, where `max_iters` ends every trial, iterations pile up down the walk, so the
+//! held-out deviance falls with the trial's index rather than with λ (down to the
+//! bottom of the range) and the search costs no less (docs/reconstruction.md). The
+//! search is sequential: the same bits at any thread count with either start. The
+//! final solve at the chosen λ is exactly [`solve`]. Measured on `tests/lambda.rs` and the S-U capture:
+//! docs/reconstruction.md.
 
 use crate::operator::LinearModel;
 use crate::FitError;
@@ -261,19 +261,21 @@ pub fn solve(
     s: &PoissonTvSettings,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Vec<f32>, SolveReport), FitError> {
-    solve_from(op, tau, s, 1, progress).map(|(x, _, r)| (x, r))
+    solve_from(op, tau, s, 1, None, progress).map(|(x, _, r)| (x, r))
 }
 
 /// [`solve`], also returning Ψx of the result. With `window = 1` it stops as [`solve`]
 /// documents (an accepted step lowering F by at most `rel_tol`); with `window = w > 1`
 /// when the last `w` iterations together lowered F by at most `w · rel_tol` (relative),
 /// which neither one small step of the accelerated path nor a run of rejected steps
-/// (which leave x where it is) can fake.
+/// (which leave x where it is) can fake. `start` (non-negative, one value per voxel)
+/// replaces the constant start.
 fn solve_from(
     op: &dyn LinearModel,
     tau: &[f32],
     s: &PoissonTvSettings,
     window: usize,
+    start: Option<&[f32]>,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Vec<f32>, Vec<f32>, SolveReport), FitError> {
     if tau.len() != op.n_measurements() {
@@ -319,8 +321,14 @@ fn solve_from(
         });
     }
     let c = (sig / tot).max(1e-12) as f32;
-    let mut x = vec![c; n];
-    let mut psi_x: Vec<f32> = p1.iter().map(|&v| v * c).collect();
+    let (mut x, mut psi_x) = match start {
+        Some(x0) if x0.len() == n => {
+            let x: Vec<f32> = x0.iter().map(|&v| v.max(0.0)).collect();
+            let psi = op.forward(&x);
+            (x, psi)
+        }
+        _ => (vec![c; n], p1.iter().map(|&v| v * c).collect()),
+    };
     let mut x_prev = x.clone();
     let f_of = |psi: &[f32], f: &[f32]| deviance(psi, tau, b, op) + lam * total_variation(f, dims);
     let mut fx = f_of(&psi_x, &x);
@@ -438,6 +446,8 @@ fn solve_from(
 pub struct LambdaTrial {
     pub lambda: f64,
     pub heldout_deviance: f64,
+    /// Solver iterations of the two half solves together.
+    pub iterations: usize,
 }
 
 /// λ_ref = (Σ Ψ1)/voxels over the modelled bins: the counts one voxel of unit albedo
@@ -460,11 +470,18 @@ pub fn lambda_unit(op: &dyn LinearModel) -> f64 {
 pub struct LambdaSearch {
     pub lo: f64,
     pub hi: f64,
+    /// Start each half solve from that half's fit at the previous, larger λ (the walk
+    /// goes down) instead of the constant start.
+    pub warm: bool,
 }
 
 impl Default for LambdaSearch {
     fn default() -> Self {
-        Self { lo: 1e-4, hi: 1e2 }
+        Self {
+            lo: 1e-4,
+            hi: 1e2,
+            warm: false,
+        }
     }
 }
 
@@ -521,9 +538,10 @@ fn thin(tau: &[f32], seed: u64, op: &dyn LinearModel) -> Option<(Vec<f32>, Vec<f
 /// Eq. S23 with λ chosen by **Poisson thinning cross-validation**: the counts are split
 /// by Binomial(τ, ½) thinning into two independent Poisson halves of mean μ/2 (a
 /// property of the Poisson law, Eq. S18, not an approximation); Poisson-TV is fitted on
-/// each half for λ = `hi`·λ_ref, then down by half decades, each solve from the usual
-/// constant start and converged to `rel_tol`/100 over a window of 10 iterations (see
-/// the module notes for why), and each fit is scored by the Poisson deviance of the
+/// each half for λ = `hi`·λ_ref, then down by half decades, each solve from that
+/// half's fit at the previous λ (`search.warm`; the first, and all when not `warm`, from
+/// the usual constant start) and converged to `rel_tol`/100 over a window of 10
+/// iterations (see the module notes for why), and each fit is scored by the Poisson deviance of the
 /// *other* half under its means Ψf + b/2 — an unbiased estimate, up to a constant, of
 /// the predictive Kullback–Leibler risk of that fit; the two folds' scores are summed.
 /// The walk stops two half decades past the best score (or at `lo`·λ_ref), and λ is
@@ -568,21 +586,24 @@ pub fn solve_cv_lambda(
     let done = std::sync::atomic::AtomicU64::new(0);
     let run = |st: &PoissonTvSettings,
                data: &[f32],
-               window: usize|
+               window: usize,
+               start: Option<&[f32]>|
      -> Result<(Vec<f32>, Vec<f32>, SolveReport), FitError> {
         let base = done.load(std::sync::atomic::Ordering::Relaxed);
         let cb = |k: u64, _: u64| progress((base + k).min(total), total);
-        let out = solve_from(op, data, st, window, &cb)?;
+        let out = solve_from(op, data, st, window, start, &cb)?;
         done.fetch_add(
             out.2.iterations as u64,
             std::sync::atomic::Ordering::Relaxed,
         );
         Ok(out)
     };
-    // One trial: each half fitted at λ from the usual constant start (never warm-started)
-    // to `rel_tol / CV_TOL_FACTOR` over a window of `CV_STOP_WINDOW` iterations, and
-    // scored on the other half.
-    let trial = |lambda: f64| -> Result<LambdaTrial, FitError> {
+    // One trial: each half fitted at λ to `rel_tol / CV_TOL_FACTOR` over a window of
+    // `CV_STOP_WINDOW` iterations, from that fold's fit at the previous (larger) λ when
+    // `warm` (the first trial from the usual constant start), and scored on the other
+    // half.
+    let mut prev: [Option<Vec<f32>>; 2] = [None, None];
+    let mut trial = |lambda: f64| -> Result<LambdaTrial, FitError> {
         let st = PoissonTvSettings {
             lambda,
             bias: half_bias,
@@ -590,13 +611,25 @@ pub fn solve_cv_lambda(
             ..*s
         };
         let mut score = 0.0;
-        for (fit, test) in [(&halves.0, &halves.1), (&halves.1, &halves.0)] {
-            let (_, psi, _) = run(&st, fit, CV_STOP_WINDOW)?;
+        let mut iterations = 0;
+        for (k, (fit, test)) in [(&halves.0, &halves.1), (&halves.1, &halves.0)]
+            .into_iter()
+            .enumerate()
+        {
+            let start = if search.warm {
+                prev[k].as_deref()
+            } else {
+                None
+            };
+            let (x, psi, rep) = run(&st, fit, CV_STOP_WINDOW, start)?;
             score += deviance(&psi, test, half_bias, op);
+            iterations += rep.iterations;
+            prev[k] = Some(x);
         }
         Ok(LambdaTrial {
             lambda,
             heldout_deviance: score,
+            iterations,
         })
     };
     let mut trials: Vec<LambdaTrial> = Vec::new();
@@ -647,7 +680,7 @@ pub fn solve_cv_lambda(
         }
     }
     let st = PoissonTvSettings { lambda, ..*s };
-    let (x, _, mut rep) = run(&st, tau, 1)?;
+    let (x, _, mut rep) = run(&st, tau, 1, None)?;
     rep.lambda_search = trials;
     Ok((x, rep))
 }

@@ -253,6 +253,12 @@ pub fn run(args: Args, quiet: bool) -> Result<ExitCode> {
                 .map(|t| [t.lambda, t.heldout_deviance])
                 .collect::<Vec<_>>()
         }),
+        "lambda_search_iterations": report.as_ref().map(|r| {
+            r.lambda_search
+                .iter()
+                .map(|t| t.iterations)
+                .collect::<Vec<_>>()
+        }),
         "seconds": secs,
         "objective": report.as_ref().map(|r| r.objective.clone()),
     });
