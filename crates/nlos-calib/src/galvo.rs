@@ -524,7 +524,7 @@ pub fn beams(
 }
 
 /// Fits the wall with the galvo model of `spec`: when every parameter is given, one
-/// [`fit_wall_on`] on its beams; otherwise every [`GalvoSpec::candidates`] model is
+/// [`fit_wall_on`](crate::wall::fit_wall_on) on its beams; otherwise every [`GalvoSpec::candidates`] model is
 /// fitted jointly with the wall (and a fitted time zero) by Levenberg–Marquardt on the
 /// path residuals of the inliers, the inliers re-selected with the fitted beams, and the
 /// model with the lowest BIC chosen. `obs[k].dir` is ignored (the galvo gives it).
