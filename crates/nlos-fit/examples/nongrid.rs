@@ -34,19 +34,39 @@ fn peak_depth(v: &Volume) -> f64 {
     v.centre(2, iz)
 }
 
-fn write_mip(v: &Volume, dir: Option<&Path>, name: &str) {
+/// Front MIPs of `vols` side by side (one row, `labels` as column headers), each scaled to
+/// its own maximum, with the wall axes in metres (x mirrored: seen from the wall) and one
+/// colour bar: the figure of docs/reconstruction.md, "Scans off the grid".
+fn write_mips(vols: &[&Volume], labels: &[&str], dir: Option<&Path>, name: &str) {
+    use nlos_io::figure::{Axis, ColourBar, PanelGrid, Tile, Unit};
     let Some(dir) = dir else { return };
-    let img = v.mip(Projection::Front);
-    let scale = 4;
-    let (w, h) = (img.cols * scale, img.rows * scale);
-    let mut px = vec![0.0f64; w * h];
-    for r in 0..h {
-        for c in 0..w {
-            px[r * w + c] = img.data[(r / scale) * img.cols + c / scale].max(0.0) as f64;
-        }
-    }
-    let path = dir.join(format!("{name}.png"));
-    nlos_io::image::write_png(&path, w, h, &px, &nlos_io::image::PngOptions::default()).unwrap();
+    let (lo, hi) = (vols[0].bbox.min, vols[0].bbox.max);
+    let tiles = vols
+        .iter()
+        .map(|v| {
+            let img = v.mip(Projection::Front);
+            let max = img.data.iter().fold(0.0f32, |m, &x| m.max(x)).max(1e-30);
+            let vals = img
+                .data
+                .iter()
+                .map(|&x| f64::from(x.max(0.0) / max))
+                .collect();
+            Some(Tile::new(img.cols, img.rows, vals, [255, 255, 255]).unwrap())
+        })
+        .collect();
+    PanelGrid::new(
+        &format!("{name}: front MIPs, grid vs concentric circles"),
+        "each tile scaled to its own maximum",
+        Axis::new("x", Unit::Metre, hi[0], lo[0]).unwrap(),
+        Axis::new("y", Unit::Metre, lo[1], hi[1]).unwrap(),
+        ColourBar::linear("maximum over depth / tile maximum", Some((0.0, 1.0))).unwrap(),
+        labels.iter().map(|l| l.to_string()).collect(),
+        vec![name.to_string()],
+        tiles,
+    )
+    .unwrap()
+    .write_png(dir.join(format!("{name}_front_mips.png")))
+    .unwrap();
 }
 
 fn main() {
@@ -134,9 +154,16 @@ fn main() {
                 peak_depth(v)
             );
         }
-        write_mip(&g, out, &format!("{name}_grid"));
-        write_mip(&fast, out, &format!("{name}_other_gridded"));
-        write_mip(&exact, out, &format!("{name}_other_exact"));
+        write_mips(
+            &[&g, &fast, &exact],
+            &[
+                "grid (light cone)",
+                "circles, gridded",
+                "circles, exact unweighted",
+            ],
+            out,
+            name,
+        );
     }
 
     // Poisson-TV's Ψ: one forward and one adjoint application.
@@ -200,8 +227,12 @@ fn main() {
         peak_depth(&pg),
         peak_depth(&po)
     );
-    write_mip(&pg, out, "poisson-tv_grid");
-    write_mip(&po, out, "poisson-tv_other_gridded");
+    write_mips(
+        &[&pg, &po],
+        &["grid (light cone)", "circles, gridded"],
+        out,
+        "poisson-tv",
+    );
 }
 
 /// `factor` bins summed into one (as `reconstruct` does before the exact Ψ).
