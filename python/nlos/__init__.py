@@ -244,7 +244,6 @@ def calibrate(
     gamma_scale: float = 1.0,
     voltages: Any = None,
     galvo: Optional[Dict[str, Any]] = None,
-    galvo_model: str = "given",
 ) -> Calibration:
     """Relay-wall pose, time zero, jitter and Gamma(s) from direct returns (``nlos calibrate``).
 
@@ -254,28 +253,16 @@ def calibrate(
         gamma_scale: rho * A_s / pi, turning direct counts into Gamma(s) (Eq. S14).
         voltages: galvo voltages ``(N, 2)`` (Vx, Vy per transient, volts); with ``galvo``
             the rays come from the galvo model instead of the capture's scan points.
-        galvo: a galvo-parameter file as a dict (docs/calibration.md section 3):
-            ``{"beta": [[b00, b01], [b10, b11]], "epsilon": [e0, e1]}`` (rad/V, rad) and
-            optionally ``"order"`` (``"x_first"``, ``"y_first"``), ``"separation_m"``
-            and ``"offset_rad"`` ([x, y]), each a value or ``"fit"``; the CLI's
-            ``--galvo FILE``. A calibration's ``quality["galvo"]["model"]`` can be given
-            back as it is.
-        galvo_model: ``"given"`` (fields the dict leaves out take their defaults: y
-            mirror first, no separation, no offsets) or ``"auto"`` (they are fitted and
-            the model chosen by BIC, listed in ``quality["galvo"]``); the CLI's
-            ``--galvo-model``.
+        galvo: ``{"beta": [[b00, b01], [b10, b11]], "epsilon": [e0, e1]}`` (rad/V, rad).
 
     Raises:
-        CalibrationError: the fit failed, or the galvo dict has a bad field (named).
+        CalibrationError: the fit failed or the input cannot be fitted.
     """
     if (voltages is None) != (galvo is None):
         raise ValueError("voltages and galvo go together")
-    if galvo_model not in ("given", "auto"):
-        raise ValueError(f"galvo_model: expected 'given' or 'auto', got {galvo_model!r}")
     v = None if voltages is None else np.ascontiguousarray(voltages, dtype=np.float64)
     text = _native.calibrate(_capture(direct, "direct")._native(), gamma_scale=float(gamma_scale),
-                             voltages=v, galvo=None if galvo is None else json.dumps(galvo),
-                             galvo_model=galvo_model)
+                             voltages=v, galvo=None if galvo is None else json.dumps(galvo))
     return Calibration.from_json(text)
 
 

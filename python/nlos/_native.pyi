@@ -58,7 +58,6 @@ def calibrate(
     gamma_scale: float = ...,
     voltages: Optional[np.ndarray] = ...,
     galvo: Optional[str] = ...,
-    galvo_model: str = ...,
 ) -> str: ...
 def compare(a: CaptureDict, b: CaptureDict, counts: str = ...) -> str: ...
 def fit(

@@ -519,19 +519,14 @@ fn fit<'py>(
 }
 
 /// `calibrate(...)`: `nlos calibrate` (wall pose, time zero, jitter, Γ) as JSON text.
-/// `galvo` is a galvo-parameter file's JSON text (docs/calibration.md §3: `beta`,
-/// `epsilon` and optionally `order`, `separation_m`, `offset_rad`, each a value or
-/// "fit"); `galvo_model` is `--galvo-model`: "given" (absent fields take their
-/// defaults) or "auto" (absent fields are fitted and the model chosen by BIC).
 #[pyfunction]
-#[pyo3(signature = (direct, *, gamma_scale=1.0, voltages=None, galvo=None, galvo_model="given"))]
+#[pyo3(signature = (direct, *, gamma_scale=1.0, voltages=None, galvo=None))]
 fn calibrate(
     py: Python<'_>,
     direct: &Dict<'_>,
     gamma_scale: f64,
     voltages: Option<PyReadonlyArray2<'_, f64>>,
     galvo: Option<String>,
-    galvo_model: &str,
 ) -> PyResult<String> {
     let cap = capture::from_py(direct)?;
     let opts = nlos_calib::CalibrateOptions {
@@ -556,30 +551,22 @@ fn calibrate(
         }
         None => None,
     };
-    let galvo: Option<nlos_calib::GalvoSpec> = match galvo {
+    let galvo: Option<nlos_calib::GalvoModel> = match galvo {
         Some(g) => {
-            let spec = match galvo_model {
-                "given" => nlos_calib::GalvoSpec::from_json(&g, "(the galvo argument)"),
-                "auto" => {
-                    nlos_calib::GalvoSpec::from_json_fitting_absent(&g, "(the galvo argument)")
-                }
-                other => {
-                    return Err(invalid(format!(
-                        "galvo_model: expected \"given\" or \"auto\", got `{other}`"
-                    ))
-                    .into())
-                }
-            };
-            Some(spec.map_err(|source| BindError::Calib {
+            let m: nlos_calib::GalvoModel = serde_json::from_str(&g).map_err(|e| {
+                invalid(format!("galvo: expected {{\"beta\": [[b00, b01], [b10, b11]], \"epsilon\": [e0, e1]}}: {e}"))
+            })?;
+            m.validate().map_err(|source| BindError::Calib {
                 what: "galvo model".into(),
                 source,
-            })?)
+            })?;
+            Some(m)
         }
         None => None,
     };
     let cal = py
         .detach(|| match (&volts, &galvo) {
-            (Some(v), Some(g)) => nlos_calib::calibrate_galvo(&cap, v, g, o, d, &opts),
+            (Some(v), Some(g)) => nlos_calib::calibrate_voltages(&cap, v, g, o, d, &opts),
             (None, None) => nlos_calib::calibrate(&cap, o, d, &opts),
             _ => Err(nlos_calib::CalibError::InvalidInput {
                 what: "calibrate",
